@@ -1,0 +1,186 @@
+"""Load a transformers VLM and its processor, real checkpoints and the offline tiny ones alike.
+
+:func:`load_vlm` is the one path every dyn3d component (evaluation, SFT, RL) uses to obtain a
+``(model, processor)`` pair. It calls ``AutoModelForImageTextToText.from_pretrained`` and
+``AutoProcessor.from_pretrained``; when the latter cannot produce a multimodal processor (no
+torchvision, so the Qwen-VL video processors are placeholders, or a directory written by
+:func:`dyn3d.models.tiny.build_tiny_vlm`), the processor is rebuilt from ``AutoTokenizer`` +
+``AutoImageProcessor`` + a video-free subclass of the model family's processor (``rl.md`` §9.4).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+__all__ = ["load_vlm", "video_free_processor_class", "rebuild_processor"]
+
+# model_type -> (transformers processor class name)
+_PROCESSORS: dict[str, str] = {
+    "qwen2_vl": "Qwen2VLProcessor",
+    "qwen2_5_vl": "Qwen2_5_VLProcessor",
+    "qwen3_vl": "Qwen3VLProcessor",
+    "qwen3_vl_moe": "Qwen3VLProcessor",
+}
+_CACHE: dict[str, type] = {}
+
+
+def video_free_processor_class(model_type: str) -> type:
+    """The family's processor class without its ``video_processor`` attribute.
+
+    ``ProcessorMixin`` derives its attribute list from the ``__init__`` signature, so a subclass
+    whose ``__init__`` does not take ``video_processor`` (and passes ``None`` up) works for images
+    without torchvision. Supported ``model_type``: ``qwen2_vl``, ``qwen2_5_vl``, ``qwen3_vl``.
+
+    Example:
+        >>> from dyn3d.models.loading import video_free_processor_class
+        >>> video_free_processor_class("qwen2_5_vl").__name__
+        'VideoFreeQwen2_5_VLProcessor'
+    """
+    if model_type not in _PROCESSORS:
+        raise ValueError(
+            f"video_free_processor_class: model_type must be one of {sorted(_PROCESSORS)}, "
+            f"got {model_type!r}"
+        )
+    name = _PROCESSORS[model_type]
+    if name in _CACHE:
+        return _CACHE[name]
+    import transformers
+
+    parent = getattr(transformers, name)
+
+    def __init__(self, image_processor=None, tokenizer=None, chat_template=None, **kwargs):
+        kwargs.pop("video_processor", None)
+        parent.__init__(
+            self,
+            image_processor=image_processor,
+            tokenizer=tokenizer,
+            video_processor=None,
+            chat_template=chat_template,
+            **kwargs,
+        )
+
+    cls = type(f"VideoFree{name}", (parent,), {"__init__": __init__, "__module__": __name__})
+    _CACHE[name] = cls
+    return cls
+
+
+def _model_type(path: str | Path, trust_remote_code: bool) -> str:
+    cfg = Path(path) / "config.json"
+    if cfg.is_file():
+        try:
+            return str(json.loads(cfg.read_text()).get("model_type", ""))
+        except (OSError, ValueError) as err:
+            raise ValueError(f"load_vlm: cannot read {cfg}: {err}") from err
+    from transformers import AutoConfig
+
+    return str(AutoConfig.from_pretrained(path, trust_remote_code=trust_remote_code).model_type)
+
+
+def rebuild_processor(name_or_path: str | Path, *, trust_remote_code: bool = False) -> Any:
+    """Build the processor from ``AutoTokenizer`` + ``AutoImageProcessor`` + the video-free class.
+
+    Used when ``AutoProcessor`` fails or returns a bare tokenizer. The chat template is taken from
+    ``chat_template.jinja``/``chat_template.json`` in the directory if present, else the tokenizer's.
+    """
+    from transformers import AutoImageProcessor, AutoTokenizer
+
+    model_type = _model_type(name_or_path, trust_remote_code)
+    tok = AutoTokenizer.from_pretrained(name_or_path, trust_remote_code=trust_remote_code)
+    image_processor = AutoImageProcessor.from_pretrained(
+        name_or_path, trust_remote_code=trust_remote_code
+    )
+    template = getattr(tok, "chat_template", None)
+    root = Path(name_or_path)
+    if (root / "chat_template.jinja").is_file():
+        template = (root / "chat_template.jinja").read_text()
+    elif (root / "chat_template.json").is_file():
+        template = json.loads((root / "chat_template.json").read_text()).get("chat_template")
+    cls = video_free_processor_class(model_type)
+    return cls(image_processor=image_processor, tokenizer=tok, chat_template=template)
+
+
+def _is_multimodal_processor(obj: Any) -> bool:
+    from transformers import ProcessorMixin
+
+    return isinstance(obj, ProcessorMixin) and hasattr(obj, "image_processor")
+
+
+def _set_max_pixels(processor: Any, max_pixels: int) -> None:
+    ip = processor.image_processor
+    if hasattr(ip, "max_pixels"):
+        ip.max_pixels = int(max_pixels)
+    size = getattr(ip, "size", None)
+    if isinstance(size, dict) and "longest_edge" in size:
+        size["longest_edge"] = int(max_pixels)
+    elif size is not None and hasattr(size, "longest_edge"):
+        size.longest_edge = int(max_pixels)
+
+
+def load_vlm(
+    name_or_path: str | Path,
+    *,
+    dtype: Any = None,
+    device: Any = None,
+    adapter_path: str | Path | None = None,
+    max_pixels: int | None = None,
+    trust_remote_code: bool = False,
+) -> tuple[Any, Any]:
+    """Load ``(model, processor)`` for an image-text-to-text checkpoint.
+
+    Args:
+        name_or_path: local directory or hub id (offline use requires it to be cached).
+        dtype: torch dtype or its name (``"bfloat16"``); ``None`` keeps the checkpoint's default.
+        device: where to move the model (``"cpu"``, ``"cuda:0"``, a :class:`torch.device`); ``None``
+            leaves it on CPU.
+        adapter_path: optional PEFT adapter directory; the returned model is then a ``PeftModel``.
+        max_pixels: overrides the image processor's pixel budget (Qwen ``max_pixels``).
+        trust_remote_code: forwarded to transformers (InternVL needs it).
+
+    Returns:
+        ``(model, processor)``; the model is in eval mode.
+
+    Example:
+        >>> import tempfile
+        >>> from dyn3d.models.tiny import build_tiny_vlm
+        >>> from dyn3d.models.loading import load_vlm
+        >>> model, processor = load_vlm(build_tiny_vlm(tempfile.mkdtemp()))
+        >>> processor.image_processor.merge_size
+        2
+    """
+    import torch
+    from transformers import AutoModelForImageTextToText, AutoProcessor
+
+    path = str(name_or_path)
+    if isinstance(dtype, str):
+        if not isinstance(getattr(torch, dtype, None), torch.dtype):
+            raise ValueError(f"load_vlm: dtype {dtype!r} is not a torch dtype name")
+        dtype = getattr(torch, dtype)
+    kwargs: dict[str, Any] = {"trust_remote_code": trust_remote_code}
+    if dtype is not None:
+        kwargs["dtype"] = dtype
+    model = AutoModelForImageTextToText.from_pretrained(path, **kwargs)
+
+    processor: Any = None
+    try:
+        processor = AutoProcessor.from_pretrained(path, trust_remote_code=trust_remote_code)
+    except (AttributeError, ImportError, OSError, TypeError, ValueError, KeyError):
+        # Without torchvision the Qwen-VL video processors are placeholders and AutoProcessor
+        # raises; the rebuild below covers that case.
+        processor = None
+    if not _is_multimodal_processor(processor):
+        processor = rebuild_processor(path, trust_remote_code=trust_remote_code)
+    if max_pixels is not None:
+        _set_max_pixels(processor, max_pixels)
+
+    if adapter_path is not None:
+        from peft import PeftModel
+
+        if not (Path(adapter_path) / "adapter_config.json").is_file():
+            raise ValueError(f"load_vlm: adapter_path {adapter_path} has no adapter_config.json")
+        model = PeftModel.from_pretrained(model, str(adapter_path))
+    if device is not None:
+        model = model.to(device)
+    model.eval()
+    return model, processor

@@ -1,0 +1,243 @@
+"""Offline tiny vision-language models for tests, examples and benchmarks.
+
+:func:`build_tiny_vlm` writes a randomly initialised Qwen2-VL, Qwen2.5-VL or Qwen3-VL checkpoint
+(≈ 0.2 M parameters, fp32) with a BPE tokenizer trained on the spot, a Qwen-style chat template and the
+PIL image processor, so that the real loading path (:func:`dyn3d.models.loading.load_vlm`) can be
+exercised without network access or torchvision. The recipe follows ``rl.md`` §9.
+
+Nothing is downloaded; the output is a function of ``(arch, seed)`` only.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+__all__ = ["TINY_ARCHS", "TINY_SPECIAL_TOKENS", "TINY_CHAT_TEMPLATE", "build_tiny_vlm"]
+
+TINY_ARCHS: tuple[str, ...] = ("qwen2_5_vl", "qwen2_vl", "qwen3_vl")
+
+#: Special tokens, in id order 0..6 (pad, im_start, im_end = eos, vision markers).
+TINY_SPECIAL_TOKENS: tuple[str, ...] = (
+    "<|endoftext|>",
+    "<|im_start|>",
+    "<|im_end|>",
+    "<|vision_start|>",
+    "<|vision_end|>",
+    "<|image_pad|>",
+    "<|video_pad|>",
+)
+
+#: Minimal Qwen-style chat template; an image part renders as vision_start, image_pad, vision_end.
+TINY_CHAT_TEMPLATE = (
+    "{% for message in messages %}"
+    "<|im_start|>{{ message['role'] }}\n"
+    "{% if message['content'] is string %}{{ message['content'] }}"
+    "{% else %}{% for part in message['content'] %}"
+    "{% if part['type'] == 'image' %}<|vision_start|><|image_pad|><|vision_end|>"
+    "{% elif part['type'] == 'text' %}{{ part['text'] }}{% endif %}"
+    "{% endfor %}{% endif %}"
+    "<|im_end|>\n"
+    "{% endfor %}"
+    "{% if add_generation_prompt %}<|im_start|>assistant\n{% endif %}"
+)
+
+_FIELDS = (
+    "total_distance",
+    "displacement_distance",
+    "displacement_vector",
+    "rotation_angle",
+    "average_speed",
+)
+
+
+def _training_corpus(seed: int) -> list[str]:
+    """A few hundred short strings covering the reward vocabulary (deterministic for ``seed``)."""
+    import random
+
+    rng = random.Random(seed)
+    lines: list[str] = []
+    for i in range(300):
+        a, b, c = (round(rng.uniform(-5, 5), rng.randint(0, 3)) for _ in range(3))
+        letter = "ABCD"[i % 4]
+        truth = (
+            f"truth: total_distance: {abs(a)} m; displacement_distance: {abs(b)} m; "
+            f"displacement_vector: [{a}, {b}, {c}] m; rotation_angle: {abs(c) * 30} deg; "
+            f"average_speed: {abs(a) / 10} m/s"
+        )
+        lines += [
+            f"<reasoning>\n{truth}\ncot: the camera moves forward and turns left\n"
+            f"answer: {letter}\n</reasoning>\n<answer>{letter}</answer>",
+            f"Question {i}: How far did the camera move? A. {abs(a)} m B. {abs(b)} m "
+            f"C. {abs(c)} m D. 0 m. The video lasts {i % 20 + 1} seconds.",
+            "0123456789 . - [ ] , ; : m deg m/s " + " ".join(_FIELDS),
+        ]
+    return lines
+
+
+def _build_tokenizer(seed: int) -> Any:
+    from tokenizers import Tokenizer, decoders, models, pre_tokenizers, trainers
+    from transformers import PreTrainedTokenizerFast
+
+    tok = Tokenizer(models.BPE())
+    tok.pre_tokenizer = pre_tokenizers.ByteLevel(add_prefix_space=False)
+    tok.decoder = decoders.ByteLevel()
+    trainer = trainers.BpeTrainer(
+        vocab_size=512,
+        special_tokens=list(TINY_SPECIAL_TOKENS),
+        initial_alphabet=pre_tokenizers.ByteLevel.alphabet(),
+        show_progress=False,
+    )
+    tok.train_from_iterator(_training_corpus(seed), trainer=trainer)
+    fast = PreTrainedTokenizerFast(
+        tokenizer_object=tok,
+        eos_token="<|im_end|>",
+        pad_token="<|endoftext|>",
+        padding_side="left",
+        chat_template=TINY_CHAT_TEMPLATE,
+    )
+    fast.add_special_tokens({"additional_special_tokens": list(TINY_SPECIAL_TOKENS[1:])})
+    return fast
+
+
+def _build_image_processor(arch: str) -> Any:
+    from transformers.models.qwen2_vl.image_processing_pil_qwen2_vl import (
+        Qwen2VLImageProcessorPil,
+    )
+
+    patch = 16 if arch == "qwen3_vl" else 14
+    side = 2 * patch * 2  # 2 x 2 merged patches -> 4 LLM tokens per image
+    return Qwen2VLImageProcessorPil(
+        patch_size=patch,
+        merge_size=2,
+        temporal_patch_size=2,
+        min_pixels=(patch * 2) ** 2,
+        max_pixels=side * side,
+    )
+
+
+def _build_config(arch: str, tok: Any) -> Any:
+    ids = {t: tok.convert_tokens_to_ids(t) for t in TINY_SPECIAL_TOKENS}
+    text: dict[str, Any] = {
+        "vocab_size": len(tok),
+        "hidden_size": 64,
+        "intermediate_size": 128,
+        "num_hidden_layers": 2,
+        "num_attention_heads": 4,
+        "num_key_value_heads": 2,
+        "max_position_embeddings": 2048,
+        "rope_parameters": {"rope_type": "default", "mrope_section": [2, 3, 3], "rope_theta": 1e4},
+        "bos_token_id": ids["<|im_start|>"],
+        "eos_token_id": ids["<|im_end|>"],
+        "pad_token_id": ids["<|endoftext|>"],
+        "tie_word_embeddings": False,
+    }
+    common = {
+        "image_token_id": ids["<|image_pad|>"],
+        "video_token_id": ids["<|video_pad|>"],
+        "vision_start_token_id": ids["<|vision_start|>"],
+        "vision_end_token_id": ids["<|vision_end|>"],
+        "tie_word_embeddings": False,
+    }
+    if arch == "qwen2_5_vl":
+        from transformers import Qwen2_5_VLConfig
+
+        vision = {
+            "depth": 2,
+            "hidden_size": 32,
+            "intermediate_size": 64,
+            "num_heads": 2,
+            "out_hidden_size": 64,
+            "patch_size": 14,
+            "spatial_merge_size": 2,
+            "temporal_patch_size": 2,
+            "window_size": 56,
+            "fullatt_block_indexes": [1],
+        }
+        return Qwen2_5_VLConfig(text_config=text, vision_config=vision, **common)
+    if arch == "qwen2_vl":
+        from transformers import Qwen2VLConfig
+
+        vision = {
+            "depth": 2,
+            "embed_dim": 32,
+            "hidden_size": 64,
+            "mlp_ratio": 2,
+            "num_heads": 2,
+            "patch_size": 14,
+            "spatial_merge_size": 2,
+            "temporal_patch_size": 2,
+        }
+        return Qwen2VLConfig(text_config=text, vision_config=vision, **common)
+    if arch == "qwen3_vl":
+        from transformers import Qwen3VLConfig
+
+        text = dict(text, head_dim=16)
+        text["rope_parameters"] = dict(text["rope_parameters"], mrope_interleaved=True)
+        vision = {
+            "depth": 2,
+            "hidden_size": 32,
+            "intermediate_size": 64,
+            "num_heads": 2,
+            "out_hidden_size": 64,
+            "patch_size": 16,
+            "spatial_merge_size": 2,
+            "temporal_patch_size": 2,
+            "num_position_embeddings": 64,
+            "deepstack_visual_indexes": [0],
+        }
+        return Qwen3VLConfig(text_config=text, vision_config=vision, **common)
+    raise ValueError(f"build_tiny_vlm: arch must be one of {TINY_ARCHS}, got {arch!r}")
+
+
+def build_tiny_vlm(out_dir: str | Path, arch: str = "qwen2_5_vl", seed: int = 0) -> Path:
+    """Write a random-init tiny Qwen-VL checkpoint (model, tokenizer, image processor) to ``out_dir``.
+
+    The directory loads with :func:`dyn3d.models.loading.load_vlm` (or
+    ``AutoModelForImageTextToText.from_pretrained`` plus the processor rebuild described there).
+    A 56×56 image (64×64 for ``qwen3_vl``) becomes 4 LLM tokens. Same ``(arch, seed)`` → same files.
+
+    Args:
+        out_dir: directory to create (may exist; files are overwritten).
+        arch: ``"qwen2_5_vl"`` (default), ``"qwen2_vl"`` or ``"qwen3_vl"``.
+        seed: seeds the tokenizer corpus and the weight initialisation.
+
+    Returns:
+        ``out_dir`` as a :class:`~pathlib.Path`.
+
+    Example:
+        >>> import tempfile
+        >>> from dyn3d.models.tiny import build_tiny_vlm
+        >>> path = build_tiny_vlm(tempfile.mkdtemp(), arch="qwen2_5_vl")
+        >>> (path / "config.json").is_file()
+        True
+    """
+    if arch not in TINY_ARCHS:
+        raise ValueError(f"build_tiny_vlm: arch must be one of {TINY_ARCHS}, got {arch!r}")
+    import torch
+    from transformers import AutoModelForImageTextToText
+
+    from dyn3d.models.loading import video_free_processor_class
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    tok = _build_tokenizer(seed)
+    image_processor = _build_image_processor(arch)
+    config = _build_config(arch, tok)
+
+    # Seed a private generator so building a model never disturbs the caller's RNG stream.
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        model = AutoModelForImageTextToText.from_config(config)
+    model.eval()
+
+    processor = video_free_processor_class(arch)(
+        image_processor=image_processor, tokenizer=tok, chat_template=TINY_CHAT_TEMPLATE
+    )
+    model.save_pretrained(out)
+    processor.save_pretrained(out)
+    tok.save_pretrained(out)
+    # Keep the template next to the tokenizer too (TRL calls apply_chat_template on either).
+    (out / "dyn3d_tiny.json").write_text(json.dumps({"arch": arch, "seed": seed}) + "\n")
+    return out

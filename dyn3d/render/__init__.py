@@ -1,1 +1,47 @@
-"""dyn3d.render."""
+"""dyn3d.render: differentiable 3D Gaussian Splatting rasterizer in pure torch (CPU and CUDA).
+
+gsplat 1.5.3 semantics and argument names; exact front-to-back compositing (ALPHA_MAX 0.999 by
+default, 0.99 selectable); per-tile padded scan with a bounded memory budget; PLY and nerfstudio
+splatfacto scene IO; video rendering. See ``docs/rasterizer.md``.
+"""
+
+from dyn3d.render.binning import isect_offset_encode, isect_tiles, tile_grid
+from dyn3d.render.composite import composite_slice, rasterize_to_pixels
+from dyn3d.render.projection import (
+    Projection,
+    covars2d_to_conics,
+    dilate_covars2d,
+    footprint_radii,
+    fully_fused_projection,
+    persp_proj,
+    quat_scale_to_covar,
+    quat_to_rotmat,
+    world_to_cam,
+)
+from dyn3d.render.rasterize import RENDER_MODES, GaussianRasterizer, rasterization
+from dyn3d.render.sh import num_sh_bases, rgb_to_sh, sh_bases, sh_to_rgb, spherical_harmonics
+
+__all__ = [
+    "RENDER_MODES",
+    "GaussianRasterizer",
+    "Projection",
+    "composite_slice",
+    "covars2d_to_conics",
+    "dilate_covars2d",
+    "footprint_radii",
+    "fully_fused_projection",
+    "isect_offset_encode",
+    "isect_tiles",
+    "num_sh_bases",
+    "persp_proj",
+    "quat_scale_to_covar",
+    "quat_to_rotmat",
+    "rasterization",
+    "rasterize_to_pixels",
+    "rgb_to_sh",
+    "sh_bases",
+    "sh_to_rgb",
+    "spherical_harmonics",
+    "tile_grid",
+    "world_to_cam",
+]

@@ -1,0 +1,128 @@
+"""Tile binning: (image, tile, depth) keys and per-tile run offsets (spec §10.1-§10.2).
+
+Non-differentiable (``no_grad``): binning only decides which Gaussians a tile visits and in which
+order. One stable sort of 64-bit keys built in Gaussian-index order gives exactly gsplat's
+``_isect_tiles`` output (ties in depth resolve by Gaussian index) without its Python loop.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+__all__ = ["isect_offset_encode", "isect_tiles", "tile_grid"]
+
+
+def tile_grid(width: int, height: int, tile_size: int) -> tuple[int, int]:
+    """Number of tiles ``(tile_width, tile_height)`` covering a ``width`` × ``height`` image.
+
+    Example:
+        >>> tile_grid(648, 420, 16)
+        (41, 27)
+    """
+    if tile_size <= 0 or width <= 0 or height <= 0:
+        raise ValueError(f"bad image/tile size: width={width}, height={height}, tile_size={tile_size}")
+    return -(-width // tile_size), -(-height // tile_size)
+
+
+@torch.no_grad()
+def isect_tiles(
+    means2d: Tensor,
+    radii: Tensor,
+    depths: Tensor,
+    tile_size: int,
+    tile_width: int,
+    tile_height: int,
+    *,
+    sort: bool = True,
+) -> tuple[Tensor, Tensor, Tensor]:
+    """Enumerate (image, tile, Gaussian) intersections and sort them by (image, tile, depth).
+
+    The tile range of a Gaussian on each axis is ``[floor((μ − r)/ts), ceil((μ + r)/ts))`` clamped
+    to the grid; Gaussians with a zero radius are skipped. Keys are
+    ``image << (32 + tile_bits) | tile << 32 | float32_bits(depth)``.
+
+    Args:
+        means2d: ``[C, N, 2]`` pixel means.
+        radii: ``[C, N, 2]`` integer radii (0 = culled).
+        depths: ``[C, N]`` camera z (> 0 for every uncculled Gaussian).
+        tile_size, tile_width, tile_height: tile geometry (see :func:`tile_grid`).
+
+    Returns:
+        ``tiles_per_gauss [C, N]`` int32, ``isect_ids [M]`` int64 keys and ``flatten_ids [M]``
+        int32 indices into the flattened ``C * N`` Gaussians, sorted by key when ``sort``.
+
+    Example:
+        >>> import torch
+        >>> t, ids, fl = isect_tiles(torch.tensor([[[16.0, 8.0]]]), torch.tensor([[[2, 2]]]),
+        ...                          torch.tensor([[1.0]]), 16, 2, 1)
+        >>> t.tolist(), (ids >> 32).tolist(), fl.tolist()
+        ([[2]], [0, 1], [0, 0])
+    """
+    if means2d.dim() != 3 or means2d.shape[-1] != 2:
+        raise ValueError(f"means2d: expected [C, N, 2], got {tuple(means2d.shape)}")
+    n_img, n = means2d.shape[:2]
+    if radii.shape != (n_img, n, 2) or depths.shape != (n_img, n):
+        raise ValueError(f"radii {tuple(radii.shape)} / depths {tuple(depths.shape)} do not match "
+                         f"means2d {tuple(means2d.shape)}")
+    device = means2d.device
+    tile_bits = (tile_width * tile_height).bit_length()
+    image_bits = n_img.bit_length()
+    if image_bits + tile_bits + 32 > 63:
+        raise ValueError(f"too many images/tiles for 64-bit keys: {n_img} images, "
+                         f"{tile_width * tile_height} tiles")
+    m2 = means2d.detach().float() if means2d.dtype != torch.float64 else means2d.detach()
+    tm = m2 / tile_size
+    tr = radii.to(m2.dtype) / tile_size
+    lo = torch.floor(tm - tr).long()
+    hi = torch.ceil(tm + tr).long()
+    lo[..., 0].clamp_(0, tile_width)
+    lo[..., 1].clamp_(0, tile_height)
+    hi[..., 0].clamp_(0, tile_width)
+    hi[..., 1].clamp_(0, tile_height)
+    span = hi - lo  # [C, N, 2]
+    counts = span[..., 0] * span[..., 1] * (radii > 0).all(-1)
+    flat_counts = counts.reshape(-1)
+    n_isects = int(flat_counts.sum())
+    gauss = torch.repeat_interleave(torch.arange(n_img * n, device=device), flat_counts)
+    starts = torch.cumsum(flat_counts, 0) - flat_counts
+    local = torch.arange(n_isects, device=device) - starts[gauss]
+    wx = span[..., 0].reshape(-1)[gauss]
+    tx = lo[..., 0].reshape(-1)[gauss] + local % wx.clamp(min=1)
+    ty = lo[..., 1].reshape(-1)[gauss] + local // wx.clamp(min=1)
+    image = gauss // n
+    # Keys use the float32 bit pattern of z (monotone for z > 0), as gsplat does.
+    depth_bits = depths.detach().float().reshape(-1)[gauss].view(torch.int32).long() & 0xFFFFFFFF
+    isect_ids = (image << (32 + tile_bits)) | ((ty * tile_width + tx) << 32) | depth_bits
+    flatten_ids = gauss.int()
+    if sort:
+        isect_ids, order = torch.sort(isect_ids, stable=True)
+        flatten_ids = flatten_ids[order]
+    return counts.int(), isect_ids, flatten_ids
+
+
+@torch.no_grad()
+def isect_offset_encode(isect_ids: Tensor, n_images: int, tile_width: int, tile_height: int) -> Tensor:
+    """Start of each (image, tile) run in the sorted intersections (exclusive cumsum of counts).
+
+    An empty tile's offset equals the next non-empty one's; the count of tile t is
+    ``offset[t + 1] − offset[t]`` (the last one ends at ``M``).
+
+    Args:
+        isect_ids: ``[M]`` sorted keys from :func:`isect_tiles`.
+
+    Returns:
+        ``isect_offsets [C, tile_height, tile_width]`` int32.
+
+    Example:
+        >>> import torch
+        >>> isect_offset_encode(torch.tensor([0, 1 << 32, 1 << 32]), 1, 2, 1).tolist()
+        [[[0, 1]]]
+    """
+    tile_bits = (tile_width * tile_height).bit_length()
+    n_tiles = tile_width * tile_height
+    hi = isect_ids >> 32
+    flat_tile = (hi >> tile_bits) * n_tiles + (hi & ((1 << tile_bits) - 1))
+    counts = torch.bincount(flat_tile, minlength=n_images * n_tiles)
+    offsets = torch.cumsum(counts, 0) - counts
+    return offsets.reshape(n_images, tile_height, tile_width).int()

@@ -28,6 +28,8 @@ __all__ = [
     "option_letters",
     "map_free_form",
     "three_line_valid",
+    "question_options",
+    "split_question",
     "RULE_TAG",
     "RULE_KEYWORD",
     "RULE_SOLE_LETTER",
@@ -48,6 +50,8 @@ _KEYWORD = re.compile(r"(answer|option)\s*[:：]?\s*([A-D])\b", re.IGNORECASE)
 _STANDALONE = re.compile(r"\b([A-D])\b")
 # D4: a leading option letter is a prefix only when a separator follows it.
 _PREFIX = re.compile(r"^\(?([a-d])[.):：、-]\s*")
+_OPTION_LINE = re.compile(r"^\s*([A-D])[.):]\s+(.*?)\s*$")
+_OPTION_PREFIX = re.compile(r"^\s*\(?([A-Da-d])[.):：]\s*")
 _XML_TAG = re.compile(r"<[^>]*>")
 _NON_TOKEN = re.compile(r"[^a-z0-9.+-]+")
 _THREE_LINE = re.compile(
@@ -193,3 +197,41 @@ def three_line_valid(response: str | None) -> bool:
         return False
     m = _THREE_LINE.match(response)
     return bool(m) and m.group(1).upper() == m.group(2).upper()
+
+
+def split_question(question: str) -> tuple[str, list[str]]:
+    """Split a question text into its stem and option texts (lines ``A. …`` … ``D. …``).
+
+    Option lines are the trailing lines matching ``^[A-D][.):]\\s+``; their letter prefixes are
+    removed. A text without option lines gives ``(question, [])``.
+
+    Example:
+        >>> split_question("How did the camera move?\\nA. pure rotation\\nB. pure translation")
+        ('How did the camera move?', ['pure rotation', 'pure translation'])
+    """
+    lines = question.rstrip().split("\n")
+    opts: list[str] = []
+    while lines:
+        m = _OPTION_LINE.match(lines[-1])
+        if not m:
+            break
+        opts.append(m.group(2))
+        lines.pop()
+    opts.reverse()
+    return "\n".join(lines).rstrip(), opts
+
+
+def question_options(row: dict) -> list[str]:
+    """Option texts (letter order, prefixes removed) of a question row: its ``options`` field when
+    present (strings like ``"A. …"``), else parsed from ``question`` (evaluation.md §5).
+
+    Example:
+        >>> question_options({"options": ["A. left", "B. right"]})
+        ['left', 'right']
+        >>> question_options({"question": "Where?\\nA. left\\nB. right"})
+        ['left', 'right']
+    """
+    opts = row.get("options")
+    if isinstance(opts, list) and opts:
+        return [_OPTION_PREFIX.sub("", str(o), count=1).strip() for o in opts]
+    return split_question(str(row.get("question", "")))[1]

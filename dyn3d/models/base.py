@@ -1,0 +1,105 @@
+"""The model interface the evaluator talks to.
+
+A model is anything with ``generate(batch) -> list[str]`` where ``batch`` is a sequence of
+``(frames, prompt)`` pairs: ``frames`` the JPEG paths of one video in temporal order, ``prompt`` the
+complete user text. That is the :class:`VLM` protocol users implement for their own model.
+
+Baselines that need more than pixels and text (the oracle reads the answer text, the prior reads the
+question type, the geometry baseline the camera intrinsics) implement :class:`QueryModel` instead:
+``answer(queries) -> list[str]`` on :class:`Query` objects that carry the question row too. The
+evaluator calls :func:`respond`, which dispatches between the two.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
+
+__all__ = ["VLM", "QueryModel", "Query", "respond", "load_images", "stable_seed"]
+
+Frames = Sequence["str | Path"]
+
+
+@runtime_checkable
+class VLM(Protocol):
+    """A vision-language model: one response string per ``(frames, prompt)`` pair."""
+
+    def generate(self, batch: Sequence[tuple[Frames, str]]) -> list[str]: ...
+
+
+@runtime_checkable
+class QueryModel(Protocol):
+    """A model that answers from the whole question (baselines)."""
+
+    def answer(self, queries: Sequence[Query]) -> list[str]: ...
+
+
+@dataclass(frozen=True)
+class Query:
+    """One question as the evaluator poses it.
+
+    Attributes:
+        id: question id (instance id for option-shuffled variants, ``<id>#shuf<r>``).
+        frames: frame paths in temporal order (possibly empty).
+        prompt: the complete user text (question with options, blank line, instruction).
+        options: option texts in letter order A, B, C, … (without the ``"A. "`` prefix).
+        row: the question row as read from ``questions.jsonl`` (after option re-lettering for
+            shuffled variants).
+        meta: per-video metadata (benchmark.md §3.2) when the evaluator found it, else ``None``.
+    """
+
+    id: str
+    frames: tuple[Path, ...]
+    prompt: str
+    options: tuple[str, ...] = ()
+    row: Mapping[str, Any] = field(default_factory=dict)
+    meta: Mapping[str, Any] | None = None
+
+    @property
+    def type_id(self) -> str:
+        """``type_id`` of the row, falling back to ``type_name``."""
+        return str(self.row.get("type_id") or self.row.get("type_name") or "")
+
+
+def respond(model: Any, queries: Sequence[Query]) -> list[str]:
+    """Ask ``model`` for one response per query (``answer`` if it has one, else ``generate``).
+
+    Raises:
+        ValueError: the model returned a different number of responses than queries.
+    """
+    if hasattr(model, "answer"):
+        out = list(model.answer(queries))
+    elif hasattr(model, "generate"):
+        out = list(model.generate([(q.frames, q.prompt) for q in queries]))
+    else:
+        raise ValueError(f"respond: {type(model).__name__} has neither answer() nor generate()")
+    if len(out) != len(queries):
+        raise ValueError(
+            f"respond: {type(model).__name__} returned {len(out)} responses for {len(queries)} queries"
+        )
+    return ["" if r is None else str(r) for r in out]
+
+
+def load_images(frames: Frames) -> list[Any]:
+    """Open frame paths as RGB PIL images (in the given order)."""
+    from PIL import Image
+
+    out = []
+    for p in frames:
+        with Image.open(p) as im:
+            out.append(im.convert("RGB"))
+    return out
+
+
+def stable_seed(*parts: object) -> int:
+    """A 64-bit seed from SHA-256 of ``"|"``-joined parts (never Python's salted ``hash``).
+
+    Example:
+        >>> stable_seed(0, "q1") == stable_seed(0, "q1")
+        True
+    """
+    digest = hashlib.sha256("|".join(str(p) for p in parts).encode()).digest()
+    return int.from_bytes(digest[:8], "little")

@@ -1,0 +1,379 @@
+"""The geometry baseline: classical monocular visual odometry on the keyframes (OpenCV).
+
+For each consecutive keyframe pair: SIFT features, ratio-test matches, then two models —
+
+* **rotation only**: the rotation that best maps the bearing vectors of the frame-i points onto
+  those of frame i+1 (Kabsch on RANSAC homography inliers); its median reprojection error in pixels
+  measures the parallax a pure rotation cannot explain;
+* **general motion**: the essential matrix (RANSAC) and ``cv2.recoverPose`` → rotation and unit
+  translation direction.
+
+A pair counts as translating when the rotation-only model leaves more than ``parallax_px`` pixels
+of median residual. Chaining the pairs (unit step length for a translating pair, since monocular
+scale is unknown) gives the accumulated rotation, the displacement direction in the first keyframe's
+camera frame (OpenCV axes, D8) and a polyline for the trajectory shape.
+
+What pixels alone can tell is answered — rotation amount (B3), motion direction (B2), motion type
+(B17), trajectory shape (B18) — and everything else (metric distances, speeds, objects) is a seeded
+random guess, marked ``abstain`` in the response. The baseline is the physical reference VLMs are
+measured against.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from dyn3d.models.base import Query, stable_seed
+
+__all__ = [
+    "PairMotion",
+    "VOResult",
+    "default_intrinsics",
+    "relative_motion",
+    "monocular_vo",
+    "sector_8",
+    "GeometryBaseline",
+]
+
+_LETTERS = "ABCDEFGH"
+# D7: 8 sectors of 45 degrees centred on the axes, clockwise from Front seen from above.
+SECTORS_8 = ("front", "front-right", "right", "rear-right", "rear", "rear-left", "left", "front-left")
+
+
+@dataclass(frozen=True)
+class PairMotion:
+    """Motion between two keyframes: ``R`` [3, 3] and unit ``t`` [3] with ``x_j = R x_i + t``
+    (camera i to camera j coordinates); ``translating`` from the parallax test."""
+
+    R: np.ndarray
+    t: np.ndarray
+    translating: bool
+    parallax_px: float
+    matches: int
+    valid: bool = True
+
+
+@dataclass
+class VOResult:
+    """Chained monocular VO over the keyframes.
+
+    Attributes:
+        pairs: one :class:`PairMotion` per consecutive keyframe pair.
+        rotation_deg: accumulated rotation (sum of the pair geodesic angles), degrees.
+        centers: [K, 3] camera centres in the first keyframe's frame, unit step per translating pair.
+        translating_fraction: fraction of valid pairs that translate.
+        valid_pairs: number of pairs with enough matches.
+    """
+
+    pairs: list[PairMotion] = field(default_factory=list)
+    rotation_deg: float = 0.0
+    centers: np.ndarray = field(default_factory=lambda: np.zeros((1, 3)))
+    translating_fraction: float = 0.0
+    valid_pairs: int = 0
+
+    @property
+    def translates(self) -> bool:
+        return self.valid_pairs > 0 and self.translating_fraction >= 0.5
+
+    @property
+    def rotates(self) -> bool:
+        return self.rotation_deg >= 15.0
+
+    @property
+    def path_length(self) -> float:
+        return float(np.linalg.norm(np.diff(self.centers, axis=0), axis=1).sum())
+
+    @property
+    def displacement(self) -> np.ndarray:
+        return self.centers[-1] - self.centers[0]
+
+
+def default_intrinsics(width: int, height: int, hfov_deg: float = 60.0) -> np.ndarray:
+    """Pinhole K [3, 3] for an assumed horizontal field of view (used without metadata).
+
+    Example:
+        >>> default_intrinsics(640, 480)[0, 2]
+        320.0
+    """
+    f = 0.5 * width / math.tan(math.radians(hfov_deg) / 2)
+    return np.array([[f, 0, width / 2], [0, f, height / 2], [0, 0, 1]], dtype=np.float64)
+
+
+def _rotation_angle_deg(R: np.ndarray) -> float:
+    c = (np.trace(R) - 1.0) / 2.0
+    s = np.linalg.norm([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) / 2.0
+    return float(np.degrees(math.atan2(s, c)))
+
+
+def _kabsch(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """R minimising sum ||b - R a||^2 for unit vectors a, b [N, 3]."""
+    u, _, vt = np.linalg.svd(b.T @ a)
+    d = np.sign(np.linalg.det(u @ vt))
+    return u @ np.diag([1.0, 1.0, d]) @ vt
+
+
+def relative_motion(
+    img0: np.ndarray,
+    img1: np.ndarray,
+    K: np.ndarray,
+    *,
+    parallax_px: float | None = None,
+    min_matches: int = 12,
+) -> PairMotion:
+    """Relative camera motion between two grayscale or BGR images.
+
+    Args:
+        img0, img1: images [H, W] or [H, W, 3] (uint8).
+        K: intrinsics [3, 3].
+        parallax_px: residual threshold of the rotation-only model; ``None`` = 0.6 % of the image
+            diagonal (≈ 1 px at 160×120, 4.8 px at 640×480).
+        min_matches: below this many matches the pair is marked invalid (identity, no translation).
+    """
+    import cv2
+
+    g0 = img0 if img0.ndim == 2 else cv2.cvtColor(img0, cv2.COLOR_BGR2GRAY)
+    g1 = img1 if img1.ndim == 2 else cv2.cvtColor(img1, cv2.COLOR_BGR2GRAY)
+    h, w = g0.shape
+    thr = parallax_px if parallax_px is not None else 0.006 * math.hypot(w, h)
+    invalid = PairMotion(np.eye(3), np.zeros(3), False, 0.0, 0, valid=False)
+    sift = cv2.SIFT_create(nfeatures=2000)
+    k0, d0 = sift.detectAndCompute(g0, None)
+    k1, d1 = sift.detectAndCompute(g1, None)
+    if d0 is None or d1 is None or len(k0) < 2 or len(k1) < 2:
+        return invalid
+    knn = cv2.BFMatcher(cv2.NORM_L2).knnMatch(d0, d1, k=2)
+    good = [m[0] for m in knn if len(m) == 2 and m[0].distance < 0.75 * m[1].distance]
+    if len(good) < min_matches:
+        return invalid
+    p0 = np.float64([k0[m.queryIdx].pt for m in good])
+    p1 = np.float64([k1[m.trainIdx].pt for m in good])
+    Kinv = np.linalg.inv(K)
+
+    def bearings(p: np.ndarray) -> np.ndarray:
+        v = np.c_[p, np.ones(len(p))] @ Kinv.T
+        return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+    b0, b1 = bearings(p0), bearings(p1)
+    _, hmask = cv2.findHomography(p0, p1, cv2.RANSAC, 3.0)
+    inl = hmask.ravel().astype(bool) if hmask is not None else np.ones(len(p0), bool)
+    if inl.sum() < 4:
+        inl = np.ones(len(p0), bool)
+    R_rot = _kabsch(b0[inl], b1[inl])
+    proj = (b0 @ R_rot.T) @ K.T
+    proj = proj[:, :2] / proj[:, 2:3]
+    residual = float(np.median(np.linalg.norm(proj - p1, axis=1)))
+    if residual <= thr:
+        return PairMotion(R_rot, np.zeros(3), False, residual, len(good))
+    E, emask = cv2.findEssentialMat(p0, p1, K, method=cv2.RANSAC, prob=0.999, threshold=1.0)
+    if E is None or E.shape != (3, 3):
+        return PairMotion(R_rot, np.zeros(3), False, residual, len(good))
+    _, R, t, _ = cv2.recoverPose(E, p0, p1, K, mask=emask)
+    t = t.ravel() / (np.linalg.norm(t) + 1e-12)
+    return PairMotion(R, t, True, residual, len(good))
+
+
+def monocular_vo(frames: Sequence[str | Path | np.ndarray], K: np.ndarray | None = None) -> VOResult:
+    """Chain :func:`relative_motion` over consecutive frames.
+
+    Args:
+        frames: image paths or arrays, temporal order.
+        K: intrinsics [3, 3]; ``None`` = :func:`default_intrinsics` of the first frame.
+    """
+    import cv2
+
+    imgs = []
+    for f in frames:
+        img = f if isinstance(f, np.ndarray) else cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)
+        if img is None:
+            raise ValueError(f"monocular_vo: cannot read frame {f}")
+        imgs.append(img)
+    res = VOResult()
+    if len(imgs) < 2:
+        return res
+    if K is None:
+        K = default_intrinsics(imgs[0].shape[1], imgs[0].shape[0])
+    R_w = np.eye(3)  # camera i -> first camera
+    c = np.zeros(3)
+    centers = [c.copy()]
+    for a, b in zip(imgs[:-1], imgs[1:]):
+        pm = relative_motion(a, b, K)
+        res.pairs.append(pm)
+        if pm.valid:
+            res.rotation_deg += _rotation_angle_deg(pm.R)
+            if pm.translating:
+                c = c + R_w @ (-pm.R.T @ pm.t)
+            R_w = R_w @ pm.R.T
+        centers.append(c.copy())
+    valid = [p for p in res.pairs if p.valid]
+    res.valid_pairs = len(valid)
+    res.translating_fraction = sum(p.translating for p in valid) / len(valid) if valid else 0.0
+    res.centers = np.array(centers)
+    return res
+
+
+def sector_8(vec: np.ndarray) -> int:
+    """D7 sector index of a camera-frame vector (x right, z forward; y ignored).
+
+    Example:
+        >>> SECTORS_8[sector_8(np.array([1.0, 0.0, 1.0]))]
+        'front-right'
+    """
+    phi = math.degrees(math.atan2(float(vec[0]), float(vec[2])))
+    return int(math.floor((phi + 22.5) / 45.0)) % 8
+
+
+def _direction_index(text: str) -> int | None:
+    t = " ".join(re.sub(r"[^a-z]+", " ", text.lower().replace("back", "rear")).split())
+    t = t.replace("forward", "front").replace("behind", "rear").replace("backward", "rear")
+    t = t.replace(" ", "-")
+    for i, name in sorted(enumerate(SECTORS_8), key=lambda kv: -len(kv[1])):
+        if name in t:
+            return i
+    return None
+
+
+_NUM = r"(\d+(?:\.\d+)?)"
+
+
+def _bin_of(text: str) -> tuple[float, float] | None:
+    """Numeric interval of a binned option text ("less than 15°", "15–360°", "more than 600°")."""
+    t = text.lower().replace("−", "-")
+    nums = [float(x) for x in re.findall(_NUM, t)]
+    if not nums:
+        return None
+    if re.search(r"less|under|below|fewer|<", t):
+        return (-math.inf, nums[0])
+    if re.search(r"more|over|above|greater|at least|>", t):
+        return (nums[0], math.inf)
+    if len(nums) >= 2:
+        return (nums[0], nums[1])
+    return None
+
+
+def _motion_label(text: str) -> str | None:
+    t = text.lower()
+    if "static" in t or "stationary" in t:
+        return "static"
+    if "rotat" in t and "translat" in t:
+        return "mixed"
+    if "rotat" in t:
+        return "rotation"
+    if "translat" in t:
+        return "translation"
+    return None
+
+
+def _shape_label(text: str) -> str | None:
+    t = text.lower()
+    for key, label in (("place", "in place"), ("straight", "straight"), ("loop", "closed loop"),
+                       ("circ", "closed loop"), ("curv", "curved")):
+        if key in t:
+            return label
+    return None
+
+
+class GeometryBaseline:
+    """Answers B2, B3, B17 and B18 from monocular VO; a seeded guess elsewhere.
+
+    Args:
+        seed: seed of the abstention guesses (per question id).
+        hfov_deg: assumed horizontal field of view when the metadata gives no intrinsics.
+        types: which type ids map to which answerer (defaults follow benchmark.md §5).
+    """
+
+    name = "geometry"
+
+    def __init__(
+        self,
+        seed: int = 0,
+        hfov_deg: float = 60.0,
+        types: Mapping[str, str] | None = None,
+    ) -> None:
+        self.seed = int(seed)
+        self.hfov_deg = float(hfov_deg)
+        self.types = dict(types or {"B2": "direction", "B3": "rotation", "B17": "motion", "B18": "shape"})
+        self._cache: dict[tuple[str, ...], VOResult] = {}
+
+    def _K(self, q: Query, frame: Path) -> np.ndarray:
+        intr = (q.meta or {}).get("intrinsics") or q.row.get("intrinsics")
+        meta = q.meta or {}
+        if isinstance(intr, Mapping) and {"fx", "fy", "cx", "cy"} <= set(intr):
+            K = np.array([[intr["fx"], 0, intr["cx"]], [0, intr["fy"], intr["cy"]], [0, 0, 1]], float)
+            # Frames may have been resized after rendering: rescale to the JPEG's size.
+            import cv2
+
+            img = cv2.imread(str(frame), cv2.IMREAD_GRAYSCALE)
+            W = meta.get("width")
+            if img is not None and W:
+                s = img.shape[1] / float(W)
+                K[:2] *= s
+            return K
+        import cv2
+
+        img = cv2.imread(str(frame), cv2.IMREAD_GRAYSCALE)
+        if img is None:
+            raise ValueError(f"geometry baseline: cannot read frame {frame}")
+        return default_intrinsics(img.shape[1], img.shape[0], self.hfov_deg)
+
+    def estimate(self, q: Query) -> VOResult:
+        """VO of the query's frames (cached per frame list)."""
+        key = tuple(str(p) for p in q.frames)
+        if key not in self._cache:
+            K = self._K(q, q.frames[0]) if q.frames else None
+            self._cache[key] = monocular_vo(list(q.frames), K)
+        return self._cache[key]
+
+    def _choose(self, q: Query, vo: VOResult, kind: str) -> tuple[int | None, str]:
+        opts = list(q.options)
+        if kind == "rotation":
+            ang = vo.rotation_deg
+            for i, o in enumerate(opts):
+                b = _bin_of(o)
+                if b and b[0] <= ang < b[1]:
+                    return i, f"rotation {ang:.1f} deg"
+            return None, f"rotation {ang:.1f} deg (no bin)"
+        if kind == "motion":
+            want = ("mixed" if vo.rotates else "translation") if vo.translates else (
+                "rotation" if vo.rotates else "static"
+            )
+            labels = [_motion_label(o) for o in opts]
+            return (labels.index(want) if want in labels else None), f"motion {want}"
+        if kind == "shape":
+            if not vo.translates:
+                want = "in place"
+            else:
+                ratio = float(np.linalg.norm(vo.displacement)) / max(vo.path_length, 1e-9)
+                want = "straight" if ratio >= 0.9 else ("closed loop" if ratio < 0.25 else "curved")
+            labels = [_shape_label(o) for o in opts]
+            return (labels.index(want) if want in labels else None), f"shape {want}"
+        if kind == "direction":
+            if not vo.translates or np.linalg.norm(vo.displacement) < 1e-9:
+                return None, "direction unknown (no translation)"
+            est = sector_8(vo.displacement)
+            idx = [_direction_index(o) for o in opts]
+            cands = [(min((i - est) % 8, (est - i) % 8), j) for j, i in enumerate(idx) if i is not None]
+            if not cands:
+                return None, "direction unparsed options"
+            return min(cands)[1], f"direction {SECTORS_8[est]}"
+        return None, "abstain"
+
+    def answer(self, queries: Sequence[Query]) -> list[str]:
+        out = []
+        for q in queries:
+            kind = self.types.get(q.type_id)
+            choice, note = None, "abstain"
+            if kind is not None and len(q.frames) >= 2:
+                choice, note = self._choose(q, self.estimate(q), kind)
+            if choice is None:
+                rng = random.Random(stable_seed("geometry", self.seed, q.id))
+                choice = rng.randrange(len(q.options) or 4)
+                note += "; abstain"
+            out.append(f"{note.lower()}. Answer: {_LETTERS[choice]}")
+        return out

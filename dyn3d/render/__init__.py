@@ -7,6 +7,7 @@ splatfacto scene IO; video rendering. See ``docs/rasterizer.md``.
 
 from dyn3d.render.binning import isect_offset_encode, isect_tiles, tile_grid
 from dyn3d.render.composite import composite_slice, rasterize_to_pixels
+from dyn3d.render.ply import GaussianPly, read_gaussian_ply, write_gaussian_ply
 from dyn3d.render.projection import (
     Projection,
     covars2d_to_conics,
@@ -19,16 +20,21 @@ from dyn3d.render.projection import (
     world_to_cam,
 )
 from dyn3d.render.rasterize import RENDER_MODES, GaussianRasterizer, rasterization
+from dyn3d.render.scene import GaussianScene
 from dyn3d.render.sh import num_sh_bases, rgb_to_sh, sh_bases, sh_to_rgb, spherical_harmonics
+from dyn3d.render.video import frames_to_uint8, render_video
 
 __all__ = [
     "RENDER_MODES",
+    "GaussianPly",
     "GaussianRasterizer",
+    "GaussianScene",
     "Projection",
     "composite_slice",
     "covars2d_to_conics",
     "dilate_covars2d",
     "footprint_radii",
+    "frames_to_uint8",
     "fully_fused_projection",
     "isect_offset_encode",
     "isect_tiles",
@@ -38,10 +44,13 @@ __all__ = [
     "quat_to_rotmat",
     "rasterization",
     "rasterize_to_pixels",
+    "read_gaussian_ply",
+    "render_video",
     "rgb_to_sh",
     "sh_bases",
     "sh_to_rgb",
     "spherical_harmonics",
     "tile_grid",
     "world_to_cam",
+    "write_gaussian_ply",
 ]

@@ -44,6 +44,11 @@ __all__ = [
     "shuffle_options",
     "make_queries",
     "read_results",
+    "result_files",
+    "done_ids",
+    "barrier",
+    "default_row",
+    "protocol_info",
     "run_queries",
     "merge_results",
     "dist_env",
@@ -398,8 +403,15 @@ def read_results(path: str | Path) -> list[dict[str, Any]]:
     return rows
 
 
-def _result_files(out: Path) -> list[Path]:
-    return [p for p in [out / RESULTS_NAME, *sorted(out.glob(f"shard_*/{RESULTS_NAME}"))] if p.is_file()]
+def result_files(out: str | Path, name: str = RESULTS_NAME) -> list[Path]:
+    """``out/<name>`` and every ``out/shard_<i>/<name>`` that exists."""
+    out = Path(out)
+    return [p for p in [out / name, *sorted(out.glob(f"shard_*/{name}"))] if p.is_file()]
+
+
+def done_ids(out: str | Path, name: str = RESULTS_NAME) -> set[str]:
+    """Ids already answered in any result file under ``out`` (for resuming)."""
+    return {str(r["id"]) for p in result_files(out, name) for r in read_results(p)}
 
 
 def _gold(q: Query) -> str:
@@ -535,7 +547,7 @@ def dist_env() -> tuple[int, int]:
         raise ValueError(f"RANK/WORLD_SIZE must be integers: {err}") from err
 
 
-def _barrier(world_size: int) -> bool:
+def barrier(world_size: int) -> bool:
     """Synchronise the ranks through torch.distributed (gloo) if a rendezvous is configured."""
     if world_size <= 1:
         return True
@@ -626,7 +638,7 @@ def evaluate(
             raise ValueError(f"option_shuffle: no question of type {sorted(wanted)} in {data}")
     mine = shard_rows(rows, rank, world)
     out.mkdir(parents=True, exist_ok=True)
-    done = {str(r["id"]) for p in _result_files(out) for r in read_results(p)}
+    done = done_ids(out)
     results_path = out / (RESULTS_NAME if world == 1 else f"shard_{rank}/{RESULTS_NAME}")
     frames_root = Path(cfg.frames_root) if cfg.frames_root else data / "frames"
     meta_root = Path(cfg.metadata_root) if cfg.metadata_root else data / "metadata"
@@ -645,11 +657,11 @@ def evaluate(
 
     protocol = protocol_info(cfg, model_name, world_size=world)
     if world > 1:
-        if not (_barrier(world) and cfg.merge):
+        if not (barrier(world) and cfg.merge):
             return summarize(read_results(results_path), protocol=protocol)
         if rank != 0:
             return summarize(read_results(results_path), protocol=protocol)
-    all_rows = merge_results(out) if (world > 1 or len(_result_files(out)) > 1) else read_results(results_path)
+    all_rows = merge_results(out) if (world > 1 or len(result_files(out)) > 1) else read_results(results_path)
     wanted_ids = {str(r["id"]) for r in rows}
     all_rows = [r for r in all_rows if str(r["id"]) in wanted_ids]
     summary = summarize(all_rows, protocol=protocol, expected=len(rows))

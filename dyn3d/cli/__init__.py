@@ -16,6 +16,7 @@ from collections.abc import Sequence
 # One entry per command module. Only commands that work are listed here.
 COMMAND_MODULES: list[str] = [
     "dyn3d.cli.info",
+    "dyn3d.cli.bench_eval",
 ]
 
 GROUP_HELP = {

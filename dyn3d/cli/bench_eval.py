@@ -1,0 +1,157 @@
+"""``dyn3d bench eval | merge-results | eval-vsi``: evaluate VLMs and baselines.
+
+Model SPEC strings (see :mod:`dyn3d.models.registry`): ``hf:PATH_OR_HUB_ID``,
+``internvl:PATH``, ``openai:BASE_URL@MODEL``, ``random[:SEED]``, ``prior:TRAIN.jsonl``, ``oracle``,
+``geometry``, ``py:module:factory``. Model options: ``--model-arg KEY=VALUE`` (repeatable), plus the
+shortcuts ``--dtype``, ``--device``, ``--adapter``, ``--max-pixels``, ``--max-new-tokens``.
+
+Multi-process: ``torchrun --nproc_per_node N -m dyn3d bench eval …`` (or ``accelerate launch
+--multi_gpu``); each rank writes ``OUT/shard_<rank>/results.jsonl`` and rank 0 merges at the end.
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+GROUP = "bench"
+
+_SHORTCUTS = ("dtype", "device", "adapter", "max_pixels", "max_new_tokens")
+
+
+def _model_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--model", required=True, metavar="SPEC",
+                   help="hf:PATH | internvl:PATH | openai:URL@MODEL | random[:SEED] | prior:TRAIN.jsonl "
+                        "| oracle | geometry | py:module:factory")
+    p.add_argument("--model-arg", action="append", default=[], metavar="KEY=VALUE",
+                   help="extra model option (repeatable), e.g. --model-arg concurrency=8")
+    p.add_argument("--dtype", help="hf/internvl: torch dtype name, e.g. bfloat16")
+    p.add_argument("--device", help="hf/internvl: device (default: cuda:$LOCAL_RANK if present, else cpu)")
+    p.add_argument("--adapter", help="hf: PEFT adapter directory")
+    p.add_argument("--max-pixels", type=int, help="hf: processor max_pixels (default 200704)")
+    p.add_argument("--max-new-tokens", type=int, help="generation budget (default 256, D3)")
+    p.add_argument("--batch-size", type=int, default=8, help="questions per model call (default 8)")
+    p.add_argument("--no-progress", action="store_true", help="no tqdm bar")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("eval", help="evaluate a model on a built Dyn-3D benchmark",
+                              description="Evaluate a model on <data>/questions.jsonl; results are "
+                                          "appended to OUT/results.jsonl and a rerun resumes.")
+    p.add_argument("--data", required=True, help="benchmark directory (questions.jsonl, frames/, metadata/)")
+    p.add_argument("--out", required=True, help="results directory")
+    _model_args(p)
+    p.add_argument("--frames", choices=("se3fps", "uniform", "flow"), default="se3fps",
+                   help="frame set (default se3fps, D3; the ablation of Table 6 uses all three)")
+    p.add_argument("--option-shuffle", type=int, default=0, metavar="N",
+                   help="B17 protocol: ask each motion-type question N times with rotated options (paper: 4)")
+    p.add_argument("--sample-size", type=int, help="random subset of N questions (authors: 1000)")
+    p.add_argument("--seed", type=int, default=42, help="seed of --sample-size (default 42)")
+    p.add_argument("--sample-file", help="file listing the ids to evaluate")
+    p.add_argument("--questions-file", default="questions.jsonl", help="name inside --data")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.set_defaults(func=run_eval)
+
+    m = subparsers.add_parser("merge-results", help="merge and de-duplicate sharded results, rewrite the summary")
+    m.add_argument("--out", required=True, help="results directory holding shard_<i>/")
+    m.add_argument("--vsi", action="store_true", help="merge VSI-Bench results (results_vsi_mcq.jsonl)")
+    m.add_argument("--no-plots", action="store_true")
+    m.set_defaults(func=run_merge)
+
+    v = subparsers.add_parser("eval-vsi", help="evaluate a model on VSI-Bench MCQ (paper Table 4 layout)")
+    v.add_argument("--data", required=True, help="directory with test.jsonl, frame_cache/, pruned_ids.txt")
+    v.add_argument("--out", required=True, help="results directory")
+    _model_args(v)
+    v.add_argument("--subset", choices=("full", "debiased", "pruned"), default="full")
+    v.add_argument("--pruned-ids", help="pruned-ids file (default <data>/pruned_ids.txt)")
+    v.add_argument("--num-frames", type=int, default=32, help="cached frames per video (default 32)")
+    v.add_argument("--sample-size", type=int)
+    v.add_argument("--seed", type=int, default=42)
+    v.set_defaults(func=run_vsi)
+
+
+def _load(args: argparse.Namespace) -> Any:
+    from dyn3d.models.registry import coerce_value, load_model, parse_spec
+
+    kind, _ = parse_spec(args.model)
+    opts: dict[str, Any] = {}
+    for kv in args.model_arg:
+        key, sep, value = kv.partition("=")
+        if not sep or not key:
+            raise SystemExit(f"dyn3d bench: --model-arg must be KEY=VALUE, got {kv!r}")
+        opts[key.strip().replace("-", "_")] = coerce_value(value)
+    for key in _SHORTCUTS:
+        val = getattr(args, key, None)
+        if val is not None:
+            if kind not in ("hf", "internvl", "openai", "py"):
+                raise SystemExit(f"dyn3d bench: --{key.replace('_', '-')} does not apply to {kind!r}")
+            opts[key] = val
+    return load_model(args.model, **opts)
+
+
+def run_eval(args: argparse.Namespace) -> int:
+    from dyn3d.bench.evaluate import EvalConfig, evaluate
+
+    cfg = EvalConfig(
+        frames=args.frames,
+        batch_size=args.batch_size,
+        sample_size=args.sample_size,
+        seed=args.seed,
+        sample_file=args.sample_file,
+        option_shuffle=args.option_shuffle,
+        questions_file=args.questions_file,
+        progress=not args.no_progress,
+        plots=not args.no_plots,
+    )
+    summary = evaluate(args.data, _load(args), args.out, cfg, model_name=args.model)
+    _print(summary)
+    return 0
+
+
+def run_merge(args: argparse.Namespace) -> int:
+    import json
+    from pathlib import Path
+
+    from dyn3d.bench.evaluate import merge_results
+
+    out = Path(args.out)
+    if args.vsi:
+        from dyn3d.bench.vsi import RESULTS_NAME, summarize_vsi, vsi_markdown
+
+        rows = merge_results(out, RESULTS_NAME)
+        summary = summarize_vsi(rows)
+        (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+        (out / "tables.md").write_text(vsi_markdown(summary), encoding="utf-8")
+    else:
+        from dyn3d.bench.report import summarize, write_reports
+
+        rows = merge_results(out)
+        old = out / "summary.json"
+        protocol = json.loads(old.read_text()).get("protocol") if old.is_file() else None
+        summary = summarize(rows, protocol=protocol)
+        write_reports(summary, out, plots=not args.no_plots)
+    print(f"merged {len(rows)} rows into {out}")
+    _print(summary)
+    return 0
+
+
+def run_vsi(args: argparse.Namespace) -> int:
+    from dyn3d.bench.vsi import evaluate_vsi
+
+    summary = evaluate_vsi(
+        args.data, _load(args), args.out, subset=args.subset, pruned_ids=args.pruned_ids,
+        num_frames=args.num_frames, batch_size=args.batch_size, sample_size=args.sample_size,
+        seed=args.seed, model_name=args.model, progress=not args.no_progress,
+    )
+    _print(summary)
+    return 0
+
+
+def _print(summary: dict[str, Any]) -> None:
+    if "total" not in summary:
+        return
+    print(f"questions {summary['total']}  accuracy {100 * summary['accuracy']:.2f} %  "
+          f"parse rate {100 * summary['parse_rate']:.2f} %")
+    for d in summary.get("by_dimension", []) + summary.get("by_task", []):
+        name = d.get("dimension") or d.get("task")
+        print(f"  {name:<16} {d['total']:>6}  {100 * d['accuracy']:6.2f} %")

@@ -199,3 +199,13 @@ def write_rows(root: str | Path, rows: list[dict]) -> Path:
         for r in rows:
             f.write(json.dumps(r) + "\n")
     return root
+
+
+_CACHE: dict[str, Path] = {}
+
+
+def cached_benchmark(tmp_path_factory) -> Path:
+    """Build the hand-made benchmark once per test session."""
+    if "bench" not in _CACHE:
+        _CACHE["bench"] = make_benchmark(tmp_path_factory.mktemp("eval_bench"))
+    return _CACHE["bench"]

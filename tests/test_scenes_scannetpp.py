@@ -8,16 +8,6 @@ import shutil
 
 import numpy as np
 import pytest
-
-from dyn3d.bench.scannetpp import (
-    DEFAULT_BACKGROUND_LABELS,
-    SceneFormatError,
-    find_splatfacto_run,
-    load_scene,
-    load_scenes,
-    obb_from_annotation,
-)
-
 from _scenes_fixtures import (
     CAPTURE_CV,
     CHAIR,
@@ -26,6 +16,15 @@ from _scenes_fixtures import (
     MESH_BOUNDS,
     TABLE,
     write_fixture,
+)
+
+from dyn3d.bench.scannetpp import (
+    DEFAULT_BACKGROUND_LABELS,
+    SceneFormatError,
+    find_splatfacto_run,
+    load_scene,
+    load_scenes,
+    obb_from_annotation,
 )
 
 

@@ -453,12 +453,12 @@ def _parse_objects(
 
     def skip(reason: str, what: str) -> None:
         skipped[reason] += 1
-        line = f"{path}: segGroups[{i}] {what}: skipped ({reason})"
+        line = f"{path}: segGroups[{index}] {what}: skipped ({reason})"
         details.append(line)
         logger.warning(line)
 
     objects: dict[int, SceneObject] = {}
-    for i, group in enumerate(groups):
+    for index, group in enumerate(groups):  # noqa: B007 - index is read by skip()
         if not isinstance(group, dict):
             skip("malformed group", f"is {type(group).__name__}")
             continue

@@ -41,7 +41,7 @@ OCCLUSION = {(0, 5): 1.0, (40, 1): 1.0}
 # and one unoccluded object slightly in front of its own centre
 DEPTH_OVERRIDE = {(0, 1): 1.95}
 
-R_CAM = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]).T  # columns x, y, z
+R_CAM = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]).T  # rows are the columns x, y, z
 
 
 def centre(i: int) -> np.ndarray:

@@ -94,10 +94,12 @@ EXPECTED_SKIPS = {
 def cv_pose(position, yaw_deg: float) -> np.ndarray:
     """OpenCV c2w with a horizontal optical axis at heading ``yaw_deg`` (about +z), by hand."""
     p = math.radians(yaw_deg)
+    # exact zeros at multiples of 90° (cos 90° is 6e-17 in floating point)
+    c, s = (0.0 if abs(v) < 1e-12 else v for v in (math.cos(p), math.sin(p)))
     out = np.eye(4)
-    out[:3, 0] = [math.sin(p), -math.cos(p), 0.0]  # x right
+    out[:3, 0] = [s, -c, 0.0]  # x right
     out[:3, 1] = [0.0, 0.0, -1.0]  # y down
-    out[:3, 2] = [math.cos(p), math.sin(p), 0.0]  # z forward
+    out[:3, 2] = [c, s, 0.0]  # z forward
     out[:3, 3] = position
     return out
 

@@ -44,8 +44,12 @@ def sh_basis(d: np.ndarray, deg: int) -> np.ndarray:
 
 def render_reference(means, quats, scales, opacities, colors, viewmat, K, width, height, *,
                      sh_degree=None, render_mode="RGB", rasterize_mode="classic", background=None,
-                     alpha_max=0.999, alpha_min=1 / 255, t_min=1e-4, near=0.01, far=1e10, eps2d=0.3):
-    """One camera. Returns (colors [H, W, X], alpha [H, W, 1]) in float64."""
+                     alpha_max=0.999, alpha_min=1 / 255, t_min=1e-4, near=0.01, far=1e10, eps2d=0.3,
+                     stats=None):
+    """One camera. Returns (colors [H, W, X], alpha [H, W, 1]) in float64.
+
+    ``stats`` (a dict) receives ``stopped``: the number of pixels that hit the T ≤ t_min stop.
+    """
     means, quats, scales = (np.asarray(a, np.float64) for a in (means, quats, scales))
     opac = np.asarray(opacities, np.float64)
     colors = np.asarray(colors, np.float64)
@@ -103,6 +107,8 @@ def render_reference(means, quats, scales, opacities, colors, viewmat, K, width,
         add = use & ~stop
         out += np.where(add[..., None], feat[g] * (alpha * T)[..., None], 0)
         T = np.where(add, t_next, T)
+    if stats is not None:
+        stats["stopped"] = stats.get("stopped", 0) + int((~alive).sum())
     if background is not None:
         bg = np.asarray(background, np.float64)
         if depth_ch and render_mode not in ("D", "ED"):

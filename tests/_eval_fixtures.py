@@ -209,3 +209,19 @@ def cached_benchmark(tmp_path_factory) -> Path:
     if "bench" not in _CACHE:
         _CACHE["bench"] = make_benchmark(tmp_path_factory.mktemp("eval_bench"))
     return _CACHE["bench"]
+
+
+class SlowRandom:
+    """A seeded random baseline that sleeps per batch (for kill-and-resume tests)."""
+
+    def __init__(self, delay: float = 0.05, seed: int = 0) -> None:
+        from dyn3d.models.baselines import RandomBaseline
+
+        self.inner = RandomBaseline(seed=seed)
+        self.delay = float(delay)
+
+    def answer(self, queries):
+        import time
+
+        time.sleep(self.delay)
+        return self.inner.answer(queries)

@@ -17,6 +17,7 @@ from collections.abc import Sequence
 COMMAND_MODULES: list[str] = [
     "dyn3d.cli.info",
     "dyn3d.cli.bench_eval",
+    "dyn3d.cli.scene",
 ]
 
 GROUP_HELP = {

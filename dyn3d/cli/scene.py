@@ -1,0 +1,75 @@
+"""``dyn3d scene make`` / ``dyn3d scene inspect``: embedded synthetic rooms and scene summaries."""
+
+from __future__ import annotations
+
+import argparse
+
+GROUP = "scene"
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "make",
+        help="write procedural furnished rooms in the ScanNet++ + splatfacto layout",
+        description="Write one room per seed to OUT/synth_<seed>/ (mesh, segments_anno.json, "
+        "transforms.json, splatfacto run). Same seed -> byte-identical files.",
+    )
+    p.add_argument("--seed", type=int, nargs="+", required=True, metavar="S", help="one or more seeds")
+    p.add_argument("--out", required=True, metavar="DIR", help="parent folder of the scene folders")
+    p.add_argument("--num-gaussians", type=int, default=None, metavar="N",
+                   help="approximate Gaussian budget per room (default: 32000)")  # fmt: skip
+    p.add_argument("--preview", action="store_true",
+                   help="also write <scene>/preview.png (top-down map + rendered capture views)")  # fmt: skip
+    p.set_defaults(func=run_make)
+
+    q = subparsers.add_parser(
+        "inspect",
+        help="load a scene directory (ScanNet++ layout) and print its objects and skips",
+    )
+    q.add_argument("scene_dir", nargs="+", metavar="SCENE_DIR")
+    q.add_argument("--preview", metavar="PNG", default=None,
+                   help="write a preview PNG (single scene only)")  # fmt: skip
+    q.set_defaults(func=run_inspect)
+
+
+def run_make(args: argparse.Namespace) -> int:
+    from dyn3d.bench.scannetpp import load_scene
+    from dyn3d.bench.synthetic import DEFAULT_NUM_GAUSSIANS, make_room
+
+    n = DEFAULT_NUM_GAUSSIANS if args.num_gaussians is None else args.num_gaussians
+    for seed in args.seed:
+        root = make_room(seed, args.out, num_gaussians=n)
+        scene = load_scene(root)
+        labels = ", ".join(o.label for o in scene.objects)
+        print(f"{root}: {len(scene.objects)} objects ({labels}), {len(scene.capture_c2w)} capture poses")
+        if args.preview:
+            from dyn3d.bench.scene_preview import save_scene_preview
+
+            print(f"  preview: {save_scene_preview(scene, root / 'preview.png')}")
+    return 0
+
+
+def run_inspect(args: argparse.Namespace) -> int:
+    from dyn3d.bench.scannetpp import load_scenes
+
+    scenes, failures = load_scenes(args.scene_dir)
+    for scene in scenes:
+        lo, hi = scene.bounds
+        print(f"{scene.scene_id} ({scene.root})")
+        print(f"  bounds: {lo.round(3).tolist()} .. {hi.round(3).tolist()} m")
+        print(f"  capture poses: {len(scene.capture_c2w)}, intrinsics {scene.intrinsics.width}x"
+              f"{scene.intrinsics.height} fx={scene.intrinsics.fx:.1f}")  # fmt: skip
+        print(f"  splatfacto run: {scene.splat_run}")
+        print(f"  objects: {len(scene.objects)}")
+        for obj in scene.objects:
+            print(f"    #{obj.object_id:<5} {obj.label:<20} centre {obj.centroid.round(3).tolist()} "
+                  f"extent {obj.axes_lengths.round(3).tolist()}")  # fmt: skip
+        if scene.skipped:
+            print("  skipped: " + ", ".join(f"{k}={v}" for k, v in sorted(scene.skipped.items())))
+        if args.preview and len(args.scene_dir) == 1:
+            from dyn3d.bench.scene_preview import save_scene_preview
+
+            print(f"  preview: {save_scene_preview(scene, args.preview)}")
+    for d, msg in failures.items():
+        print(f"FAILED {d}: {msg}")
+    return 1 if failures else 0

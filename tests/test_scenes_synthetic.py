@@ -1,0 +1,205 @@
+"""The embedded synthetic room: same loader as real scenes, render checks, determinism."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections import Counter
+
+import numpy as np
+import pytest
+import torch
+
+from dyn3d.bench.scannetpp import DEFAULT_BACKGROUND_LABELS, load_scene
+from dyn3d.bench.synthetic import CATEGORIES, build_room, make_room
+from dyn3d.geometry import inverse
+
+SEED = 11
+
+
+@pytest.fixture(scope="module")
+def room_dir(tmp_path_factory):
+    return make_room(SEED, tmp_path_factory.mktemp("rooms"))
+
+
+@pytest.fixture(scope="module")
+def scene(room_dir):
+    return load_scene(room_dir)
+
+
+def _digest(root) -> dict[str, str]:
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file()}  # fmt: skip
+
+
+def test_layout_is_the_scannetpp_plus_splatfacto_layout(room_dir):
+    for rel in ("scans/mesh_aligned_0.05.ply", "scans/segments_anno.json", "scans/segments.json",
+                "dslr/nerfstudio/transforms.json", "splatfacto/splat.ply",
+                "splatfacto/dataparser_transforms.json", "splatfacto/config.yml"):  # fmt: skip
+        assert (room_dir / rel).is_file(), rel
+    tf = json.loads((room_dir / "dslr/nerfstudio/transforms.json").read_text())
+    assert {"fl_x", "fl_y", "cx", "cy", "w", "h", "frames", "test_frames"} <= set(tf)
+    assert sum(f["is_bad"] for f in tf["frames"]) == 2
+    dp = json.loads((room_dir / "splatfacto/dataparser_transforms.json").read_text())
+    assert np.asarray(dp["transform"]).shape == (3, 4) and 0 < dp["scale"] < 1
+
+
+def test_loader_reads_the_room(scene, room_dir):
+    facts = json.loads((room_dir / "synthetic_room.json").read_text())
+    assert scene.scene_id == f"synth_{SEED:05d}"
+    assert 8 <= len(scene.objects) <= 15
+    assert dict(scene.skipped) == {"background": 6, "is_bad frame": 2}  # floor, ceiling, 4 walls
+    labels = Counter(o.label for o in scene.objects)
+    assert set(labels) <= set(CATEGORIES) and not set(labels) & set(DEFAULT_BACKGROUND_LABELS)
+    assert max(labels.values()) == 2 and len(labels) >= 6  # distinct categories, some twice
+    assert scene.capture_c2w.shape == (62, 4, 4)
+    size = np.asarray(facts["room_size"])
+    assert ((size[:2] >= 4.0) & (size[:2] <= 8.0)).all()
+    np.testing.assert_allclose(scene.bounds[1] - scene.bounds[0], size, atol=1e-5)
+    assert scene.splat_run == room_dir / "splatfacto"
+
+
+def _inside(points: np.ndarray, obj) -> np.ndarray:
+    local = (points - obj.centroid) @ obj.rotation
+    return (np.abs(local) <= obj.axes_lengths / 2 + 1e-9).all(-1)
+
+
+def test_objects_rest_on_the_floor_inside_the_room_without_overlap(scene):
+    lo, hi = scene.bounds
+    g = np.linspace(-0.5, 0.5, 7)
+    unit = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    for a in scene.objects:
+        assert abs(a.min[2] - lo[2]) < 1e-5, (a.label, a.min)
+        assert (a.min >= lo - 1e-6).all() and (a.max <= hi + 1e-6).all()
+        pts = a.centroid + (unit * a.axes_lengths) @ a.rotation.T
+        for b in scene.objects:
+            if b is not a:
+                assert not _inside(pts, b).any(), (a.label, b.label)
+        # the box axes are orthonormal and not always in (width, depth, height) order
+        np.testing.assert_allclose(a.rotation.T @ a.rotation, np.eye(3), atol=1e-6)
+    assert any(abs(o.rotation[2, 2]) < 0.5 for o in scene.objects)
+
+
+def test_capture_ring_is_free_of_furniture(scene):
+    centres = scene.capture_c2w[:, :3, 3]
+    for obj in scene.objects:
+        local = (centres - obj.centroid) @ obj.rotation
+        excess = np.clip(np.abs(local) - obj.axes_lengths / 2, 0, None)
+        assert np.linalg.norm(excess, axis=1).min() > 0.3, obj.label
+
+
+def test_seeds_differ_and_are_valid():
+    sizes = set()
+    for seed in range(12):
+        room = build_room(seed)
+        assert 8 <= len(room.objects) <= 15
+        sizes.add(tuple(np.round(room.size, 3)))
+    assert len(sizes) == 12
+    with pytest.raises(ValueError, match="seed"):
+        build_room(-1)
+
+
+@pytest.mark.slow
+def test_same_seed_byte_identical_other_seed_different(tmp_path, room_dir):
+    again = make_room(SEED, tmp_path / "a")
+    assert _digest(again) == _digest(room_dir)
+    other = make_room(SEED + 1, tmp_path / "b")
+    d_other = _digest(other)
+    assert set(d_other) == set(_digest(room_dir))
+    same = {k for k, v in _digest(room_dir).items() if d_other[k] == v}
+    assert same == {"splatfacto/config.yml", "dslr/train_test_lists.json"}  # settings, image names
+
+
+# ------------------------------------------------------------------------------------------ render
+
+
+def _segment_objects(room_dir) -> tuple[np.ndarray, dict[int, np.ndarray]]:
+    """Object id of every mesh vertex (0 = room shell) from segments.json + segments_anno.json."""
+    seg = np.asarray(json.loads((room_dir / "scans/segments.json").read_text())["segIndices"])
+    anno = json.loads((room_dir / "scans/segments_anno.json").read_text())["segGroups"]
+    seg_to_obj = np.zeros(seg.max() + 1, dtype=np.int64)
+    for g in anno:
+        if g["label"] not in DEFAULT_BACKGROUND_LABELS:
+            seg_to_obj[g["segments"]] = g["objectId"]
+    facts = json.loads((room_dir / "synthetic_room.json").read_text())
+    return seg_to_obj[seg], {o["object_id"]: np.asarray(o["colour"]) for o in facts["objects"]}
+
+
+def _ray_cast(mesh, c2w: np.ndarray, K: np.ndarray, w: int, h: int):
+    """trimesh ray cast through the pixel centres: camera-z depth [H, W] (nan: miss) and faces."""
+    jj, ii = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
+    d_cam = np.stack([(jj - K[0, 2]) / K[0, 0], (ii - K[1, 2]) / K[1, 1], np.ones_like(jj)], -1).reshape(-1, 3)
+    d_world = d_cam @ c2w[:3, :3].T
+    origins = np.repeat(c2w[None, :3, 3], len(d_world), 0)
+    locs, ray_idx, tri_idx = mesh.ray.intersects_location(origins, d_world, multiple_hits=False)
+    depth = np.full(h * w, np.nan)
+    faces = np.full(h * w, -1)
+    depth[ray_idx] = (locs - c2w[:3, 3]) @ c2w[:3, 2]
+    faces[ray_idx] = tri_idx
+    return depth.reshape(h, w), faces.reshape(h, w)
+
+
+def _matches(rgb: np.ndarray, base: np.ndarray) -> np.ndarray:
+    """Pixels whose colour is the object's base colour times a shading/texture factor."""
+    f = rgb @ base / (base @ base)
+    resid = np.linalg.norm(rgb - f[..., None] * base, axis=-1)
+    return (resid < 0.08) & (f > 0.25) & (f < 1.35)
+
+
+@pytest.mark.slow
+def test_render_depth_and_object_colours(scene, room_dir):
+    w, h = 96, 64
+    intr = scene.intrinsics.scaled(w, h)
+    K = intr.K
+    gaussians = scene.load_gaussians()
+    mesh = scene.mesh
+    vert_obj, colours = _segment_objects(room_dir)
+    face_to_obj = vert_obj[np.asarray(mesh.faces)[:, 0]]
+    poses = scene.capture_c2w[::13]  # 5 views around the ring
+    assert len(poses) == 5
+    checked = 0
+    for c2w in poses:
+        with torch.no_grad():
+            img, alpha, _ = gaussians.render(inverse(torch.as_tensor(c2w))[None].float(),
+                                             torch.as_tensor(K).float(), w, h, render_mode="RGB+ED")  # fmt: skip
+        rgb, ed, a = img[0, ..., :3].numpy(), img[0, ..., 3].numpy(), alpha[0, ..., 0].numpy()
+        depth, faces = _ray_cast(mesh, c2w, K, w, h)
+        covered = np.isfinite(depth) & (a > 0.5)
+        assert covered.mean() > 0.95  # a closed room: every ray hits, every pixel is covered
+        rel = np.abs(ed[covered] - depth[covered]) / depth[covered]
+        assert np.median(rel) < 0.05, np.median(rel)
+        hit_obj = np.where(faces >= 0, face_to_obj[np.clip(faces, 0, None)], 0)
+        w2c = np.linalg.inv(c2w)
+        for obj in scene.objects:
+            n_hit = int((hit_obj == obj.object_id).sum())
+            if n_hit < 12:  # not visible (occluded or out of view) by the ray cast
+                continue
+            cam = obj.corners @ w2c[:3, :3].T + w2c[:3, 3]
+            front = cam[:, 2] > 0.05
+            if front.sum() < 8:
+                x0, y0, x1, y1 = 0, 0, w, h  # box straddles the camera plane: whole image
+            else:
+                uv = cam[:, :2] / cam[:, 2:] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
+                x0, y0 = np.clip(np.floor(uv.min(0)).astype(int), 0, [w, h])
+                x1, y1 = np.clip(np.ceil(uv.max(0)).astype(int), 0, [w, h])
+            box = _matches(rgb[y0:y1, x0:x1], colours[obj.object_id])
+            assert box.sum() >= max(4, 0.3 * n_hit), (obj.label, int(box.sum()), n_hit)
+            # and the colour is really where the mesh says the object is
+            mine = hit_obj == obj.object_id
+            assert _matches(rgb[mine], colours[obj.object_id]).mean() > 0.5, obj.label
+            checked += 1
+    assert checked >= 5
+
+
+def test_cli_scene_make_and_inspect(tmp_path, capsys):
+    from dyn3d.cli import main
+
+    assert main(["scene", "make", "--seed", "3", "4", "--out", str(tmp_path), "--num-gaussians", "2000"]) == 0
+    out = capsys.readouterr().out
+    assert "synth_00003" in out and "synth_00004" in out
+    assert main(["scene", "inspect", str(tmp_path / "synth_00003"), "--preview", str(tmp_path / "p.png")]) == 0
+    out = capsys.readouterr().out
+    assert "objects:" in out and "skipped: background=6, is_bad frame=2" in out
+    assert (tmp_path / "p.png").stat().st_size > 10_000
+    assert main(["scene", "inspect", str(tmp_path / "missing")]) == 1
+    assert "scene directory not found" in capsys.readouterr().out

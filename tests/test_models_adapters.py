@@ -63,6 +63,34 @@ def test_hf_text_only_and_mixed_batches(tiny_vlm_dir, bench):
     assert model.generate([([], "B?")]) == [out[1]]
 
 
+@pytest.mark.slow
+def test_hf_every_tiny_family(tiny_vlm_any_dir, bench):
+    model = HFVLM(tiny_vlm_any_dir, max_pixels=64 * 64, max_new_tokens=3, device="cpu")
+    frames = sorted((bench / "frames" / "scene0" / "video_translation").glob("*.jpg"))[:3]
+    out = model.generate([(frames, "Q?"), (frames[:1], "R?")])
+    assert len(out) == 2 and all(isinstance(o, str) for o in out)
+
+
+@pytest.mark.slow
+def test_hf_peft_adapter_and_dtype(tiny_vlm_dir, bench, tmp_path):
+    import torch
+    from peft import LoraConfig, PeftModel, get_peft_model
+
+    from dyn3d.models.loading import load_vlm
+
+    base, _ = load_vlm(tiny_vlm_dir)
+    cfg = LoraConfig(r=2, lora_alpha=4, target_modules=["q_proj", "v_proj"], init_lora_weights=False)
+    peft_model = get_peft_model(base, cfg)
+    peft_model.save_pretrained(tmp_path / "adapter")
+    model = HFVLM(tiny_vlm_dir, adapter=tmp_path / "adapter", dtype="float64", max_pixels=56 * 56,
+                  max_new_tokens=6, device="cpu")
+    assert isinstance(model.model, PeftModel)
+    assert next(model.model.parameters()).dtype == torch.float64
+    s = evaluate(bench, model, tmp_path / "o", progress=False, plots=False, sample_size=2)
+    assert s["total"] == 2 and s["protocol"]["max_new_tokens"] == 6
+    assert s["protocol"]["max_pixels"] == 56 * 56 and "float64" in s["protocol"]["dtype"]
+
+
 # --- InternVL ---------------------------------------------------------------------------------
 
 

@@ -22,6 +22,7 @@ import json
 import os
 import random
 import time
+from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -578,6 +579,16 @@ def protocol_info(cfg: EvalConfig, model_name: str, **extra: Any) -> dict[str, A
     }
 
 
+def model_protocol(model: Any) -> dict[str, Any]:
+    """Decoding settings a model exposes (``max_new_tokens``, ``max_pixels``, ``dtype``, ``device``)."""
+    out = {}
+    for key in ("max_new_tokens", "max_pixels", "dtype", "device"):
+        val = getattr(model, key, None)
+        if val is not None:
+            out[key] = val if isinstance(val, int | float | str) else str(val)
+    return out
+
+
 def evaluate(
     data: str | Path,
     model: Any,
@@ -655,7 +666,7 @@ def evaluate(
 
     from dyn3d.bench.report import summarize, write_reports
 
-    protocol = protocol_info(cfg, model_name, world_size=world)
+    protocol = protocol_info(cfg, model_name, world_size=world, **model_protocol(model))
     if world > 1:
         if not (barrier(world) and cfg.merge):
             return summarize(read_results(results_path), protocol=protocol)
@@ -664,6 +675,9 @@ def evaluate(
     all_rows = merge_results(out) if (world > 1 or len(result_files(out)) > 1) else read_results(results_path)
     wanted_ids = {str(r["id"]) for r in rows}
     all_rows = [r for r in all_rows if str(r["id"]) in wanted_ids]
+    protocol["frames_per_question"] = {
+        str(k): v for k, v in sorted(Counter(len(r.get("frame_paths") or []) for r in all_rows).items())
+    }
     summary = summarize(all_rows, protocol=protocol, expected=len(rows))
     if cfg.merge:
         write_reports(summary, out, plots=cfg.plots)

@@ -92,6 +92,8 @@ class HFVLM:
             )
         self.model, self.processor = model, processor
         self.max_new_tokens = int(max_new_tokens)
+        self.max_pixels = max_pixels
+        self.dtype = str(getattr(model, "dtype", dtype))
         tok = getattr(processor, "tokenizer", processor)
         tok.padding_side = "left"  # batched generation appends to the right end of every row
         self.tokenizer = tok

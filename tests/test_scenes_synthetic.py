@@ -203,3 +203,37 @@ def test_cli_scene_make_and_inspect(tmp_path, capsys):
     assert (tmp_path / "p.png").stat().st_size > 10_000
     assert main(["scene", "inspect", str(tmp_path / "missing")]) == 1
     assert "scene directory not found" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("seed", [0, 4])
+def test_counterfactual_trajectories_clear_the_furniture(tmp_path, seed):
+    """The five paper trajectories of a room stay inside it, away from every object, and see them."""
+    from dyn3d.bench.metadata import build_metadata
+    from dyn3d.geometry import se3_fps
+    from dyn3d.geometry.trajectory import counterfactual_trajectories
+
+    s = load_scene(make_room(seed, tmp_path, num_gaussians=2000))
+    trajs = counterfactual_trajectories(s.capture_c2w, s.bounds[0], s.bounds[1],
+                                        vertices=np.asarray(s.mesh.vertices))  # fmt: skip
+    K = s.intrinsics.scaled(160, 107).K
+    seen: set[int] = set()
+    for name, c2w in trajs.items():
+        p = c2w[:, :3, 3].numpy()
+        assert ((p > s.bounds[0] + 0.2) & (p < s.bounds[1] - 0.2)).all(), name
+        for o in s.objects:
+            excess = np.clip(np.abs((p - o.centroid) @ o.rotation) - o.axes_lengths / 2, 0, None)
+            assert np.linalg.norm(excess, axis=1).min() > 0.3, (name, o.label)
+        meta = build_metadata(s, name, c2w, fps=30, width=160, height=107, K=K,
+                              keyframe_indices=se3_fps(c2w, 8).tolist())  # fmt: skip
+        seen |= {o["object_id"] for o in meta["objects"] if o["visible_frames"]}
+    assert seen == {o.object_id for o in s.objects}
+
+
+def test_registration_check_passes_and_catches_a_wrong_transform(scene):
+    from dyn3d.bench.scannetpp import REGISTRATION_TOLERANCE_M, registration_error
+
+    gaussians = scene.load_gaussians()
+    assert registration_error(scene, gaussians, num_surface_points=100_000) < 0.5 * REGISTRATION_TOLERANCE_M
+    with torch.no_grad():  # a 15 cm error in the dataparser translation
+        gaussians.world_to_normalized[:3, 3] += 0.15 * gaussians.normalization_scale
+    assert registration_error(scene, gaussians, num_surface_points=100_000) > 2 * REGISTRATION_TOLERANCE_M

@@ -54,6 +54,8 @@ __all__ = [
     "load_scene",
     "load_scenes",
     "obb_from_annotation",
+    "registration_error",
+    "REGISTRATION_TOLERANCE_M",
 ]
 
 logger = logging.getLogger(__name__)
@@ -682,6 +684,55 @@ def load_scenes(
             failures[str(d)] = f"{type(exc).__name__}: {exc}"
             logger.error("scene %s skipped: %s", d, exc)
     return scenes, failures
+
+
+#: Registration check threshold (rasterizer.md §12.2): median metric distance from the Gaussian
+#: means to the mesh surface.
+REGISTRATION_TOLERANCE_M = 0.05
+
+
+def registration_error(
+    scene: Scene,
+    gaussians: GaussianScene | None = None,
+    *,
+    num_gaussians: int = 4000,
+    num_surface_points: int = 200_000,
+    seed: int = 0,
+) -> float:
+    """Median distance (metres) from Gaussian means, mapped into the world, to the mesh surface.
+
+    The check of rasterizer.md §12.2 that the splatfacto run and the mesh share one world (a wrong
+    ``dataparser_transforms.json`` or a forgotten axis flip shows up as tens of centimetres). The
+    means are mapped back with the inverse of the scene's ``world_to_normalized``; the surface is
+    represented by ``num_surface_points`` area-uniform samples (KD-tree nearest neighbour), so the
+    result is accurate to about the sample spacing (≈1 cm for a 150 m² room). Seeded, deterministic.
+
+    Args:
+        scene: the loaded scene (mesh read lazily).
+        gaussians: its Gaussians (default: :meth:`Scene.load_gaussians`).
+        num_gaussians: random subset of means used (all when the scene has fewer).
+        num_surface_points: mesh surface samples.
+        seed: seed of both subsets.
+
+    Returns:
+        The median distance in metres; compare with :data:`REGISTRATION_TOLERANCE_M`.
+    """
+    import torch
+    import trimesh
+    from scipy.spatial import cKDTree
+
+    g = scene.load_gaussians() if gaussians is None else gaussians
+    rng = np.random.Generator(np.random.PCG64(seed))
+    means = g.means.detach().cpu().double().numpy()
+    if len(means) == 0:
+        raise ValueError(f"{scene.root}: the splatfacto run has no Gaussians")
+    if len(means) > num_gaussians:
+        means = means[rng.choice(len(means), num_gaussians, replace=False)]
+    n2w = torch.linalg.inv(g.world_to_normalized.detach().cpu().double()).numpy()
+    world = means @ n2w[:3, :3].T + n2w[:3, 3]
+    surface, _ = trimesh.sample.sample_surface(scene.mesh, num_surface_points, seed=seed)
+    dist, _ = cKDTree(np.asarray(surface)).query(world)
+    return float(np.median(dist))
 
 
 def object_labels(objects: Sequence[SceneObject]) -> Counter:

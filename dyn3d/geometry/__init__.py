@@ -55,6 +55,23 @@ from .se3 import (
     transform_points,
     validate_poses,
 )
+from .trajectory import (
+    TRAJECTORY_FRAMES,
+    SmoothPath,
+    chordal_mean,
+    counterfactual_trajectories,
+    heading_of,
+    heading_rotation,
+    kmeans,
+    load_camera_path,
+    load_poses_json,
+    retime,
+    rotation_in_place,
+    save_camera_path,
+    save_poses_json,
+    smooth_path,
+    translation,
+)
 
 __all__ = [
     # se3
@@ -86,6 +103,22 @@ __all__ = [
     "uniform_frames",
     "flow_fps",
     "pairwise_distance_percentile",
+    # trajectory
+    "TRAJECTORY_FRAMES",
+    "SmoothPath",
+    "smooth_path",
+    "retime",
+    "rotation_in_place",
+    "translation",
+    "heading_rotation",
+    "heading_of",
+    "kmeans",
+    "chordal_mean",
+    "counterfactual_trajectories",
+    "save_camera_path",
+    "load_camera_path",
+    "save_poses_json",
+    "load_poses_json",
     # camera
     "DIRECTIONS_8",
     "DIRECTIONS_4",

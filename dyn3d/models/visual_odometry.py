@@ -99,7 +99,7 @@ def default_intrinsics(width: int, height: int, hfov_deg: float = 60.0) -> np.nd
     """Pinhole K [3, 3] for an assumed horizontal field of view (used without metadata).
 
     Example:
-        >>> default_intrinsics(640, 480)[0, 2]
+        >>> float(default_intrinsics(640, 480)[0, 2])
         320.0
     """
     f = 0.5 * width / math.tan(math.radians(hfov_deg) / 2)

@@ -46,3 +46,17 @@ def cameras(width: int = 64, height: int = 48, dtype=torch.float64):
     Ks[2, 0, 2] += 5.3
     Ks[2, 1, 2] -= 3.1
     return vms.to(dtype), Ks.to(dtype)
+
+
+def single_thread():
+    """Generator for an autouse fixture: run with one intra-op thread, then restore.
+
+    The CI machine is shared by several jobs; OpenMP parallel regions on oversubscribed cores make
+    small renders 10-20× slower, one thread keeps these tests fast and their timing stable.
+    """
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(old)

@@ -5,13 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from _render_fixtures import cameras, random_scene
+from _render_fixtures import cameras, random_scene, single_thread
 from _render_oracle import render_reference
 
 from dyn3d.render import rasterization
 
 W, H = 64, 48
 BG = [0.1, 0.2, 0.3]
+_single_thread = pytest.fixture(autouse=True)(single_thread)
 
 
 def _oracle(scene, vms, Ks, stats=None, **kw):

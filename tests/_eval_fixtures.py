@@ -73,7 +73,11 @@ def _poses(kind: str) -> list[np.ndarray]:
 
 MOTION = {"rotation": "pure rotation", "translation": "pure translation", "smooth": "translation plus rotation"}
 SHAPE = {"rotation": "in place", "translation": "straight", "smooth": "straight"}
-ROT_BIN = {"rotation": "15-360 degrees", "translation": "less than 15 degrees", "smooth": "15-360 degrees"}
+# option texts in the builder's format (dyn3d.bench.questions.bins)
+ROT_BINS = ("less than 15 degrees", "15 degrees to under 360 degrees", "360 degrees to under 600 degrees",
+            "600 degrees or more")
+ROT_BIN = {"rotation": ROT_BINS[1], "translation": ROT_BINS[0], "smooth": ROT_BINS[1]}
+DIST_BINS = ("less than 0.5 m", "0.5 m to under 1.5 m", "1.5 m to under 3 m", "3 m or more")
 DIRECTION = {"translation": "Front-Right", "smooth": "Right"}
 
 
@@ -126,17 +130,16 @@ def make_benchmark(root: str | Path, scene: str = "scene0") -> Path:
         (root / "metadata" / scene).mkdir(parents=True, exist_ok=True)
         (root / "metadata" / scene / f"video_{traj}.meta.json").write_text(json.dumps(meta))
         dist = float(np.linalg.norm(disp))
-        dist_bin = "less than 0.5 m" if dist < 0.5 else ("1.5-3 m" if dist >= 1.5 else "0.5-1.5 m")
+        dist_bin = DIST_BINS[int(np.searchsorted([0.5, 1.5, 3.0], dist, side="right"))]
         items = [
             ("B17", "trajectory", "How did the camera move?", MOTION[traj],
              [m for m in (*MOTION.values(), "nearly static") if m != MOTION[traj]]),
             ("B18", "trajectory", "What is the shape of the camera trajectory?", SHAPE[traj],
              [s for s in ("in place", "straight", "closed loop", "curved") if s != SHAPE[traj]]),
             ("B3", "kinematic", "How much did the camera rotate in total?", ROT_BIN[traj],
-             [b for b in ("less than 15 degrees", "15-360 degrees", "360-600 degrees",
-                          "more than 600 degrees") if b != ROT_BIN[traj]]),
+             [b for b in ROT_BINS if b != ROT_BIN[traj]]),
             ("B1", "kinematic", "How far is the final camera position from the initial one?", dist_bin,
-             [b for b in ("less than 0.5 m", "0.5-1.5 m", "1.5-3 m", "more than 3 m") if b != dist_bin]),
+             [b for b in DIST_BINS if b != dist_bin]),
             ("B7", "spatial", "Where is the red chair relative to the camera at the first frame?",
              "Front-Left", ["Front-Right", "Rear-Left", "Rear-Right"]),
         ]

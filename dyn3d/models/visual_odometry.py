@@ -285,17 +285,24 @@ _NUM = r"(\d+(?:\.\d+)?)"
 
 
 def _bin_of(text: str) -> tuple[float, float] | None:
-    """Numeric interval of a binned option text ("less than 15°", "15–360°", "more than 600°")."""
+    """Numeric interval of a binned option text.
+
+    Example:
+        >>> _bin_of("15 degrees to under 360 degrees"), _bin_of("less than 15 degrees")
+        ((15.0, 360.0), (-inf, 15.0))
+        >>> _bin_of("600 degrees or more")
+        (600.0, inf)
+    """
     t = text.lower().replace("−", "-")
     nums = [float(x) for x in re.findall(_NUM, t)]
     if not nums:
         return None
+    if len(nums) >= 2:  # "15 degrees to under 360 degrees", "15-360°"
+        return (nums[0], nums[1])
     if re.search(r"less|under|below|fewer|<", t):
         return (-math.inf, nums[0])
     if re.search(r"more|over|above|greater|at least|>", t):
         return (nums[0], math.inf)
-    if len(nums) >= 2:
-        return (nums[0], nums[1])
     return None
 
 
@@ -412,7 +419,11 @@ class GeometryBaseline:
             kind = self.types.get(q.type_id)
             choice, note = None, "abstain"
             if kind is not None and len(q.frames) >= 2:
-                choice, note = self._choose(q, self.estimate(q), kind)
+                vo = self.estimate(q)
+                if 2 * vo.valid_pairs >= len(vo.pairs):
+                    choice, note = self._choose(q, vo, kind)
+                else:  # too few matched pairs to say anything
+                    note = f"vo failed on {len(vo.pairs) - vo.valid_pairs} of {len(vo.pairs)} pairs"
             if choice is None:
                 rng = random.Random(stable_seed("geometry", self.seed, q.id))
                 choice = rng.randrange(len(q.options) or 4)

@@ -76,7 +76,7 @@ def test_objects_rest_on_the_floor_inside_the_room_without_overlap(scene):
             if b is not a:
                 assert not _inside(pts, b).any(), (a.label, b.label)
         # the box axes are orthonormal and not always in (width, depth, height) order
-        np.testing.assert_allclose(a.rotation.T @ a.rotation, np.eye(3), atol=1e-6)
+        np.testing.assert_allclose(a.rotation.T @ a.rotation, np.eye(3), atol=1e-5)  # 6-decimal file
     assert any(abs(o.rotation[2, 2]) < 0.5 for o in scene.objects)
 
 
@@ -93,6 +93,7 @@ def test_seeds_differ_and_are_valid():
     for seed in range(12):
         room = build_room(seed)
         assert 8 <= len(room.objects) <= 15
+        assert max(Counter(o.label for o in room.objects).values()) == 2  # an ambiguous label
         sizes.add(tuple(np.round(room.size, 3)))
     assert len(sizes) == 12
     with pytest.raises(ValueError, match="seed"):

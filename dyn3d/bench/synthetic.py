@@ -530,9 +530,13 @@ def _place_objects(rng, origin, size, ring_centre, ring_semi) -> list[RoomObject
     n_dup = int(rng.integers(2, 4))
     labels = [str(x) for x in rng.permutation(sorted(CATEGORIES))]
     dups = [str(x) for x in rng.permutation(sorted(_REPEATABLE))][:n_dup]
-    # big wall pieces first: they are the hardest to fit
-    queue = sorted(labels[: max(0, n_target - n_dup)], key=lambda s: s not in ("bed", "sofa", "refrigerator", "bookshelf", "desk", "tv"))
-    queue += dups + [lab for lab in labels[n_target - n_dup:] if lab not in queue]  # reserves
+    main = labels[: max(0, n_target - n_dup)]
+    big = ("bed", "sofa", "refrigerator", "bookshelf", "desk", "tv")
+    # big wall pieces first (the hardest to fit), then both instances of each repeated category
+    # (so at least one label is ambiguous whenever a pair fits), then the rest, then reserves
+    pairs = [lab for d in dups for lab in ([d] if d in main else [d, d])]
+    queue = [lab for lab in main if lab in big] + pairs + [lab for lab in main if lab not in big]
+    queue += [lab for lab in labels if lab not in queue]
     clearance = ring_semi + RING_CLEARANCE_M
     placed: list[tuple[str, np.ndarray, RoomObject]] = []
     counts: dict[str, int] = {}

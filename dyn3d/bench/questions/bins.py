@@ -6,8 +6,8 @@ split into exactly four half-open ranges by three thresholds; a value equal to a
 the higher range (the reward's strict ``<`` rule), and the bin index is the number of thresholds
 ``t`` with ``|value| >= t``.
 
-The thresholds are imported from :mod:`dyn3d.rl.rewards` when that module defines them (one home for
-the numbers); otherwise the values of rl.md §2.3 below are used. Both are the same numbers.
+The thresholds are imported from :data:`dyn3d.rl.rewards.KINEMATIC_BINS` (one home for the numbers);
+the values of rl.md §2.3 below are only a fallback for a checkout without :mod:`dyn3d.rl`.
 """
 
 from __future__ import annotations
@@ -29,15 +29,12 @@ _THRESHOLDS: dict[str, tuple[float, float, float]] = {
     "average_speed": (0.15, 0.4, 0.8),
 }
 
-try:  # pragma: no cover - depends on which packages have landed
-    from dyn3d.rl import rewards as _rewards
+try:  # the reward module owns the numbers; fall back to the same spec values without it
+    from dyn3d.rl.rewards import KINEMATIC_BINS as _REWARD_BINS
 
-    _reward_bins = getattr(_rewards, "FIELD_THRESHOLDS", None) or getattr(_rewards, "THRESHOLDS", None)
-    if isinstance(_reward_bins, dict):
-        for _name in _THRESHOLDS:
-            if _name in _reward_bins:
-                _THRESHOLDS[_name] = tuple(float(t) for t in _reward_bins[_name])  # type: ignore[assignment]
-except Exception:  # noqa: BLE001 - the fallback values are the spec's
+    for _name in _THRESHOLDS:
+        _THRESHOLDS[_name] = tuple(float(t) for t in _REWARD_BINS[_name])  # type: ignore[assignment]
+except ImportError:  # pragma: no cover - a checkout without dyn3d.rl
     pass
 
 

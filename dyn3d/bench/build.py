@@ -1,0 +1,571 @@
+"""The benchmark build: counterfactual videos, frame sets, metadata, questions and QC, per scene.
+
+For every scene directory (ScanNet++ layout + splatfacto run, or an embedded room of
+:func:`dyn3d.bench.synthetic.make_room`):
+
+1. load it (:func:`dyn3d.bench.scannetpp.load_scene`) and its Gaussians;
+2. make the five counterfactual trajectories (:func:`dyn3d.geometry.counterfactual_trajectories`):
+   fast / smooth / slow on one path, rotation, translation;
+3. per video choose the frame sets — SE(3)-FPS keyframes (k = 8, the benchmark's frames), uniform
+   frames and the optical-flow proxy (rendered only at the candidate frames, in a low-resolution
+   pass) — and render **only** the union of the selected frames at full resolution, with the
+   expected depth of the SE(3)-FPS keyframes for the occlusion questions (B16);
+4. write frames and poses in the authors' layout, the metadata (:func:`dyn3d.bench.metadata.build_metadata`),
+   then the questions (:mod:`dyn3d.bench.questions`) and check every answer with the independent
+   recomputation of :mod:`dyn3d.bench.qc` — a disagreement fails the scene with the question ids;
+5. mark the scene done. :func:`merge` collects all finished scenes into ``questions.jsonl`` and the
+   statistics.
+
+Output layout under ``out``::
+
+    frames/<scene_id>/video_<traj>/frame_%04d.jpg      union of all frame sets (original frame index)
+    frames_<set>/<scene_id>/video_<traj>/frame_%04d.jpg   one frame set per folder (hard links), for
+                                                          tools that feed a whole folder (authors')
+    videos/<scene_id>_hq/video_<traj>.json              poses of every frame (geometry.md §5.6)
+    metadata/<scene_id>/video_<traj>.meta.json          per-video metadata (benchmark.md §3.2)
+    contact_sheets/<scene_id>/video_<traj>.png          keyframes of each video
+    scenes/<scene_id>/questions.jsonl                   this scene's benchmark questions (B1–B19)
+    scenes/<scene_id>/extra_questions.jsonl             training-only types (appearance order)
+    scenes/<scene_id>/DONE.json                         written last; a build skips scenes that have it
+    scenes/<scene_id>/FAILED.json                       error of a failed scene (retried next time)
+    questions.jsonl, extra_questions.jsonl, stats.md, stats.json, build_report.json   (merge)
+
+Scenes are independent: ``shard=(i, n)`` builds the scenes whose position in the sorted scene list is
+``≡ i (mod n)``; shards can write into the same ``out`` (different scenes touch different files) and
+:func:`merge` (``dyn3d bench merge``) combines them. An interrupted build resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import logging
+import os
+import shutil
+import time
+import traceback
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dyn3d.bench.questions import GenerationConfig, generate_scene_questions
+
+__all__ = [
+    "EMBEDDED_RESOLUTION",
+    "PAPER_RESOLUTION",
+    "BuildConfig",
+    "BuildReport",
+    "build",
+    "build_scene",
+    "discover_scenes",
+    "merge",
+    "parse_shard",
+]
+
+logger = logging.getLogger(__name__)
+
+BUILD_VERSION = "1"
+#: The paper's render resolution (real ScanNet++ scenes).
+PAPER_RESOLUTION = (1752, 1168)
+#: Default for the embedded rooms: the paper's aspect ratio at about 1/5.4 of its width, so the
+#: whole demo (3 rooms × 5 videos, all frame sets) renders in a few minutes on 2 CPU cores.
+EMBEDDED_RESOLUTION = (324, 216)
+FRAME_SETS = ("se3fps", "uniform", "flow")
+_SYNTHETIC_MARKER = "synthetic_room.json"
+
+
+@dataclass(frozen=True)
+class BuildConfig:
+    """Options of a benchmark build. Defaults are the paper's unless noted.
+
+    Attributes:
+        width, height: render size; None = :data:`PAPER_RESOLUTION` (1752×1168) for real scenes and
+            :data:`EMBEDDED_RESOLUTION` (324×216, dyn3d's) for embedded rooms.
+        fps: video frame rate (30).
+        k: keyframes per frame set (8).
+        alpha: SE(3)-FPS translation weight (0.7).
+        frame_sets: which frame sets to make: "se3fps" (always), "uniform", "flow".
+        flow_max_side: long side of the low-resolution render for the flow proxy (224, the flow
+            proxy's own resize limit, so the low-res pass loses nothing).
+        trajectories: names to build (the five of the paper); None = all returned.
+        trajectory_kwargs: extra keyword arguments of the trajectory function (e.g. frame counts).
+        seed: seed of trajectories and questions (0).
+        jpeg_quality: JPEG quality (95, OpenCV's default, as the authors' extractor).
+        questions: :class:`~dyn3d.bench.questions.GenerationConfig` (its seed is replaced by ``seed``).
+        contact_sheets: write a PNG contact sheet per video.
+        device: torch device for rendering ("cpu").
+    """
+
+    width: int | None = None
+    height: int | None = None
+    fps: float = 30.0
+    k: int = 8
+    alpha: float = 0.7
+    frame_sets: tuple[str, ...] = FRAME_SETS
+    flow_max_side: int = 224
+    trajectories: tuple[str, ...] | None = ("fast", "smooth", "slow", "rotation", "translation")
+    trajectory_kwargs: Mapping[str, Any] = field(default_factory=dict)
+    seed: int = 0
+    jpeg_quality: int = 95
+    questions: GenerationConfig = field(default_factory=GenerationConfig)
+    contact_sheets: bool = True
+    device: str = "cpu"
+
+    def __post_init__(self) -> None:
+        bad = [s for s in self.frame_sets if s not in FRAME_SETS]
+        if bad or "se3fps" not in self.frame_sets:
+            raise ValueError(f"BuildConfig.frame_sets must contain 'se3fps' and only {FRAME_SETS}, got {self.frame_sets}")
+        if (self.width is None) != (self.height is None):
+            raise ValueError("BuildConfig: give both width and height, or neither")
+        if self.width is not None and (self.width < 8 or self.height < 8):  # type: ignore[operator]
+            raise ValueError(f"BuildConfig: resolution {self.width}x{self.height} too small")
+        if self.k < 2:
+            raise ValueError(f"BuildConfig.k must be >= 2, got {self.k}")
+        if not 1 <= self.jpeg_quality <= 100:
+            raise ValueError(f"BuildConfig.jpeg_quality must be in [1, 100], got {self.jpeg_quality}")
+
+    def resolution(self, embedded: bool) -> tuple[int, int]:
+        if self.width is not None:
+            return int(self.width), int(self.height)  # type: ignore[arg-type]
+        return EMBEDDED_RESOLUTION if embedded else PAPER_RESOLUTION
+
+    def question_config(self) -> GenerationConfig:
+        return dataclasses.replace(self.questions, seed=self.seed)
+
+    def digest(self) -> str:
+        """SHA-256 of the options that change the outputs (resume refuses a different digest)."""
+        d = {
+            "version": BUILD_VERSION, "width": self.width, "height": self.height, "fps": self.fps, "k": self.k,
+            "alpha": self.alpha, "frame_sets": list(self.frame_sets), "flow_max_side": self.flow_max_side,
+            "trajectories": None if self.trajectories is None else list(self.trajectories),
+            "trajectory_kwargs": {k: repr(v) for k, v in sorted(self.trajectory_kwargs.items())},
+            "seed": self.seed, "jpeg_quality": self.jpeg_quality, "questions": self.question_config().as_dict(),
+        }
+        return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
+
+
+@dataclass
+class BuildReport:
+    """What a :func:`build` call did: scenes built, skipped (already done) and failed."""
+
+    built: list[str] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+    failed: dict[str, str] = field(default_factory=dict)
+    num_questions: int = 0
+    seconds: float = 0.0
+
+    def as_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+# --------------------------------------------------------------------------------------------
+# small helpers
+
+
+def parse_shard(text: str) -> tuple[int, int]:
+    """``"i/n"`` → ``(i, n)`` with ``0 <= i < n``.
+
+    Example:
+        >>> parse_shard("1/4")
+        (1, 4)
+    """
+    try:
+        i, n = (int(x) for x in str(text).split("/"))
+    except ValueError:
+        raise ValueError(f"--shard must look like i/n (e.g. 0/4), got {text!r}") from None
+    if n < 1 or not 0 <= i < n:
+        raise ValueError(f"--shard {text!r}: need 0 <= i < n")
+    return i, n
+
+
+def _is_scene_dir(p: Path) -> bool:
+    return (p / "scans" / "segments_anno.json").is_file()
+
+
+def discover_scenes(paths: Iterable[str | Path]) -> list[Path]:
+    """Scene directories from paths that are scenes or folders of scenes, sorted by name.
+
+    Raises:
+        ValueError: a path does not exist, holds no scene, or two scenes share a name.
+    """
+    found: dict[str, Path] = {}
+    for raw in paths:
+        p = Path(raw)
+        if not p.is_dir():
+            raise ValueError(f"--scenes: {p} is not a directory")
+        cands = [p] if _is_scene_dir(p) else sorted(c for c in p.iterdir() if c.is_dir() and _is_scene_dir(c))
+        if not cands:
+            raise ValueError(f"--scenes: {p} is neither a scene (scans/segments_anno.json) nor a folder of scenes")
+        for c in cands:
+            if c.name in found and found[c.name].resolve() != c.resolve():
+                raise ValueError(f"--scenes: scene id {c.name!r} appears twice ({found[c.name]} and {c})")
+            found[c.name] = c
+    return [found[k] for k in sorted(found)]
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def _jsonl(rows: Iterable[Mapping[str, Any]]) -> str:
+    return "".join(json.dumps(r, ensure_ascii=False, allow_nan=False) + "\n" for r in rows)
+
+
+def read_jsonl(path: str | Path) -> list[dict[str, Any]]:
+    """Rows of a JSON Lines file (blank lines ignored); a bad line raises naming file and line."""
+    out = []
+    path = Path(path)
+    with path.open("r", encoding="utf-8") as fh:
+        for n, line in enumerate(fh, 1):
+            if line.strip():
+                try:
+                    out.append(json.loads(line))
+                except json.JSONDecodeError as exc:
+                    raise ValueError(f"{path}:{n}: not valid JSON ({exc.msg})") from exc
+    return out
+
+
+def write_pose_json(path: Path, c2w: np.ndarray, *, fps: float, width: int, height: int, K: np.ndarray,
+                    trajectory_type: str, generator: Mapping[str, Any]) -> None:
+    """The authors' ``video_<traj>.json`` (``frames[i].camera_to_world``) plus dyn3d's fields (§5.6)."""
+    doc = {
+        "frames": [{"camera_to_world": m.tolist()} for m in np.asarray(c2w, dtype=np.float64)],
+        "frame": "scannetpp_world",
+        "camera_axes": "opencv",
+        "units": "m",
+        "fps": fps,
+        "width": width,
+        "height": height,
+        "intrinsics": {"fx": float(K[0, 0]), "fy": float(K[1, 1]), "cx": float(K[0, 2]), "cy": float(K[1, 2])},
+        "trajectory_type": trajectory_type,
+        "generator": dict(generator),
+    }
+    _atomic_write(path, json.dumps(doc) + "\n")
+
+
+def _write_jpeg(path: Path, rgb: np.ndarray, quality: int) -> None:
+    import cv2
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(rgb[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, quality])
+    if not ok:
+        raise ValueError(f"{path}: JPEG encoding failed")
+    path.write_bytes(buf.tobytes())
+
+
+def _link_or_copy(src: Path, dst: Path) -> None:
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    if dst.exists():
+        dst.unlink()
+    try:
+        os.link(src, dst)
+    except OSError:
+        shutil.copyfile(src, dst)
+
+
+class _LowResFrames:
+    """Lazy ``[N]`` sequence of BGR uint8 frames rendered on first access (flow-proxy candidates)."""
+
+    def __init__(self, render: Callable[[list[int]], np.ndarray], n: int) -> None:
+        self._render = render
+        self._n = n
+        self.rendered: dict[int, np.ndarray] = {}
+
+    def __len__(self) -> int:
+        return self._n
+
+    def prefetch(self, indices: Sequence[int]) -> None:
+        """Render ``indices`` in batches now (much faster than one call per frame)."""
+        todo = [int(i) for i in indices if 0 <= int(i) < self._n and int(i) not in self.rendered]
+        for s in range(0, len(todo), 8):
+            chunk = todo[s:s + 8]
+            for i, img in zip(chunk, self._render(chunk)):
+                self.rendered[i] = img[..., ::-1].copy()
+
+    def __getitem__(self, i: int) -> np.ndarray:
+        i = int(i)
+        if not 0 <= i < self._n:
+            raise IndexError(i)
+        if i not in self.rendered:
+            self.rendered[i] = self._render([i])[0][..., ::-1].copy()
+        return self.rendered[i]
+
+
+def _flow_candidate_guess(n: int) -> list[int]:
+    """The flow proxy's candidate frames, to render them in batches before it asks for them.
+
+    Uses the sampler's own candidate rule when it is importable; otherwise nothing is prefetched and
+    the lazy sequence renders each frame when the sampler reads it (same result, slower).
+    """
+    try:
+        from dyn3d.geometry.sampling import FlowFPSConfig, _flow_candidates
+    except ImportError:  # pragma: no cover - depends on the geometry package's internals
+        return []
+    c = FlowFPSConfig()
+    return list(_flow_candidates(n, c.stride, c.max_candidates)) if n > 0 else []
+
+
+# --------------------------------------------------------------------------------------------
+# one scene
+
+
+def _default_trajectories(scene: Any, cfg: BuildConfig) -> dict[str, np.ndarray]:
+    from dyn3d.geometry import counterfactual_trajectories
+
+    out = counterfactual_trajectories(
+        scene.capture_c2w, scene.bounds[0], scene.bounds[1], fps=cfg.fps, seed=cfg.seed, **dict(cfg.trajectory_kwargs)
+    )
+    return {str(k): np.asarray(v.detach().cpu() if hasattr(v, "detach") else v, dtype=np.float64) for k, v in out.items()}
+
+
+def build_scene(
+    scene_dir: str | Path,
+    out: str | Path,
+    config: BuildConfig | None = None,
+    *,
+    trajectory_fn: Callable[[Any, BuildConfig], Mapping[str, Any]] | None = None,
+    progress: bool = True,
+) -> list[dict[str, Any]]:
+    """Build one scene into ``out`` (see the module docstring) and return its question rows.
+
+    Args:
+        scene_dir: a scene directory (ScanNet++ layout with a splatfacto run, or an embedded room).
+        out: output root.
+        config: :class:`BuildConfig`.
+        trajectory_fn: ``fn(scene, config) -> {name: c2w [N, 4, 4]}``; default the paper's five
+            counterfactual trajectories (:func:`dyn3d.geometry.counterfactual_trajectories`). Use it
+            for custom or robot-rig trajectories.
+        progress: tqdm bars.
+
+    Raises:
+        dyn3d.bench.qc.QCError: an answer disagrees with the independent recomputation.
+    """
+    import torch
+    from tqdm.auto import tqdm
+
+    from dyn3d.bench.metadata import build_metadata, metadata_path, save_metadata
+    from dyn3d.bench.qc import VideoEvidence, check_questions
+    from dyn3d.bench.scannetpp import load_scene
+    from dyn3d.geometry import flow_fps, se3_fps, uniform_frames
+
+    cfg = config or BuildConfig()
+    out = Path(out)
+    scene_dir = Path(scene_dir)
+    scene = load_scene(scene_dir)
+    sid = scene.scene_id
+    embedded = (scene_dir / _SYNTHETIC_MARKER).is_file()
+    W, H = cfg.resolution(embedded)
+    intr = scene.intrinsics.scaled(W, H)
+    K = np.asarray(intr.K, dtype=np.float64)
+    gaussians = scene.load_gaussians(device=cfg.device)
+    dtype = gaussians.means.dtype
+    trajs = dict((trajectory_fn or _default_trajectories)(scene, cfg))
+    names = [n for n in (cfg.trajectories or tuple(trajs)) if n in trajs]
+    missing = [n for n in (cfg.trajectories or ()) if n not in trajs]
+    if missing:
+        raise ValueError(f"{scene_dir}: trajectory function returned no {missing} (got {sorted(trajs)})")
+    gen = {"name": "dyn3d.bench.build", "version": BUILD_VERSION, "seed": cfg.seed, "config_sha256": cfg.digest()}
+
+    def render(c2w: np.ndarray, idx: list[int], w: int, h: int, Kr: np.ndarray, depth: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        vm = torch.linalg.inv(torch.as_tensor(c2w[idx], dtype=torch.float64)).to(dtype)
+        Ks = torch.as_tensor(Kr, dtype=dtype)
+        rgbs, deps = [], []
+        with torch.no_grad():
+            for s in range(0, len(idx), 8):
+                col, _, _ = gaussians.render(vm[s:s + 8], Ks, w, h, render_mode="RGB+ED" if depth else "RGB")
+                rgbs.append((col[..., :3].clamp(0, 1) * 255.0 + 0.5).to(torch.uint8).cpu().numpy())
+                if depth:
+                    deps.append(col[..., 3].to(torch.float64).cpu().numpy())
+        return np.concatenate(rgbs), (np.concatenate(deps) if depth else None)
+
+    metas, depth_by_video, frame_sets, sheets = [], {}, {}, {}
+    bar = tqdm(names, desc=f"{sid}", leave=False, disable=not progress)
+    for name in bar:
+        c2w = trajs[name]
+        n = len(c2w)
+        sets = {"se3fps": [int(i) for i in se3_fps(torch.as_tensor(c2w), k=cfg.k, alpha=cfg.alpha).tolist()]}
+        if "uniform" in cfg.frame_sets:
+            sets["uniform"] = [int(i) for i in uniform_frames(n, cfg.k).tolist()]
+        if "flow" in cfg.frame_sets:
+            s = min(1.0, cfg.flow_max_side / max(W, H))
+            wl, hl = max(8, round(W * s)), max(8, round(H * s))
+            Kl = np.asarray(scene.intrinsics.scaled(wl, hl).K, dtype=np.float64)
+            lazy = _LowResFrames(lambda idx, _c=c2w, _w=wl, _h=hl, _K=Kl: render(_c, idx, _w, _h, _K, False)[0], n)
+            lazy.prefetch(_flow_candidate_guess(n))
+            sets["flow"] = [int(i) for i in flow_fps(lazy, k=cfg.k).tolist()]
+        frame_sets[name] = sets
+        union = sorted(set().union(*sets.values()))
+        rgb, dep = render(c2w, union, W, H, K, True)
+        folder = out / "frames" / sid / f"video_{name}"
+        if folder.exists():
+            shutil.rmtree(folder)
+        for i, img in zip(union, rgb):
+            _write_jpeg(folder / f"frame_{i:04d}.jpg", img, cfg.jpeg_quality)
+        for set_name, idx in sets.items():
+            sub = out / f"frames_{set_name}" / sid / f"video_{name}"
+            if sub.exists():
+                shutil.rmtree(sub)
+            for i in idx:
+                _link_or_copy(folder / f"frame_{i:04d}.jpg", sub / f"frame_{i:04d}.jpg")
+        pos = {i: j for j, i in enumerate(union)}
+        depths = {i: dep[pos[i]] for i in sets["se3fps"]}
+        depth_by_video[name] = depths
+        sheets[name] = [(i, rgb[pos[i]]) for i in sets["se3fps"]]
+        pose_rel = f"{sid}_hq/video_{name}.json"
+        write_pose_json(out / "videos" / pose_rel, c2w, fps=cfg.fps, width=W, height=H, K=K,
+                        trajectory_type=name, generator=gen)
+        meta = build_metadata(
+            scene, name, torch.as_tensor(c2w), fps=cfg.fps, width=W, height=H, K=K,
+            keyframe_indices=sets["se3fps"], sampler="se3fps", alpha=cfg.alpha, poses_file=pose_rel,
+            generator={**gen, "parameters": {"frame_sets": sets}}, keyframe_depths=depths,
+        )
+        save_metadata(metadata_path(out / "metadata", sid, name), meta)
+        metas.append(meta)
+
+    rows = generate_scene_questions(metas, cfg.question_config(),
+                                    sources=[str(metadata_path(out / "metadata", sid, m["trajectory_name"])) for m in metas])
+    anno = scene_dir / "scans" / "segments_anno.json"
+    for name in names:
+        vrows = [r for r in rows if r["trajectory_name"] == name]
+        for r in vrows:
+            r["frame_sets"] = {k: list(v) for k, v in frame_sets[name].items()}
+        ev = VideoEvidence.from_files(out / "videos" / f"{sid}_hq" / f"video_{name}.json", anno, depth_by_video[name])
+        check_questions(vrows, ev, cfg.question_config())
+
+    if cfg.contact_sheets:
+        from dyn3d.bench.stats import contact_sheet
+
+        for name in names:
+            contact_sheet(sheets[name], out / "contact_sheets" / sid / f"video_{name}.png", title=f"{sid} / {name}")
+
+    sdir = out / "scenes" / sid
+    bench_rows = [r for r in rows if r["type_id"] != "AO"]
+    extra_rows = [r for r in rows if r["type_id"] == "AO"]
+    _atomic_write(sdir / "questions.jsonl", _jsonl(bench_rows))
+    _atomic_write(sdir / "extra_questions.jsonl", _jsonl(extra_rows))
+    (sdir / "FAILED.json").unlink(missing_ok=True)
+    done = {"scene_id": sid, "scene_dir": str(scene_dir), "config_sha256": cfg.digest(), "trajectories": names,
+            "resolution": [W, H], "num_questions": len(bench_rows), "num_extra_questions": len(extra_rows),
+            "frame_sets": frame_sets}
+    _atomic_write(sdir / "DONE.json", json.dumps(done, indent=1) + "\n")
+    return rows
+
+
+# --------------------------------------------------------------------------------------------
+# many scenes
+
+
+def _done(out: Path, sid: str, digest: str) -> bool:
+    p = out / "scenes" / sid / "DONE.json"
+    if not p.is_file():
+        return False
+    try:
+        d = json.loads(p.read_text(encoding="utf-8"))
+    except json.JSONDecodeError:
+        return False
+    if d.get("config_sha256") != digest:
+        raise ValueError(
+            f"{p}: scene {sid!r} was built with other options (config {d.get('config_sha256')} vs {digest}); "
+            "use a new --out or delete that scene's folder to rebuild it"
+        )
+    return True
+
+
+def build(
+    scenes: Iterable[str | Path],
+    out: str | Path,
+    config: BuildConfig | None = None,
+    *,
+    shard: tuple[int, int] = (0, 1),
+    trajectory_fn: Callable[[Any, BuildConfig], Mapping[str, Any]] | None = None,
+    progress: bool = True,
+    merge_outputs: bool | None = None,
+) -> BuildReport:
+    """Build the benchmark for many scenes (resumable, shardable, one failure never stops the rest).
+
+    Args:
+        scenes: scene directories or folders of scene directories.
+        out: output root (layout in the module docstring).
+        config: :class:`BuildConfig`.
+        shard: ``(i, n)``: build only the scenes at positions ≡ i (mod n) of the sorted list.
+        trajectory_fn: see :func:`build_scene`.
+        progress: tqdm bars.
+        merge_outputs: run :func:`merge` at the end; default only when ``n == 1``.
+
+    Returns:
+        A :class:`BuildReport` (also written to ``out/build_report.json``).
+    """
+    from tqdm.auto import tqdm
+
+    cfg = config or BuildConfig()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    dirs = discover_scenes(scenes)
+    i, n = shard
+    mine = [d for j, d in enumerate(dirs) if j % n == i]
+    report = BuildReport()
+    digest = cfg.digest()
+    for d in tqdm(mine, desc="bench build", disable=not progress):
+        sid = d.name
+        if _done(out, sid, digest):
+            report.skipped.append(sid)
+            continue
+        try:
+            rows = build_scene(d, out, cfg, trajectory_fn=trajectory_fn, progress=progress)
+        except Exception as exc:  # noqa: BLE001 - one failing scene must not stop the others
+            msg = f"{type(exc).__name__}: {exc}"
+            logger.error("scene %s failed: %s", sid, msg)
+            report.failed[sid] = msg
+            _atomic_write(out / "scenes" / sid / "FAILED.json",
+                          json.dumps({"scene_id": sid, "error": msg, "traceback": traceback.format_exc()}, indent=1))
+            continue
+        report.built.append(sid)
+        report.num_questions += sum(1 for r in rows if r["type_id"] != "AO")
+    report.seconds = round(time.perf_counter() - t0, 3)
+    if merge_outputs if merge_outputs is not None else n == 1:
+        merge(out)
+    name = "build_report.json" if n == 1 else f"build_report_{i}of{n}.json"
+    _atomic_write(out / name, json.dumps(report.as_dict(), indent=1) + "\n")
+    return report
+
+
+def merge(out: str | Path) -> dict[str, Any]:
+    """Collect every finished scene under ``out/scenes`` into ``questions.jsonl`` (sorted by
+    ``str(id)``), ``extra_questions.jsonl``, ``stats.md`` and ``stats.json``.
+
+    Returns:
+        The statistics dict. Raises ValueError when no scene is finished or ids collide.
+    """
+    from dyn3d.bench.stats import compute_stats, write_stats
+
+    out = Path(out)
+    done = sorted(p.parent for p in (out / "scenes").glob("*/DONE.json"))
+    if not done:
+        raise ValueError(f"{out}: no finished scene (no scenes/*/DONE.json)")
+    rows: list[dict[str, Any]] = []
+    extra: list[dict[str, Any]] = []
+    for sdir in done:
+        rows += read_jsonl(sdir / "questions.jsonl")
+        if (sdir / "extra_questions.jsonl").is_file():
+            extra += read_jsonl(sdir / "extra_questions.jsonl")
+    for group in (rows, extra):
+        group.sort(key=lambda r: str(r["id"]))
+        ids = [str(r["id"]) for r in group]
+        dup = {x for x in ids if ids.count(x) > 1} if len(set(ids)) != len(ids) else set()
+        if dup:
+            raise ValueError(f"{out}: duplicate question ids across scenes: {sorted(dup)[:5]}")
+    _atomic_write(out / "questions.jsonl", _jsonl(rows))
+    _atomic_write(out / "extra_questions.jsonl", _jsonl(extra))
+    stats = compute_stats(rows, extra_rows=extra)
+    write_stats(stats, out)
+    return stats
+
+

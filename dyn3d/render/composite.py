@@ -234,7 +234,8 @@ def rasterize_to_pixels(
     ends = torch.cat([offsets[1:], offsets.new_full((1,), m_)])
     counts = ends - offsets
     tiles = torch.nonzero(counts > 0).flatten()
-    packed = torch.cat([means2d, conics, opacities[..., None], colors.to(dtype)], -1).reshape(n_cam * n, -1)
+    packed = torch.cat([means2d, conics, opacities[..., None], colors.to(dtype)], -1)
+    packed = packed.reshape(n_cam * n, _NPACK + d_)
     packed = torch.cat([packed, packed.new_zeros(1, packed.shape[1])])  # padding row, opacity 0
     fid = torch.cat([flatten_ids.long(), flatten_ids.new_full((1,), n_cam * n).long()])
     px, py, inside = _tile_pixels(tiles, tile_w, tile_h, ts, image_width, image_height, dtype)

@@ -168,12 +168,8 @@ def read_gaussian_ply(path: str | os.PathLike, *, dc_is_logit: bool = False) -> 
         rest = rest.reshape(len(v), 3, k - 1).transpose(0, 2, 1)
         sh = np.concatenate([dc[:, None, :], rest], 1)
     opac = _column(path, v, ["opacity"])[:, 0]
-    scales = _column(path, v, _suffix_sorted(names, "scale_") if "scale_0" in names else ["scale_0"])
-    if scales.shape[1] != 3:
-        raise ValueError(f"{path}: property 'scale_*' count {scales.shape[1]} (expected 3)")
-    quats = _column(path, v, _suffix_sorted(names, "rot_") if "rot_0" in names else ["rot_0"])
-    if quats.shape[1] != 4:
-        raise ValueError(f"{path}: property 'rot_*' count {quats.shape[1]} (expected 4)")
+    scales = _column(path, v, ["scale_0", "scale_1", "scale_2"])
+    quats = _column(path, v, ["rot_0", "rot_1", "rot_2", "rot_3"])
     if len(v) and (np.linalg.norm(quats, axis=1) == 0).any():
         raise ValueError(f"{path}: property 'rot_*' has zero-length quaternions")
     return GaussianPly(means, quats, scales, opac, np.ascontiguousarray(sh), normals)

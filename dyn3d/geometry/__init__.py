@@ -29,6 +29,15 @@ from .kinematics import (
     trajectory_shape,
     trajectory_stats,
 )
+from .rig import (
+    embodied_joint_trajectory,
+    embodied_trajectory,
+    load_rig_chain,
+    rig_joint_limits,
+    rig_joint_names,
+    rig_trajectory,
+    rig_urdf_path,
+)
 from .sampling import (
     FlowFPSConfig,
     FlowSampler,
@@ -119,6 +128,14 @@ __all__ = [
     "load_camera_path",
     "save_poses_json",
     "load_poses_json",
+    # rig
+    "rig_trajectory",
+    "rig_joint_names",
+    "rig_joint_limits",
+    "rig_urdf_path",
+    "load_rig_chain",
+    "embodied_joint_trajectory",
+    "embodied_trajectory",
     # camera
     "DIRECTIONS_8",
     "DIRECTIONS_4",

@@ -238,3 +238,20 @@ def test_registration_check_passes_and_catches_a_wrong_transform(scene):
     with torch.no_grad():  # a 15 cm error in the dataparser translation
         gaussians.world_to_normalized[:3, 3] += 0.15 * gaussians.normalization_scale
     assert registration_error(scene, gaussians, num_surface_points=100_000) > 2 * REGISTRATION_TOLERANCE_M
+
+
+def test_make_room_is_atomic_and_rejects_bad_arguments(tmp_path, monkeypatch):
+    import dyn3d.bench.synthetic as synthetic
+
+    def boom(*args, **kwargs):
+        raise RuntimeError("interrupted")
+
+    monkeypatch.setattr(synthetic, "_write_room", boom)
+    with pytest.raises(RuntimeError, match="interrupted"):
+        synthetic.make_room(1, tmp_path)
+    assert list(tmp_path.iterdir()) == []  # nothing half-written is left behind
+    monkeypatch.undo()
+    with pytest.raises(ValueError, match="num_gaussians"):
+        make_room(1, tmp_path, num_gaussians=10)
+    with pytest.raises(ValueError, match="seed"):
+        make_room("a", tmp_path)

@@ -34,6 +34,9 @@ from __future__ import annotations
 import colorsys
 import json
 import math
+import os
+import shutil
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -922,15 +925,33 @@ def make_room(
         ...     8 <= len(scene.objects) <= 15, scene.scene_id
         (True, 'synth_00003')
     """
+    if not isinstance(num_gaussians, int) or num_gaussians < 100:
+        raise ValueError(f"num_gaussians must be an integer >= 100, got {num_gaussians!r}")
+    room = build_room(seed, scene_id=scene_id)
+    final = Path(out_dir) / room.scene_id
+    # Written into a sibling temporary folder and renamed into place, so an interrupted call never
+    # leaves a half-written scene that a resuming build would take for a finished one.
+    final.parent.mkdir(parents=True, exist_ok=True)
+    root = Path(tempfile.mkdtemp(prefix=f".{room.scene_id}.", dir=final.parent))
+    root.chmod(0o755)  # mkdtemp makes it private; the scene is an ordinary data folder
+    try:
+        _write_room(room, root, num_gaussians)
+    except BaseException:
+        shutil.rmtree(root, ignore_errors=True)
+        raise
+    if final.exists():
+        shutil.rmtree(final)
+    os.replace(root, final)
+    return final
+
+
+def _write_room(room: Room, root: Path, num_gaussians: int) -> None:
     import torch
 
     from dyn3d.geometry import opengl_to_opencv
     from dyn3d.render import GaussianScene
 
-    if not isinstance(num_gaussians, int) or num_gaussians < 100:
-        raise ValueError(f"num_gaussians must be an integer >= 100, got {num_gaussians!r}")
-    room = build_room(seed, scene_id=scene_id)
-    root = Path(out_dir) / room.scene_id
+    seed = room.seed
     (root / "scans").mkdir(parents=True, exist_ok=True)
     (root / "dslr" / "nerfstudio").mkdir(parents=True, exist_ok=True)
 
@@ -1004,4 +1025,3 @@ def make_room(
                      "segments": object_segs[o.object_id]} for o in room.objects],
         "capture_ring_semi_axes": _r(RING_FRACTION * room.size[:2]),
     })  # fmt: skip
-    return root

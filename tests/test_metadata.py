@@ -231,3 +231,18 @@ def test_metadata_from_the_scannetpp_fixture(tmp_path):
     assert table["per_keyframe"][0]["cam_xyz"] == pytest.approx([0.0, 0.0, 2.5], abs=1e-9)
     assert table["per_keyframe"][0]["distance_closest_m"] == pytest.approx(2.3)
     assert meta["trajectory_type"] == "rig"
+
+
+def test_scene_without_objects_and_float32_poses(scene, c2w):
+    empty = Scene("empty", Path("."), [], scene.capture_c2w, ["x"], scene.intrinsics, scene.bounds)
+    meta = build_metadata(empty, "rotation", c2w.astype(np.float32), fps=30, width=W, height=H, K=K,
+                          keyframe_indices=[0, 12], include_poses=False)  # fmt: skip
+    assert meta["objects"] == [] and meta["inter_object_distances"] == {"object_ids": [], "centroid_m": []}
+    assert "camera_to_world" not in meta
+    assert meta["camera_motion"]["displacement_distance"] == pytest.approx(6.0, abs=1e-5)
+
+
+def test_depth_map_of_the_wrong_size_is_refused(scene, c2w):
+    with pytest.raises(ValueError, match=r"depth map has shape \(10, 10\)"):
+        build_metadata(scene, "smooth", c2w, fps=30, width=W, height=H, K=K, keyframe_indices=[0],
+                       keyframe_depths={0: np.ones((10, 10))})  # fmt: skip

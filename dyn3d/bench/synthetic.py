@@ -948,7 +948,7 @@ def make_room(
 def _write_room(room: Room, root: Path, num_gaussians: int) -> None:
     import torch
 
-    from dyn3d.geometry import opengl_to_opencv
+    from dyn3d.geometry import opencv_to_opengl
     from dyn3d.render import GaussianScene
 
     seed = room.seed
@@ -975,7 +975,7 @@ def _write_room(room: Room, root: Path, num_gaussians: int) -> None:
 
     # capture poses (OpenGL c2w, as ScanNet++'s nerfstudio export)
     def frames(c2w: np.ndarray, prefix: str, bad: np.ndarray | None) -> list[dict[str, Any]]:
-        gl = opengl_to_opencv(torch.as_tensor(c2w, dtype=torch.float64)).numpy()
+        gl = opencv_to_opengl(torch.as_tensor(c2w, dtype=torch.float64)).numpy()
         return [{"file_path": f"{prefix}{i + 1:05d}.JPG", "transform_matrix": gl[i].tolist(),
                  "mask_path": f"{prefix}{i + 1:05d}.png", "is_bad": bool(bad[i]) if bad is not None else False}
                 for i in range(len(c2w))]  # fmt: skip

@@ -115,7 +115,7 @@ class SceneFormatError(ValueError):
 # data classes
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # numpy fields: identity equality, hashable
 class SceneObject:
     """One annotated object with its oriented box in the ScanNet++ world (metres).
 
@@ -181,7 +181,7 @@ class CaptureIntrinsics:
         )  # fmt: skip
 
 
-@dataclass
+@dataclass(eq=False)
 class Scene:
     """A ScanNet++ scene in its metric world (z up, metres).
 

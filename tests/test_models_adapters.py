@@ -49,9 +49,14 @@ def test_hf_tiny_vlm_end_to_end(bench, tiny_vlm_dir, tmp_path):
     assert 0.0 <= s["parse_rate"] <= 1.0 and 0.0 <= s["accuracy"] <= s["parse_rate"]
     assert s["parsed"] == sum(r["predicted_answer"] is not None for r in rows)
     assert all(isinstance(r["raw_response"], str) for r in rows)
-    # greedy decoding: the same questions give the same responses, in any batch size
+    # greedy decoding with left padding: the same questions give the same responses in any batch size
     again = model.generate([(rows[0]["frame_paths"], build_prompt(rows[0]["question"]))])
     assert again == [rows[0]["raw_response"]]
+    (tmp_path / "ids.txt").write_text("\n".join(r["id"] for r in rows[:6]))
+    evaluate(bench, model, tmp_path / "b1", progress=False, plots=False, batch_size=1,
+             sample_file=tmp_path / "ids.txt")
+    single = {r["id"]: r["raw_response"] for r in read_results(tmp_path / "b1" / "results.jsonl")}
+    assert single == {r["id"]: r["raw_response"] for r in rows[:6]}
 
 
 @pytest.mark.slow

@@ -255,3 +255,32 @@ def test_make_room_is_atomic_and_rejects_bad_arguments(tmp_path, monkeypatch):
         make_room(1, tmp_path, num_gaussians=10)
     with pytest.raises(ValueError, match="seed"):
         make_room("a", tmp_path)
+
+
+@pytest.mark.slow
+def test_texture_gives_trackable_features(scene):
+    """OpenCV corners + pyramidal LK on two renders 5 cm apart follow the parallax of the depth."""
+    cv2 = pytest.importorskip("cv2")
+    w, h = 160, 107
+    K = scene.intrinsics.scaled(w, h).K
+    gaussians = scene.load_gaussians()
+    for i in (0, 31):
+        c2w = scene.capture_c2w[i]
+        moved = c2w.copy()
+        moved[:3, 3] += 0.05 * c2w[:3, 0]  # 5 cm to the camera's right
+        with torch.no_grad():
+            img, _, _ = gaussians.render(inverse(torch.as_tensor(np.stack([c2w, moved]))).float(),
+                                         torch.as_tensor(K).float(), w, h, render_mode="RGB+ED")  # fmt: skip
+        grey = [cv2.cvtColor((x[..., :3].clamp(0, 1).numpy() * 255).astype(np.uint8), cv2.COLOR_RGB2GRAY)
+                for x in img]  # fmt: skip
+        p0 = cv2.goodFeaturesToTrack(grey[0], 200, 0.01, 5)
+        assert p0 is not None and len(p0) >= 40
+        p1, status, _ = cv2.calcOpticalFlowPyrLK(grey[0], grey[1], p0, None)
+        ok = status[:, 0] == 1
+        assert ok.mean() > 0.8
+        flow = (p1 - p0)[ok, 0]
+        uv = np.clip(np.round(p0[ok, 0]).astype(int), 0, [w - 1, h - 1])
+        depth = img[0, ..., 3].numpy()[uv[:, 1], uv[:, 0]]
+        expected = -K[0, 0] * 0.05 / depth  # pure sideways translation: du = −fx·b/Z, dv = 0
+        assert np.median(np.abs(flow[:, 0] - expected) / np.abs(expected)) < 0.25
+        assert np.median(np.abs(flow[:, 1])) < 0.3

@@ -195,3 +195,11 @@ def test_obb_defects(field, value, message):
     obb[field] = value
     with pytest.raises(ValueError, match=message):
         obb_from_annotation(obb)
+
+
+def test_three_by_four_transform_matrix_accepted(scene_dir):
+    path = scene_dir / "dslr" / "nerfstudio" / "transforms.json"
+    data = json.loads(path.read_text())
+    data["frames"][0]["transform_matrix"] = data["frames"][0]["transform_matrix"][:3]
+    path.write_text(json.dumps(data))
+    np.testing.assert_allclose(load_scene(scene_dir).capture_c2w[0], CAPTURE_CV[0], atol=1e-12)

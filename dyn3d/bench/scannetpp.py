@@ -573,6 +573,9 @@ def _parse_frames(
             skipped["is_bad frame"] += 1
             continue
         arr = _as_float_array(frame.get("transform_matrix"), 16)
+        if arr is None:  # nerfstudio also accepts 3×4 (the bottom row implied)
+            arr = _as_float_array(frame.get("transform_matrix"), 12)
+            arr = None if arr is None else np.concatenate([arr, [0.0, 0.0, 0.0, 1.0]])
         if arr is None:
             skip("bad transform_matrix", f"{where}.transform_matrix={frame.get('transform_matrix')!r}")
             continue

@@ -33,19 +33,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run_make(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
     from dyn3d.bench.scannetpp import load_scene
     from dyn3d.bench.synthetic import DEFAULT_NUM_GAUSSIANS, make_room
 
     n = DEFAULT_NUM_GAUSSIANS if args.num_gaussians is None else args.num_gaussians
-    for seed in args.seed:
+    for seed in tqdm(args.seed, desc="rooms", unit="room", disable=len(args.seed) < 2):
         root = make_room(seed, args.out, num_gaussians=n)
         scene = load_scene(root)
         labels = ", ".join(o.label for o in scene.objects)
-        print(f"{root}: {len(scene.objects)} objects ({labels}), {len(scene.capture_c2w)} capture poses")
+        tqdm.write(f"{root}: {len(scene.objects)} objects ({labels}), {len(scene.capture_c2w)} capture poses")
         if args.preview:
             from dyn3d.bench.scene_preview import save_scene_preview
 
-            print(f"  preview: {save_scene_preview(scene, root / 'preview.png')}")
+            tqdm.write(f"  preview: {save_scene_preview(scene, root / 'preview.png')}")
     return 0
 
 

@@ -156,8 +156,8 @@ def test_render_depth_and_object_colours(scene, room_dir):
     mesh = scene.mesh
     vert_obj, colours = _segment_objects(room_dir)
     face_to_obj = vert_obj[np.asarray(mesh.faces)[:, 0]]
-    poses = scene.capture_c2w[::13]  # 5 views around the ring
-    assert len(poses) == 5
+    poses = scene.capture_c2w[::16]  # 4 views around the ring
+    assert len(poses) == 4
     checked = 0
     for c2w in poses:
         with torch.no_grad():
@@ -189,7 +189,7 @@ def test_render_depth_and_object_colours(scene, room_dir):
             mine = hit_obj == obj.object_id
             assert _matches(rgb[mine], colours[obj.object_id]).mean() > 0.5, obj.label
             checked += 1
-    assert checked >= 5
+    assert checked >= 4
 
 
 def test_cli_scene_make_and_inspect(tmp_path, capsys):

@@ -151,6 +151,15 @@ def test_se3_fps_matches_reference_on_500_random_trajectories():
     assert near_ties < 60, near_ties  # duplicates and in-place spins create mathematical ties
 
 
+def test_torch_path_matches_numpy_path(monkeypatch):
+    # the torch path (used on CUDA) run on CPU must select exactly what the numpy fast path selects
+    cases = _cases()[:120] + _cases()[490:493]
+    fast = [se3_fps(torch.tensor(M), k).tolist() for M, k, _ in cases]
+    monkeypatch.setattr(sampling_mod, "_CPU_NUMPY", False)
+    slow = [se3_fps(torch.tensor(M), k).tolist() for M, k, _ in cases]
+    assert fast == slow
+
+
 # ------------------------------------------------------------------ edge cases and properties
 
 
@@ -251,9 +260,11 @@ def test_bad_inputs(bad, k, match):
 # ------------------------------------------------------------------ the D_max percentile
 
 
+@pytest.mark.parametrize("numpy_path", [True, False])
 @pytest.mark.parametrize("n", [2, 3, 17, 250])
 @pytest.mark.parametrize("q", [0.0, 37.5, 95.0, 100.0])
-def test_percentile_matches_numpy(n, q):
+def test_percentile_matches_numpy(n, q, numpy_path, monkeypatch):
+    monkeypatch.setattr(sampling_mod, "_CPU_NUMPY", numpy_path)
     t = torch.tensor(np.random.default_rng(n).normal(size=(n, 3)))
     assert pairwise_distance_percentile(t, q) == np.percentile(pdist(t.numpy()), q)
 

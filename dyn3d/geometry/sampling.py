@@ -43,6 +43,9 @@ __all__ = [
 #: built and D_max is found by an exact, multi-pass selection over the blocks (memory ~ a few blocks).
 DENSE_BLOCK_ELEMENTS = 1 << 22
 
+#: CPU tensors take numpy fast paths (scipy ``pdist``, numpy FPS loop); the torch paths serve other
+#: devices. Tests switch this off to run the torch paths on CPU.
+_CPU_NUMPY = True
 _SELECT_CAP = 1 << 22  # values kept for the final exact partition (32 MiB of float64)
 _HIST_BINS = 4096
 _SAMPLE_SIZE = 1 << 16
@@ -72,14 +75,22 @@ def _as_poses(c2w: Any, name: str = "c2w") -> Tensor:
 # --------------------------------------------------------------------------------------------------
 
 
-def _sq_dist_block(t: Tensor, r0: int, r1: int) -> Tensor:
+def _sq_dist_block(t: Tensor, r0: int, r1: int, buf: tuple[Tensor, Tensor] | None = None) -> Tensor:
     """Squared distances of rows r0:r1 to all points, by coordinate differences (exact 0 for
     duplicates; the Gram-matrix trick would leave ~1e-8 m of noise that dominates a static camera's
-    D_max of 1e-6)."""
+    D_max of 1e-6). With ``buf`` (two ``[rows, N]`` tensors) the result is written into ``buf[0]``:
+    reusing two buffers keeps the peak at two blocks, where fresh 30 MB temporaries per block
+    fragment the allocator's arenas (measured: +1 GB RSS at N = 10,000 without it)."""
     x, y, z = t  # coordinate rows [3, N], contiguous
-    d = (x[r0:r1, None] - x).square_()
-    d += (y[r0:r1, None] - y).square_()
-    d += (z[r0:r1, None] - z).square_()
+    if buf is None:
+        d = (x[r0:r1, None] - x).square_()
+        d += (y[r0:r1, None] - y).square_()
+        d += (z[r0:r1, None] - z).square_()
+        return d
+    d, tmp = buf[0][: r1 - r0], buf[1][: r1 - r0]
+    torch.sub(x[r0:r1, None], x, out=d).square_()
+    d.add_(torch.sub(y[r0:r1, None], y, out=tmp).square_())
+    d.add_(torch.sub(z[r0:r1, None], z, out=tmp).square_())
     return d
 
 
@@ -96,6 +107,32 @@ def _in_window(v: Tensor, lo: float, hi: float) -> Tensor:
     return v[(v >= lo) & (v < hi)]
 
 
+def _select_ranks_condensed(t: np.ndarray, ranks: Sequence[int]) -> list[float]:
+    """CPU fast path for N ≤ 2048: ranks among the condensed squared distances (scipy ``pdist``,
+    upper triangle only), selected inside a window guessed from a strided sample and verified by
+    counting; an exact full partition if the guess misses."""
+    from scipy.spatial.distance import pdist
+
+    d = pdist(t, "sqeuclidean")
+    m = d.size
+    r_min = min(ranks)
+    step = max(1, m // 16384)
+    sample = d[step // 2 :: step]
+    ms = sample.size
+    p = r_min / m
+    margin = 6.0 * math.sqrt(max(p * (1.0 - p), 1e-4) / ms) + 2.0 / ms
+    i_lo = int((p - margin) * (ms - 1))
+    if ms >= 64 and i_lo > 0:
+        lo = float(np.partition(sample, i_lo)[i_lo])
+        ge = d >= lo
+        below = m - int(np.count_nonzero(ge))
+        if below <= r_min:
+            part = np.partition(d[ge], sorted({r - below for r in ranks}))
+            return [float(part[r - below]) for r in ranks]
+    part = np.partition(d, sorted(set(ranks)))
+    return [float(part[r]) for r in ranks]
+
+
 def _select_ranks_full(t: Tensor, ranks: Sequence[int], block_rows: int) -> list[float]:
     """Values of the given ascending ranks among all N² squared distances (full matrix, both
     triangles and the zero diagonal), exactly, with memory bounded by a few blocks."""
@@ -105,13 +142,16 @@ def _select_ranks_full(t: Tensor, ranks: Sequence[int], block_rows: int) -> list
     r_min, r_max = min(ranks), max(ranks)
     blocks = [(r0, min(n, r0 + block_rows)) for r0 in range(0, n, block_rows)]
     cache = _sq_dist_block(coords, 0, n).reshape(-1) if len(blocks) == 1 else None
+    buf = None
+    if cache is None:
+        buf = (t.new_empty(block_rows, n), t.new_empty(block_rows, n))
 
     def each_block():
         if cache is not None:
             yield cache
         else:
             for r0, r1 in blocks:
-                yield _sq_dist_block(coords, r0, r1).reshape(-1)
+                yield _sq_dist_block(coords, r0, r1, buf).reshape(-1)
 
     # A window [lo, hi) guessed from a deterministic sample of entries, then verified by counting:
     # only values inside it are kept, so memory stays ~1 % of the matrix even for N = 10,000.
@@ -182,7 +222,7 @@ def _select_ranks_full(t: Tensor, ranks: Sequence[int], block_rows: int) -> list
 
 
 def pairwise_distance_percentile(
-    t: Tensor, q: float = 95.0, *, block_elements: int = DENSE_BLOCK_ELEMENTS
+    t: Tensor | np.ndarray, q: float = 95.0, *, block_elements: int = DENSE_BLOCK_ELEMENTS
 ) -> float:
     """``numpy.percentile(pdist(t), q)`` (linear interpolation), exactly, with bounded memory.
 
@@ -211,6 +251,8 @@ def pairwise_distance_percentile(
         raise ValueError(f"t: need at least 2 points for pairwise distances, got {n}")
     if not 0.0 <= q <= 100.0:
         raise ValueError(f"q must be in [0, 100], got {q}")
+    if isinstance(t, np.ndarray):
+        t = torch.from_numpy(np.ascontiguousarray(t, dtype=np.float64))
     t = t.detach().to(torch.float64)
     m = n * (n - 1) // 2
     # numpy's "linear" method: virtual index h = (M − 1)·q/100, lerp between floor(h) and floor(h)+1.
@@ -218,9 +260,13 @@ def pairwise_distance_percentile(
     a = int(math.floor(h))
     b = min(a + 1, m - 1)
     gamma = float(h - a)
-    # Among the full N×N matrix (zero diagonal first, every pair twice), unordered rank r sits at N + 2r.
-    block_rows = max(1, block_elements // n)
-    va, vb = _select_ranks_full(t, [n + 2 * a, n + 2 * b], block_rows)
+    if t.device.type == "cpu" and _CPU_NUMPY and m <= block_elements // 2:
+        va, vb = _select_ranks_condensed(t.numpy(), [a, b])  # t is a view when it came from numpy
+    else:
+        # Among the full N×N matrix (zero diagonal first, every pair twice), unordered rank r sits
+        # at N + 2r; blocks of whole rows keep that bookkeeping trivial.
+        block_rows = max(1, block_elements // n)
+        va, vb = _select_ranks_full(t, [n + 2 * a, n + 2 * b], block_rows)
     va, vb = math.sqrt(va), math.sqrt(vb)
     # numpy's _lerp: a + (b − a)·γ, computed from the top end when γ ≥ 0.5.
     diff = vb - va
@@ -232,21 +278,23 @@ def pairwise_distance_percentile(
 # --------------------------------------------------------------------------------------------------
 
 
-def _fps_distances(coords: Tensor, R9: Tensor, j: int, d_max: float, alpha: float) -> Tensor:
+def _fps_distances(xp: Any, coords: Any, R9: Any, j: int, d_max: float, alpha: float) -> Any:
     """``α·min(‖tᵢ−tⱼ‖/D_max, 1) + (1−α)·θᵢⱼ/π`` of every frame to frame ``j`` ``[N]``.
 
-    ``coords`` are the centres as rows ``[3, N]``; ``R9`` the row-major rotations as columns
-    ``[9, N]``, so ``Σ_c R9[c]·R9[c, j] = tr(RᵢᵀRⱼ)``; θ uses the authors' arccos-with-clip form.
-    The trace is accumulated entry by entry rather than with a matrix-vector product: BLAS kernels
-    round different rows differently, which would break exact ties between duplicated frames.
+    ``xp`` is ``numpy`` (CPU: no per-op dispatch or thread-pool cost for these short vectors) or
+    ``torch``. ``coords`` are the centres as rows ``[3, N]``; ``R9`` the row-major rotations as
+    columns ``[9, N]``, so ``Σ_c R9[c]·R9[c, j] = tr(RᵢᵀRⱼ)``; θ uses the authors' arccos-with-clip
+    form. The trace is accumulated entry by entry rather than with a matrix-vector product: BLAS
+    kernels round different rows differently, which would break exact ties between duplicated frames.
     """
     x, y, z = coords
-    dt = (((x - x[j]).square() + (y - y[j]).square()) + (z - z[j]).square()).sqrt()
+    dx, dy, dz = x - x[j], y - y[j], z - z[j]
+    dt = xp.sqrt((dx * dx + dy * dy) + dz * dz)
     tr = R9[0] * R9[0, j]
     for c in range(1, 9):
         tr = tr + R9[c] * R9[c, j]
-    theta = torch.arccos(((tr - 1.0) / 2.0).clamp(-1.0, 1.0))
-    return alpha * (dt / d_max).clamp(max=1.0) + (1.0 - alpha) * theta / math.pi
+    theta = xp.arccos(((tr - 1.0) / 2.0).clip(-1.0, 1.0))
+    return alpha * (dt / d_max).clip(None, 1.0) + (1.0 - alpha) * theta / math.pi
 
 
 def se3_fps(
@@ -306,23 +354,29 @@ def se3_fps(
     if k == 2:
         return torch.tensor([0, n - 1], dtype=torch.long, device=device)
     with torch.no_grad():
-        P = c2w.detach().to(torch.float64)
-        t = P[:, :3, 3].contiguous()
-        coords = t.T.contiguous()
-        R9 = P[:, :3, :3].reshape(n, 9).T.contiguous()
         q = percentile if d_max_mode == "percentile" else 100.0
-        d_max = pairwise_distance_percentile(t, q) + 1e-6
-        min_dist = torch.minimum(
-            _fps_distances(coords, R9, 0, d_max, alpha),
-            _fps_distances(coords, R9, n - 1, d_max, alpha),
+        xp: Any = np if device.type == "cpu" and _CPU_NUMPY else torch
+        if xp is np:
+            P = c2w.detach().numpy().astype(np.float64, copy=False)
+            coords = np.ascontiguousarray(P[:, :3, 3].T)
+            R9 = np.ascontiguousarray(P[:, :3, :3].reshape(n, 9).T)
+            d_max = pairwise_distance_percentile(np.ascontiguousarray(P[:, :3, 3]), q) + 1e-6
+        else:
+            P = c2w.detach().to(torch.float64)
+            coords = P[:, :3, 3].T.contiguous()
+            R9 = P[:, :3, :3].reshape(n, 9).T.contiguous()
+            d_max = pairwise_distance_percentile(P[:, :3, 3].contiguous(), q) + 1e-6
+        min_dist = xp.minimum(
+            _fps_distances(xp, coords, R9, 0, d_max, alpha),
+            _fps_distances(xp, coords, R9, n - 1, d_max, alpha),
         )
         min_dist[0] = -math.inf
         min_dist[n - 1] = -math.inf
         selected = [0, n - 1]
         for _ in range(k - 2):
-            j = int(torch.argmax(min_dist))  # first maximal index = ties to the lowest index
+            j = int(xp.argmax(min_dist))  # first maximal index = ties to the lowest index
             selected.append(j)
-            torch.minimum(min_dist, _fps_distances(coords, R9, j, d_max, alpha), out=min_dist)
+            min_dist = xp.minimum(min_dist, _fps_distances(xp, coords, R9, j, d_max, alpha))
             min_dist[j] = -math.inf
     return torch.tensor(sorted(selected), dtype=torch.long, device=device)
 

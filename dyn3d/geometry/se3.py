@@ -15,6 +15,7 @@ The se(3) tangent is **translation first**: ``xi = [v_x, v_y, v_z, w_x, w_y, w_z
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -362,9 +363,38 @@ def validate_poses(c2w: Tensor, *, atol: float = 1e-4, name: str = "poses") -> T
     if not (c2w.is_floating_point()):
         raise ValueError(f"{name}: expected a floating-point tensor, got {c2w.dtype}")
     batch = c2w.shape[:-2]
-    flat = c2w.detach().reshape(-1, 4, 4)
+    # Checked on the host in numpy: a handful of tiny batched ops, where torch's thread pool costs
+    # more than the maths (10x slower on a busy 2-core machine); CUDA poses are copied once.
+    flat = c2w.detach().reshape(-1, 4, 4).cpu().numpy()
     if flat.shape[0] == 0:
         return c2w
+
+    def first(mask: np.ndarray) -> int | None:
+        nz = np.flatnonzero(mask)
+        return int(nz[0]) if nz.size else None
+
+    bad = first(~np.isfinite(flat).all(axis=(-1, -2)))
+    if bad is not None:
+        raise ValueError(f"{_index_str(name, bad, batch)}: pose contains NaN or Inf: {flat[bad].tolist()}")
+    row_err = np.abs(flat[:, 3, :] - np.array([0.0, 0.0, 0.0, 1.0])).max(-1)
+    bad = first(row_err > atol)
+    if bad is not None:
+        raise ValueError(
+            f"{_index_str(name, bad, batch)}: bottom row is {flat[bad, 3].tolist()}, expected [0, 0, 0, 1]"
+        )
+    R = flat[:, :3, :3].astype(np.float64)
+    orth_err = np.abs(np.matmul(R.transpose(0, 2, 1), R) - np.eye(3)).max(axis=(-1, -2))
+    bad = first(orth_err > atol)
+    if bad is not None:
+        raise ValueError(
+            f"{_index_str(name, bad, batch)}: rotation is not orthonormal "
+            f"(max |RᵀR - I| = {orth_err[bad]:.3g} > atol = {atol:g})"
+        )
+    det = np.einsum("ni,ni->n", R[:, :, 0], np.cross(R[:, :, 1], R[:, :, 2]))
+    bad = first(det <= 0)
+    if bad is not None:
+        raise ValueError(f"{_index_str(name, bad, batch)}: rotation has det <= 0 (a reflection, not a rotation)")
+    return c2w
 
     def first(mask: Tensor) -> int | None:
         if bool(mask.any()):

@@ -941,7 +941,12 @@ def make_room(
         raise
     if final.exists():
         shutil.rmtree(final)
-    os.replace(root, final)
+    try:
+        os.replace(root, final)
+    except OSError:  # a concurrent call for the same scene id finished first: same seed, same bytes
+        shutil.rmtree(root, ignore_errors=True)
+        if not final.is_dir():
+            raise
     return final
 
 
@@ -970,8 +975,6 @@ def _write_room(room: Room, root: Path, num_gaussians: int) -> None:
         groups.append({"id": gid, "objectId": obj.object_id, "label": obj.label,
                        "segments": object_segs[obj.object_id], "obb": _object_obb(obj)})  # fmt: skip
         gid += 1
-    _dump_json(root / "scans" / "segments_anno.json",
-               {"sceneId": room.scene_id, "segGroups": groups})  # fmt: skip
 
     # capture poses (OpenGL c2w, as ScanNet++'s nerfstudio export)
     def frames(c2w: np.ndarray, prefix: str, bad: np.ndarray | None) -> list[dict[str, Any]]:
@@ -1025,3 +1028,6 @@ def _write_room(room: Room, root: Path, num_gaussians: int) -> None:
                      "segments": object_segs[o.object_id]} for o in room.objects],
         "capture_ring_semi_axes": _r(RING_FRACTION * room.size[:2]),
     })  # fmt: skip
+    # last: segments_anno.json is what marks a folder as a scene (an interrupted temp folder is not)
+    _dump_json(root / "scans" / "segments_anno.json",
+               {"sceneId": room.scene_id, "segGroups": groups})  # fmt: skip

@@ -26,6 +26,7 @@ __all__ = [
     "collate_prompts",
     "pad_completions",
     "training_inputs",
+    "completion_logits",
     "completion_logps",
 ]
 
@@ -113,6 +114,13 @@ def training_inputs(
     return out
 
 
+def completion_logits(model: Any, inputs: dict[str, Tensor], num_completion_tokens: int) -> Tensor:
+    """Logits [N, T, V] (float32) that predict the last ``T`` tokens of ``inputs["input_ids"]``."""
+    t = num_completion_tokens
+    out = model(**inputs, logits_to_keep=t + 1, use_cache=False)
+    return out.logits[:, -(t + 1) : -1, :].float()
+
+
 def completion_logps(
     model: Any,
     inputs: dict[str, Tensor],
@@ -133,9 +141,7 @@ def completion_logps(
     Returns:
         ``(logps [N, T] float32, entropy [N, T] or None)``.
     """
-    t = completion_ids.shape[1]
-    out = model(**inputs, logits_to_keep=t + 1, use_cache=False)
-    logits = out.logits[:, -(t + 1) : -1, :].float()
+    logits = completion_logits(model, inputs, completion_ids.shape[1])
     if temperature != 1.0:
         logits = logits / temperature
     lse = torch.logsumexp(logits, dim=-1)

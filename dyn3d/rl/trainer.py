@@ -27,7 +27,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import random
 import shutil
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -37,6 +36,13 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from dyn3d.rl.checkpoint import (
+    CHECKPOINT_PREFIX,
+    TRAINER_STATE,
+    find_latest_checkpoint,
+    rng_state,
+    set_rng_state,
+)
 from dyn3d.rl.collate import (
     collate_prompts,
     completion_logps,
@@ -56,10 +62,7 @@ from dyn3d.rl.sampler import (
     multimodal_token_ids,
 )
 
-__all__ = ["KinematicGSPO", "apply_lora", "lr_lambda", "find_latest_checkpoint", "init_distributed"]
-
-CHECKPOINT_PREFIX = "checkpoint-"
-_TRAINER_STATE = "trainer_state.json"
+__all__ = ["KinematicGSPO", "apply_lora", "lr_lambda", "init_distributed"]
 
 
 def init_distributed() -> None:
@@ -117,55 +120,6 @@ def apply_lora(model: Any, config: Any) -> Any:
     return peft_model
 
 
-def find_latest_checkpoint(output_dir: str | Path) -> Path | None:
-    """The checkpoint directory with the highest step under ``output_dir`` (or None)."""
-    best: tuple[int, Path] | None = None
-    root = Path(output_dir)
-    if not root.is_dir():
-        return None
-    for p in root.iterdir():
-        if p.is_dir() and p.name.startswith(CHECKPOINT_PREFIX) and (p / _TRAINER_STATE).is_file():
-            try:
-                step = int(p.name[len(CHECKPOINT_PREFIX) :])
-            except ValueError:
-                continue
-            if best is None or step > best[0]:
-                best = (step, p)
-    return None if best is None else best[1]
-
-
-def _rng_state() -> dict[str, Any]:
-    import numpy as np
-
-    np_state = np.random.get_state()
-    state: dict[str, Any] = {
-        "python": random.getstate(),
-        "numpy": [
-            np_state[0],
-            torch.from_numpy(np_state[1].copy()),
-            int(np_state[2]),
-            int(np_state[3]),
-            float(np_state[4]),
-        ],
-        "torch": torch.get_rng_state(),
-    }
-    if torch.cuda.is_available():
-        state["cuda"] = torch.cuda.get_rng_state_all()
-    return state
-
-
-def _set_rng_state(state: Mapping[str, Any]) -> None:
-    import numpy as np
-
-    py = state["python"]
-    random.setstate((py[0], tuple(py[1]), py[2]))
-    n = state["numpy"]
-    np.random.set_state((n[0], n[1].numpy().astype(np.uint32), n[2], n[3], n[4]))
-    torch.set_rng_state(state["torch"])
-    if "cuda" in state and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(state["cuda"])
-
-
 class KinematicGSPO:
     """Kinematic-GSPO trainer.
 
@@ -210,7 +164,7 @@ class KinematicGSPO:
         self.resume_dir = self._resolve_resume(cfg.resume_from)
         resume_step = None
         if self.resume_dir is not None:
-            resume_step = int(json.loads((self.resume_dir / _TRAINER_STATE).read_text())["step"])
+            resume_step = int(json.loads((self.resume_dir / TRAINER_STATE).read_text())["step"])
         if accelerator is None:
             from dyn3d.rl.tracking import JsonlTracker
 
@@ -373,9 +327,9 @@ class KinematicGSPO:
         if resume_from == "latest":
             return find_latest_checkpoint(self.config.output_dir)
         p = Path(resume_from)
-        if not (p / _TRAINER_STATE).is_file():
+        if not (p / TRAINER_STATE).is_file():
             raise ValueError(
-                f"GSPOConfig.resume_from = {resume_from!r}: no {_TRAINER_STATE} in that directory"
+                f"GSPOConfig.resume_from = {resume_from!r}: no {TRAINER_STATE} in that directory"
             )
         return p
 
@@ -722,7 +676,7 @@ class KinematicGSPO:
         if acc.is_main_process:
             torch.save(self.optimizer.state_dict(), ckpt / "optimizer.pt")
             torch.save(self.scheduler.state_dict(), ckpt / "scheduler.pt")
-            (ckpt / _TRAINER_STATE).write_text(
+            (ckpt / TRAINER_STATE).write_text(
                 json.dumps(
                     {
                         "step": self.step,
@@ -735,7 +689,7 @@ class KinematicGSPO:
                 )
                 + "\n"
             )
-        torch.save(_rng_state(), ckpt / f"rng_state_{self.rank}.pt")
+        torch.save(rng_state(), ckpt / f"rng_state_{self.rank}.pt")
         acc.wait_for_everyone()
         if acc.is_main_process and self.config.save_total_limit:
             ckpts = sorted(
@@ -757,7 +711,7 @@ class KinematicGSPO:
     def _load_checkpoint(self, ckpt: Path) -> None:
         from safetensors.torch import load_file
 
-        state = json.loads((ckpt / _TRAINER_STATE).read_text())
+        state = json.loads((ckpt / TRAINER_STATE).read_text())
         if int(state.get("world_size", self.world)) != self.world:
             raise ValueError(
                 f"{ckpt}: written by {state.get('world_size')} processes, resuming with {self.world} "
@@ -785,7 +739,7 @@ class KinematicGSPO:
         )
         rng_file = ckpt / f"rng_state_{self.rank}.pt"
         if rng_file.is_file():
-            _set_rng_state(torch.load(rng_file, map_location="cpu", weights_only=True))
+            set_rng_state(torch.load(rng_file, map_location="cpu", weights_only=True))
         self.step = int(state["step"])
         self.data_position = int(state["data_position"])
 

@@ -13,8 +13,9 @@ the essential matrix (``ratio`` times its Sampson residual, and at least ``paral
 scale is unknown) gives the accumulated rotation, the displacement direction in the first keyframe's
 camera frame (OpenCV axes, D8) and a polyline for the trajectory shape.
 
-What pixels alone can tell is answered — rotation amount (B3), motion direction (B2), motion type
-(B17), trajectory shape (B18) — and everything else (metric distances, speeds, objects) is a seeded
+What pixels alone can tell is answered — rotation amount (B3; with a failed pair the sum is a lower
+bound, used only for an open-ended top bin), motion direction (B2), motion type (B17), trajectory
+shape (B18), each only when at least half the pairs matched — and everything else (metric distances, speeds, objects) is a seeded
 random guess, marked ``abstain`` in the response. The baseline is the physical reference VLMs are
 measured against.
 """
@@ -43,6 +44,10 @@ __all__ = [
 ]
 
 _LETTERS = "ABCDEFGH"
+SIFT_CONTRAST = 0.005
+MIN_MATCHES = 8
+MIN_INLIERS = 12
+FLOW_FRACTION = 0.03
 # D7: 8 sectors of 45 degrees centred on the axes, clockwise from Front seen from above.
 SECTORS_8 = ("front", "front-right", "right", "rear-right", "rear", "rear-left", "left", "front-left")
 
@@ -126,7 +131,8 @@ def relative_motion(
     *,
     parallax_px: float | None = None,
     ratio: float = 3.0,
-    min_matches: int = 12,
+    min_matches: int = MIN_MATCHES,
+    min_inliers: int = MIN_INLIERS,
 ) -> PairMotion:
     """Relative camera motion between two grayscale or BGR images.
 
@@ -137,10 +143,11 @@ def relative_motion(
             translating; ``None`` = 0.2 % of the image diagonal (0.8 px at 320×240).
         ratio: the pair translates when the rotation-only residual exceeds ``ratio`` times the
             essential-matrix (Sampson) residual, and ``parallax_px``.
-        min_matches: below this many matches the pair is marked invalid (identity, no translation).
+        min_matches: below this many ratio-test matches the pair is marked invalid.
+        min_inliers: the pair is also invalid when neither model has this many inliers.
     """
     return _relative_from_features(
-        _features(img0), _features(img1), K, img0.shape[:2], parallax_px, ratio, min_matches
+        _features(img0), _features(img1), K, img0.shape[:2], parallax_px, ratio, min_matches, min_inliers
     )
 
 
@@ -149,7 +156,9 @@ def _features(img: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
     import cv2
 
     g = img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-    kp, desc = cv2.SIFT_create(nfeatures=1000).detectAndCompute(g, None)
+    # A low contrast threshold (OpenCV's default is 0.04) keeps enough keypoints on the smooth,
+    # low-texture surfaces of splat renders; the ratio test and RANSAC reject the weak ones.
+    kp, desc = cv2.SIFT_create(nfeatures=1000, contrastThreshold=SIFT_CONTRAST).detectAndCompute(g, None)
     return np.float64([k.pt for k in kp]).reshape(-1, 2), desc
 
 
@@ -161,6 +170,7 @@ def _relative_from_features(
     parallax_px: float | None,
     ratio: float,
     min_matches: int,
+    min_inliers: int = 12,
 ) -> PairMotion:
     import cv2
 
@@ -184,40 +194,78 @@ def _relative_from_features(
         return v / np.linalg.norm(v, axis=1, keepdims=True)
 
     b0, b1 = bearings(p0), bearings(p1)
-    _, hmask = cv2.findHomography(p0, p1, cv2.RANSAC, 3.0)
-    inl = hmask.ravel().astype(bool) if hmask is not None else np.ones(len(p0), bool)
-    if inl.sum() < 4:
-        inl = np.ones(len(p0), bool)
-    R_rot = _kabsch(b0[inl], b1[inl])
-    proj = (b0 @ R_rot.T) @ K.T
-    proj = proj[:, :2] / proj[:, 2:3]
-    residual = float(np.median(np.linalg.norm(proj - p1, axis=1)))
+    tau = max(2.0, 0.005 * math.hypot(w, h))  # inlier threshold, pixels
+    R_rot, rot_err = _rotation_ransac(b0, b1, p1, K, tau)
+    rot_inl = rot_err < tau
     # MAGSAC++ is markedly more accurate than plain RANSAC on short baselines (about 0.1 vs
     # 1-2 degrees of rotation error on the test renders).
     method = getattr(cv2, "USAC_MAGSAC", cv2.RANSAC)
     E, emask = cv2.findEssentialMat(p0, p1, K, method=method, prob=0.9999, threshold=1.0)
     if E is None or E.shape[0] < 3:
-        return PairMotion(R_rot, np.zeros(3), False, residual, len(good))
+        if rot_inl.sum() < min_inliers:
+            return invalid
+        return PairMotion(R_rot, np.zeros(3), False, float(np.median(rot_err[rot_inl])), len(good))
     E = E[:3]  # several stacked solutions are possible; take the best-scored one
-    # Model selection: a translating camera leaves parallax that no rotation explains but the
-    # essential matrix does. Compare the two median residuals in pixels (Sampson distance for E).
-    e_res = _sampson_px(E, b0, b1, float(K[0, 0]))
-    if residual <= max(thr, ratio * e_res):
+    e_err = _sampson_px(E, b0, b1, float(K[0, 0]))
+    e_inl = e_err < tau
+    if max(rot_inl.sum(), e_inl.sum()) < min_inliers:
+        return invalid  # too few consistent matches for either model: no evidence either way
+    # Model selection (GRIC-like: prefer the 3-DOF rotation when it explains the data about as well
+    # as the 5-DOF essential matrix). On the points the essential matrix explains, a translating
+    # camera leaves parallax that no rotation removes.
+    on_e = e_inl if e_inl.any() else np.ones(len(p0), bool)
+    residual = float(np.median(rot_err[on_e]))
+    # The residual must also be a visible fraction of the image motion: small calibration errors
+    # (principal point, rendering) leave a residual that grows with the rotation angle.
+    flow = float(np.median(np.linalg.norm(p1[on_e] - p0[on_e], axis=1)))
+    bar = max(thr, ratio * float(np.median(e_err[on_e])), FLOW_FRACTION * flow)
+    translating = bool(rot_inl.sum() < 0.7 * e_inl.sum() and residual > bar)
+    if not translating:
         return PairMotion(R_rot, np.zeros(3), False, residual, len(good))
     _, R, t, _ = cv2.recoverPose(E, p0, p1, K, mask=emask)
     t = t.ravel() / (np.linalg.norm(t) + 1e-12)
     return PairMotion(R, t, True, residual, len(good))
 
 
-def _sampson_px(E: np.ndarray, b0: np.ndarray, b1: np.ndarray, focal: float) -> float:
-    """Median Sampson distance of normalised correspondences under E, scaled to pixels."""
+def _rotation_ransac(
+    b0: np.ndarray, b1: np.ndarray, p1: np.ndarray, K: np.ndarray, tau: float, iters: int = 200
+) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation-only model by 2-point RANSAC on bearings [N, 3], refined by Kabsch on its inliers.
+
+    Returns the rotation [3, 3] and the reprojection error [N] (pixels) of every match.
+    """
+    def errors(R: np.ndarray) -> np.ndarray:
+        q = (b0 @ R.T) @ K.T
+        with np.errstate(divide="ignore", invalid="ignore"):
+            uv = q[:, :2] / q[:, 2:3]
+        err = np.linalg.norm(uv - p1, axis=1)
+        err[~np.isfinite(err) | (q[:, 2] <= 0)] = np.inf
+        return err
+
+    rng = np.random.default_rng(0)  # deterministic: same frames, same answer
+    n = len(b0)
+    best_R, best_count = np.eye(3), -1
+    for _ in range(iters if n > 2 else 1):
+        idx = rng.choice(n, size=min(2, n), replace=False)
+        R = _kabsch(b0[idx], b1[idx])
+        count = int((errors(R) < tau).sum())
+        if count > best_count:
+            best_R, best_count = R, count
+    inl = errors(best_R) < tau
+    if inl.sum() >= 3:
+        best_R = _kabsch(b0[inl], b1[inl])
+    return best_R, errors(best_R)
+
+
+def _sampson_px(E: np.ndarray, b0: np.ndarray, b1: np.ndarray, focal: float) -> np.ndarray:
+    """Sampson distance [N] of normalised correspondences under E, scaled to pixels."""
     x0 = b0 / b0[:, 2:3]
     x1 = b1 / b1[:, 2:3]
     Ex0 = x0 @ E.T
     Etx1 = x1 @ E
     num = np.einsum("ij,ij->i", x1, Ex0) ** 2
     den = Ex0[:, 0] ** 2 + Ex0[:, 1] ** 2 + Etx1[:, 0] ** 2 + Etx1[:, 1] ** 2 + 1e-18
-    return float(np.median(np.sqrt(num / den))) * focal
+    return np.sqrt(num / den) * focal
 
 
 def monocular_vo(frames: Sequence[str | Path | np.ndarray], K: np.ndarray | None = None) -> VOResult:
@@ -245,7 +293,7 @@ def monocular_vo(frames: Sequence[str | Path | np.ndarray], K: np.ndarray | None
     centers = [c.copy()]
     feats = [_features(img) for img in imgs]  # each frame's features serve two pairs
     for a, b in zip(feats[:-1], feats[1:]):
-        pm = _relative_from_features(a, b, K, imgs[0].shape[:2], None, 3.0, 12)
+        pm = _relative_from_features(a, b, K, imgs[0].shape[:2], None, 3.0, MIN_MATCHES, MIN_INLIERS)
         res.pairs.append(pm)
         if pm.valid:
             res.rotation_deg += _rotation_angle_deg(pm.R)
@@ -383,10 +431,14 @@ class GeometryBaseline:
         opts = list(q.options)
         if kind == "rotation":
             ang = vo.rotation_deg
+            failed = len(vo.pairs) - vo.valid_pairs
             for i, o in enumerate(opts):
                 b = _bin_of(o)
-                if b and b[0] <= ang < b[1]:
+                # with failed pairs the sum is only a lower bound: usable in an open-ended top bin
+                if b and b[0] <= ang < b[1] and (failed == 0 or b[1] == math.inf):
                     return i, f"rotation {ang:.1f} deg"
+            if failed:
+                return None, f"rotation at least {ang:.1f} deg ({failed} pairs failed)"
             return None, f"rotation {ang:.1f} deg (no bin)"
         if kind == "motion":
             want = ("mixed" if vo.rotates else "translation") if vo.translates else (

@@ -1,5 +1,7 @@
 """Geometry baseline: monocular VO against the known poses of the hand-made benchmark."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from _eval_fixtures import K, _poses, cached_benchmark, render
@@ -71,3 +73,39 @@ def test_geometry_baseline_answers_what_pixels_tell(bench, tmp_path):
     evaluate(bench, "geometry", tmp_path / "g2", progress=False, plots=False, sample_file=tmp_path / "ids.txt")
     again = {r["id"]: r["raw_response"] for r in read_results(tmp_path / "g2" / "results.jsonl")}
     assert again == {r["id"]: r["raw_response"] for r in others}
+
+
+def _fake(pairs_valid, rotation_deg, translating=False):
+    from dyn3d.models.visual_odometry import PairMotion, VOResult
+
+    pairs = [PairMotion(np.eye(3), np.zeros(3), translating, 0.0, 50, valid=v) for v in pairs_valid]
+    valid = [p for p in pairs if p.valid]
+    return VOResult(pairs=pairs, rotation_deg=rotation_deg, centers=np.zeros((len(pairs) + 1, 3)),
+                    translating_fraction=float(translating) if valid else 0.0, valid_pairs=len(valid))
+
+
+B3_OPTIONS = ("less than 15 degrees", "15 degrees to under 360 degrees",
+              "360 degrees to under 600 degrees", "600 degrees or more")
+
+
+@pytest.mark.parametrize(
+    "valid,deg,expect",
+    [
+        ([True] * 7, 200.0, "B"),            # all pairs matched: the bin of the sum
+        ([True] * 5 + [False] * 2, 262.0, None),  # a lower bound inside a bounded bin: abstain
+        ([True] * 5 + [False] * 2, 700.0, "D"),   # a lower bound in the open top bin is enough
+        ([True] * 2 + [False] * 5, 700.0, None),  # most pairs failed: abstain
+    ],
+)
+def test_rotation_amount_with_failed_pairs(valid, deg, expect):
+    from dyn3d.models.base import Query
+    from dyn3d.models.visual_odometry import GeometryBaseline
+
+    g = GeometryBaseline()
+    q = Query("q", (Path("a.jpg"), Path("b.jpg")), "", options=B3_OPTIONS, row={"type_id": "B3"})
+    g.estimate = lambda _q: _fake(valid, deg)
+    resp = g.answer([q])[0]
+    if expect is None:
+        assert "abstain" in resp
+    else:
+        assert resp.endswith(f"Answer: {expect}") and "abstain" not in resp

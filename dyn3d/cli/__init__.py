@@ -19,6 +19,7 @@ COMMAND_MODULES: list[str] = [
     "dyn3d.cli.bench_eval",
     "dyn3d.cli.scene",
     "dyn3d.cli.bench_build",
+    "dyn3d.cli.train",
 ]
 
 GROUP_HELP = {

@@ -24,7 +24,7 @@ import random
 import time
 from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -124,7 +124,6 @@ class EvalConfig:
     progress: bool = True
     merge: bool = True
     plots: bool = True
-    extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.frames not in FRAME_SETS:
@@ -558,9 +557,15 @@ def barrier(world_size: int) -> bool:
 
     if not dist.is_available():
         return False
-    if not dist.is_initialized():
-        dist.init_process_group("gloo")
-    dist.barrier()
+    if dist.is_initialized():  # e.g. accelerate already set one up
+        dist.barrier()
+        return True
+    # One sync point is all the merge needs: create a gloo group, meet, and tear it down again.
+    dist.init_process_group("gloo")
+    try:
+        dist.barrier()
+    finally:
+        dist.destroy_process_group()
     return True
 
 

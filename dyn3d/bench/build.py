@@ -55,7 +55,9 @@ import numpy as np
 from dyn3d.bench.questions import GenerationConfig, generate_scene_questions
 
 __all__ = [
+    "EMBEDDED_FLOW_MAX_SIDE",
     "EMBEDDED_RESOLUTION",
+    "FLOW_MAX_SIDE",
     "PAPER_RESOLUTION",
     "BuildConfig",
     "BuildReport",
@@ -71,9 +73,15 @@ logger = logging.getLogger(__name__)
 BUILD_VERSION = "1"
 #: The paper's render resolution (real ScanNet++ scenes).
 PAPER_RESOLUTION = (1752, 1168)
-#: Default for the embedded rooms: the paper's aspect ratio at about 1/5.4 of its width, so the
-#: whole demo (3 rooms × 5 videos, all frame sets) renders in a few minutes on 2 CPU cores.
-EMBEDDED_RESOLUTION = (324, 216)
+#: Default for the embedded rooms: the paper's 3:2 aspect ratio at 240×160 (the rooms' Gaussian
+#: density suits 160–320 px renders), so the whole demo (3 rooms × 5 videos, all frame sets) renders
+#: in minutes on 2 CPU cores.
+EMBEDDED_RESOLUTION = (240, 160)
+#: Long side of the flow proxy's low-resolution pass: the proxy's own resize limit (224 px) for real
+#: scenes; 112 px for the embedded rooms (their renders are small already, and DIS flow on 112 px
+#: images still tracks the room textures).
+FLOW_MAX_SIDE = 224
+EMBEDDED_FLOW_MAX_SIDE = 112
 FRAME_SETS = ("se3fps", "uniform", "flow")
 _SYNTHETIC_MARKER = "synthetic_room.json"
 
@@ -89,10 +97,13 @@ class BuildConfig:
         k: keyframes per frame set (8).
         alpha: SE(3)-FPS translation weight (0.7).
         frame_sets: which frame sets to make: "se3fps" (always), "uniform", "flow".
-        flow_max_side: long side of the low-resolution render for the flow proxy (224, the flow
-            proxy's own resize limit, so the low-res pass loses nothing).
+        flow_max_side: long side of the low-resolution render for the flow proxy; None =
+            :data:`FLOW_MAX_SIDE` (224, the proxy's own resize limit, so the low-res pass loses
+            nothing) for real scenes and :data:`EMBEDDED_FLOW_MAX_SIDE` (112) for embedded rooms.
         trajectories: names to build (the five of the paper); None = all returned.
-        trajectory_kwargs: extra keyword arguments of the trajectory function (e.g. frame counts).
+        trajectory_kwargs: extra keyword arguments of
+            :func:`~dyn3d.geometry.counterfactual_trajectories` (e.g. ``frames={"fast": 150, ...}``
+            to change frame counts, ``num_clusters``).
         seed: seed of trajectories and questions (0).
         jpeg_quality: JPEG quality (95, OpenCV's default, as the authors' extractor).
         questions: :class:`~dyn3d.bench.questions.GenerationConfig` (its seed is replaced by ``seed``).
@@ -106,7 +117,7 @@ class BuildConfig:
     k: int = 8
     alpha: float = 0.7
     frame_sets: tuple[str, ...] = FRAME_SETS
-    flow_max_side: int = 224
+    flow_max_side: int | None = None
     trajectories: tuple[str, ...] | None = ("fast", "smooth", "slow", "rotation", "translation")
     trajectory_kwargs: Mapping[str, Any] = field(default_factory=dict)
     seed: int = 0
@@ -232,24 +243,6 @@ def read_jsonl(path: str | Path) -> list[dict[str, Any]]:
     return out
 
 
-def write_pose_json(path: Path, c2w: np.ndarray, *, fps: float, width: int, height: int, K: np.ndarray,
-                    trajectory_type: str, generator: Mapping[str, Any]) -> None:
-    """The authors' ``video_<traj>.json`` (``frames[i].camera_to_world``) plus dyn3d's fields (§5.6)."""
-    doc = {
-        "frames": [{"camera_to_world": m.tolist()} for m in np.asarray(c2w, dtype=np.float64)],
-        "frame": "scannetpp_world",
-        "camera_axes": "opencv",
-        "units": "m",
-        "fps": fps,
-        "width": width,
-        "height": height,
-        "intrinsics": {"fx": float(K[0, 0]), "fy": float(K[1, 1]), "cx": float(K[0, 2]), "cy": float(K[1, 2])},
-        "trajectory_type": trajectory_type,
-        "generator": dict(generator),
-    }
-    _atomic_write(path, json.dumps(doc) + "\n")
-
-
 def _write_jpeg(path: Path, rgb: np.ndarray, quality: int) -> None:
     import cv2
 
@@ -319,8 +312,14 @@ def _flow_candidate_guess(n: int) -> list[int]:
 def _default_trajectories(scene: Any, cfg: BuildConfig) -> dict[str, np.ndarray]:
     from dyn3d.geometry import counterfactual_trajectories
 
+    kw = dict(cfg.trajectory_kwargs)
+    if "vertices" not in kw:
+        try:  # exact scene depth along the translation direction (geometry.md §5.5)
+            kw["vertices"] = np.asarray(scene.mesh.vertices, dtype=np.float64)
+        except Exception:  # noqa: BLE001 - without a readable mesh the bounds' corners are used
+            logger.warning("scene %s: mesh not readable, translation depth from the bounds", scene.scene_id)
     out = counterfactual_trajectories(
-        scene.capture_c2w, scene.bounds[0], scene.bounds[1], fps=cfg.fps, seed=cfg.seed, **dict(cfg.trajectory_kwargs)
+        scene.capture_c2w, scene.bounds[0], scene.bounds[1], fps=cfg.fps, seed=cfg.seed, **kw
     )
     return {str(k): np.asarray(v.detach().cpu() if hasattr(v, "detach") else v, dtype=np.float64) for k, v in out.items()}
 
@@ -353,7 +352,7 @@ def build_scene(
     from dyn3d.bench.metadata import build_metadata, metadata_path, save_metadata
     from dyn3d.bench.qc import VideoEvidence, check_questions
     from dyn3d.bench.scannetpp import load_scene
-    from dyn3d.geometry import flow_fps, se3_fps, uniform_frames
+    from dyn3d.geometry import flow_fps, save_poses_json, se3_fps, uniform_frames
 
     cfg = config or BuildConfig()
     out = Path(out)
@@ -394,7 +393,8 @@ def build_scene(
         if "uniform" in cfg.frame_sets:
             sets["uniform"] = [int(i) for i in uniform_frames(n, cfg.k).tolist()]
         if "flow" in cfg.frame_sets:
-            s = min(1.0, cfg.flow_max_side / max(W, H))
+            side = cfg.flow_max_side or (EMBEDDED_FLOW_MAX_SIDE if embedded else FLOW_MAX_SIDE)
+            s = min(1.0, side / max(W, H))
             wl, hl = max(8, round(W * s)), max(8, round(H * s))
             Kl = np.asarray(scene.intrinsics.scaled(wl, hl).K, dtype=np.float64)
             lazy = _LowResFrames(lambda idx, _c=c2w, _w=wl, _h=hl, _K=Kl: render(_c, idx, _w, _h, _K, False)[0], n)
@@ -419,7 +419,8 @@ def build_scene(
         depth_by_video[name] = depths
         sheets[name] = [(i, rgb[pos[i]]) for i in sets["se3fps"]]
         pose_rel = f"{sid}_hq/video_{name}.json"
-        write_pose_json(out / "videos" / pose_rel, c2w, fps=cfg.fps, width=W, height=H, K=K,
+        save_poses_json(out / "videos" / pose_rel, c2w, fps=cfg.fps, width=W, height=H,
+                        intrinsics={"fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2]},
                         trajectory_type=name, generator=gen)
         meta = build_metadata(
             scene, name, torch.as_tensor(c2w), fps=cfg.fps, width=W, height=H, K=K,

@@ -272,16 +272,20 @@ class Draft:
 
 
 def _req(d: Mapping[str, Any], key: str, where: str) -> Any:
-    if not isinstance(d, Mapping) or key not in d:
-        raise MetadataError(f"{where}: missing field {key!r}")
-    return d[key]
+    try:
+        return d[key]
+    except (KeyError, TypeError, IndexError):
+        raise MetadataError(f"{where}: missing field {key!r}") from None
 
 
 def _vec3(v: Any, where: str) -> np.ndarray:
-    a = np.asarray(v, dtype=np.float64)
-    if a.shape != (3,) or not np.all(np.isfinite(a)):
+    try:
+        x, y, z = (float(c) for c in v)
+    except (TypeError, ValueError):
+        raise MetadataError(f"{where}: expected 3 finite numbers, got {v!r}") from None
+    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
         raise MetadataError(f"{where}: expected 3 finite numbers, got {v!r}")
-    return a
+    return np.array((x, y, z))
 
 
 @dataclass(frozen=True)
@@ -309,7 +313,8 @@ class ObjectView:
 
     @property
     def name(self) -> str:
-        return self.label.strip()
+        """The label as questions print it (stripped)."""
+        return self.label
 
     def visible_at(self, frame: int) -> bool:
         o = self.obs.get(frame)
@@ -376,7 +381,7 @@ class VideoContext:
             self.objects.append(
                 ObjectView(
                     object_id=_req(o, "object_id", ow),
-                    label=str(_req(o, "label", ow)),
+                    label=str(_req(o, "label", ow)).strip(),
                     centroid=_vec3(_req(o, "centroid", ow), f"{ow}.centroid"),
                     axes_lengths=_vec3(_req(obb, "axes_lengths", f"{ow}.obb"), f"{ow}.obb.axes_lengths"),
                     visible_frames=vf,
@@ -384,6 +389,7 @@ class VideoContext:
                 )
             )
         self.label_counts = Counter(o.name.lower() for o in self.objects)
+        self._nameable: list[ObjectView] | None = None
 
     # ---- motion
     def motion(self, key: str) -> float:
@@ -409,11 +415,13 @@ class VideoContext:
 
     # ---- objects
     def nameable(self) -> list[ObjectView]:
-        """Objects with a scene-unique label that are visible in at least one keyframe."""
-        return [
-            o for o in self.objects
-            if self.label_counts[o.name.lower()] == 1 and any(o.visible_at(f) for f in self.keyframes)
-        ]
+        """Objects with a scene-unique label that are visible in at least one keyframe (a new list)."""
+        if self._nameable is None:
+            self._nameable = [
+                o for o in self.objects
+                if self.label_counts[o.name.lower()] == 1 and any(o.visible_at(f) for f in self.keyframes)
+            ]
+        return list(self._nameable)
 
     def rng(self, cfg: GenerationConfig, type_id: str, ordinal: int) -> np.random.Generator:
         return seeded_rng(cfg.seed, self.scene_id, self.trajectory_name, type_id, ordinal)

@@ -12,8 +12,9 @@ Answer letters: within a scene, questions are visited type by type (in ``cfg.typ
 by video, ordinal by ordinal, and the correct option's position cycles A, B, C, D from a start letter
 drawn from SHA-256 of ``"{seed}|{scene_id}|letters"``. So within each type the letters cycle in
 generation order, every scene is balanced to within one question per letter, and a sharded build
-is balanced without a global pass. The three other options fill the remaining positions in the
-order of a permutation seeded by ``"{seed}|{scene}|{trajectory}|{type}|{ordinal}|options"``.
+is balanced without a global pass. The three other options fill the remaining positions in one of
+the six orders, chosen by the first byte (mod 6) of SHA-256 of
+``"{seed}|{scene}|{trajectory}|{type}|{ordinal}|options"`` (cheaper than a PCG64 per question).
 """
 
 from __future__ import annotations
@@ -56,6 +57,7 @@ QUESTIONS_VERSION = "1.0"
 LETTERS = "ABCD"
 _DD_BUCKETS = (0.1, 0.5, 1.0, 2.0, 5.0)
 _DD_EDGES = (0.2236, 0.7071, 1.4142, 3.1623)
+_PERMS_3 = ((0, 1, 2), (0, 2, 1), (1, 0, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0))
 
 Generator = Callable[[VideoContext, GenerationConfig], list[Draft]]
 
@@ -123,8 +125,9 @@ def _config_digest(cfg: GenerationConfig) -> str:
 
 
 def _row(ctx: VideoContext, d: Draft, pos: int, cfg: GenerationConfig, digest: str) -> dict[str, Any]:
-    rng = seeded_rng(cfg.seed, ctx.scene_id, ctx.trajectory_name, d.type_id, d.ordinal, "options")
-    others = [d.distractors[int(i)] for i in rng.permutation(3)]
+    key = f"{cfg.seed}|{ctx.scene_id}|{ctx.trajectory_name}|{d.type_id}|{d.ordinal}|options".encode()
+    perm = _PERMS_3[hashlib.sha256(key).digest()[0] % 6]
+    others = [d.distractors[i] for i in perm]
     texts = others[:pos] + [d.correct] + others[pos:]
     options = [f"{letter}. {t}" for letter, t in zip(LETTERS, texts)]
     bucket = ctx.delta_d_bucket

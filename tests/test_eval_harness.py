@@ -307,3 +307,12 @@ def test_model_spec_strings(tmp_path):
         load_model("hf")
     m = load_model("py:dyn3d.models.baselines:RandomBaseline", seed=9)
     assert m.seed == 9
+
+
+def test_resume_refuses_another_model_or_frame_set(tmp_path):
+    data = write_rows(tmp_path / "d", synthetic_rows(5))
+    evaluate(data, "random", tmp_path / "o", progress=False, plots=False)
+    with pytest.raises(ValueError, match="model='random'"):
+        evaluate(data, "oracle", tmp_path / "o", progress=False, plots=False)
+    with pytest.raises(ValueError, match="frame_set='se3fps'"):
+        evaluate(data, "random", tmp_path / "o", progress=False, plots=False, frames="uniform")

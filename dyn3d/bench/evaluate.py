@@ -409,9 +409,29 @@ def result_files(out: str | Path, name: str = RESULTS_NAME) -> list[Path]:
     return [p for p in [out / name, *sorted(out.glob(f"shard_*/{name}"))] if p.is_file()]
 
 
-def done_ids(out: str | Path, name: str = RESULTS_NAME) -> set[str]:
-    """Ids already answered in any result file under ``out`` (for resuming)."""
-    return {str(r["id"]) for p in result_files(out, name) for r in read_results(p)}
+def done_ids(
+    out: str | Path, name: str = RESULTS_NAME, expect: dict[str, Any] | None = None
+) -> set[str]:
+    """Ids already answered in any result file under ``out`` (for resuming).
+
+    Args:
+        expect: fields every existing row must match (e.g. ``{"model": …, "frame_set": …}``), so that
+            a resumed run never mixes two models or two frame sets in one results folder.
+
+    Raises:
+        ValueError: an existing row disagrees with ``expect``.
+    """
+    ids = set()
+    for p in result_files(out, name):
+        for r in read_results(p):
+            for key, val in (expect or {}).items():
+                if key in r and r[key] != val:
+                    raise ValueError(
+                        f"{p} holds results with {key}={r[key]!r}, but this run has {key}={val!r}; "
+                        "use another output folder"
+                    )
+            ids.add(str(r["id"]))
+    return ids
 
 
 def _gold(q: Query) -> str:
@@ -467,6 +487,7 @@ def run_queries(
     batch_size: int = 8,
     skip_ids: Iterable[str] = (),
     make_row: Callable[[Query, str, str, float], dict[str, Any]] = default_row,
+    extra_fields: dict[str, Any] | None = None,
     progress: bool = True,
     desc: str = "eval",
 ) -> list[dict[str, Any]]:
@@ -498,6 +519,8 @@ def run_queries(
             dt = (time.perf_counter() - t0) / len(batch)
             for q, resp in zip(batch, responses):
                 r = make_row(q, resp, model_name, dt)
+                if extra_fields:
+                    r.update(extra_fields)
                 correct += bool(r.get("is_correct"))
                 parsed += r.get("predicted_answer") is not None
                 f.write(json.dumps(r, ensure_ascii=False) + "\n")
@@ -654,7 +677,7 @@ def evaluate(
             raise ValueError(f"option_shuffle: no question of type {sorted(wanted)} in {data}")
     mine = shard_rows(rows, rank, world)
     out.mkdir(parents=True, exist_ok=True)
-    done = done_ids(out)
+    done = done_ids(out, expect={"model": model_name, "frame_set": cfg.frames})
     results_path = out / (RESULTS_NAME if world == 1 else f"shard_{rank}/{RESULTS_NAME}")
     frames_root = Path(cfg.frames_root) if cfg.frames_root else data / "frames"
     meta_root = Path(cfg.metadata_root) if cfg.metadata_root else data / "metadata"
@@ -665,6 +688,7 @@ def evaluate(
         results_path,
         model_name=model_name,
         batch_size=cfg.batch_size,
+        extra_fields={"frame_set": cfg.frames},
         progress=cfg.progress,
         desc=f"eval[{rank}/{world}]" if world > 1 else "eval",
     )

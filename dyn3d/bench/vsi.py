@@ -312,7 +312,7 @@ def evaluate_vsi(
     rank, world = dist_env()
     mine = shard_rows(rows, rank, world)
     out.mkdir(parents=True, exist_ok=True)
-    done = done_ids(out, RESULTS_NAME)
+    done = done_ids(out, RESULTS_NAME, expect={"model": model_name})
     froot = Path(frames_root) if frames_root else data / "frame_cache"
     queries = vsi_queries([r for r in mine if str(r["id"]) not in done], froot, num_frames)
     path = out / (RESULTS_NAME if world == 1 else f"shard_{rank}/{RESULTS_NAME}")

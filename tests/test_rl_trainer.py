@@ -240,6 +240,11 @@ def test_config_validation_and_yaml(tmp_path):
     p.write_text("max_steps: 7\nbogus_field: 1\n")
     with pytest.raises(ValueError, match=r"c\.yaml.*bogus_field"):
         GSPOConfig.from_yaml(p)
+    p.write_text("max_steps: 7\nlearning_rate: 1e-5\n")  # YAML 1.1 reads 1e-5 as a string
+    assert GSPOConfig.from_yaml(p).learning_rate == 1e-5
+    p.write_text("learning_rate: fast\n")
+    with pytest.raises(ValueError, match="'learning_rate' = 'fast'"):
+        GSPOConfig.from_yaml(p)
     p.write_text("max_steps: 7\nbeta: 0.0\n")
     c = GSPOConfig.from_yaml(p, {"seed": 3})
     assert (c.max_steps, c.beta, c.seed, c.lora_r, c.lora_alpha) == (7, 0.0, 3, 32, 64)

@@ -22,6 +22,7 @@ _PROCESSORS: dict[str, str] = {
     "qwen2_5_vl": "Qwen2_5_VLProcessor",
     "qwen3_vl": "Qwen3VLProcessor",
     "qwen3_vl_moe": "Qwen3VLProcessor",
+    "internvl": "InternVLProcessor",
 }
 _CACHE: dict[str, type] = {}
 
@@ -31,7 +32,8 @@ def video_free_processor_class(model_type: str) -> type:
 
     ``ProcessorMixin`` derives its attribute list from the ``__init__`` signature, so a subclass
     whose ``__init__`` does not take ``video_processor`` (and passes ``None`` up) works for images
-    without torchvision. Supported ``model_type``: ``qwen2_vl``, ``qwen2_5_vl``, ``qwen3_vl``.
+    without torchvision. Supported ``model_type``: ``qwen2_vl``, ``qwen2_5_vl``, ``qwen3_vl``,
+    ``qwen3_vl_moe`` and ``internvl`` (the transformers-native ``*-HF`` InternVL checkpoints).
 
     Example:
         >>> from dyn3d.models.loading import video_free_processor_class
@@ -126,6 +128,7 @@ def load_vlm(
     adapter_path: str | Path | None = None,
     max_pixels: int | None = None,
     trust_remote_code: bool = False,
+    image_processor_kwargs: dict[str, Any] | None = None,
 ) -> tuple[Any, Any]:
     """Load ``(model, processor)`` for an image-text-to-text checkpoint.
 
@@ -137,6 +140,8 @@ def load_vlm(
         adapter_path: optional PEFT adapter directory; the returned model is then a ``PeftModel``.
         max_pixels: overrides the image processor's pixel budget (Qwen ``max_pixels``).
         trust_remote_code: forwarded to transformers (InternVL needs it).
+        image_processor_kwargs: attributes to set on the image processor (for example
+            ``{"crop_to_patches": False}`` for single-tile InternVL frames); unknown names raise.
 
     Returns:
         ``(model, processor)``; the model is in eval mode.
@@ -173,6 +178,13 @@ def load_vlm(
         processor = rebuild_processor(path, trust_remote_code=trust_remote_code)
     if max_pixels is not None:
         _set_max_pixels(processor, max_pixels)
+    for key, value in (image_processor_kwargs or {}).items():
+        if not hasattr(processor.image_processor, key):
+            raise ValueError(
+                f"load_vlm: image processor {type(processor.image_processor).__name__} has no "
+                f"attribute {key!r} (image_processor_kwargs)"
+            )
+        setattr(processor.image_processor, key, value)
 
     if adapter_path is not None:
         from peft import PeftModel

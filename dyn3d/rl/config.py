@@ -12,7 +12,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-__all__ = ["GSPOConfig", "LORA_TARGETS", "VISION_MODULES_REGEX", "load_yaml_config"]
+__all__ = [
+    "GSPOConfig",
+    "LORA_TARGETS",
+    "VISION_MODULES_REGEX",
+    "load_yaml_config",
+    "coerce_fields",
+]
 
 #: LoRA targets of the paper (attention and MLP projections of the language model).
 LORA_TARGETS: tuple[str, ...] = (
@@ -42,6 +48,8 @@ class GSPOConfig:
         dtype: model dtype (``"bfloat16"`` as the authors; ``"float32"`` on CPU).
         trust_remote_code: forwarded to transformers.
         max_pixels: image pixel budget (authors' RL: 100,352 for Qwen; ``None`` keeps the processor's).
+        image_processor_kwargs: attributes set on the image processor (InternVL single tile:
+            ``{crop_to_patches: false}``).
         system_prompt: optional system message (none in the authors' RL data).
         max_prompt_length: prompts longer than this raise (prompts with images are never truncated).
         max_images_per_prompt: rows with more images raise (authors: 8).
@@ -101,6 +109,7 @@ class GSPOConfig:
     dtype: str = "bfloat16"
     trust_remote_code: bool = False
     max_pixels: int | None = 100_352
+    image_processor_kwargs: dict[str, Any] | None = None
     system_prompt: str | None = None
     max_prompt_length: int = 4096
     max_images_per_prompt: int = 8
@@ -237,6 +246,7 @@ class GSPOConfig:
         unknown = sorted(set(values) - known)
         if unknown:
             raise ValueError(f"{source}: unknown GSPOConfig field(s) {unknown}")
+        values = coerce_fields(cls, values, source)
         try:
             return cls(**values)
         except TypeError as err:
@@ -250,6 +260,28 @@ class GSPOConfig:
         values = load_yaml_config(path)
         values.update(overrides or {})
         return cls.from_dict(values, source=str(path))
+
+
+def coerce_fields(cls: type, values: dict[str, Any], source: str) -> dict[str, Any]:
+    """Turn numeric strings into numbers for float/int fields.
+
+    YAML 1.1 reads ``1e-5`` (no dot) as a string; accept it, and name the field when a value cannot
+    be read as the field's type.
+    """
+    types = {f.name: str(f.type) for f in dataclasses.fields(cls)}
+    out = dict(values)
+    for key, value in values.items():
+        t = types.get(key, "")
+        if not isinstance(value, str) or "str" in t:
+            continue
+        try:
+            if "float" in t:
+                out[key] = float(value)
+            elif t.startswith("int"):
+                out[key] = int(value)
+        except ValueError as err:
+            raise ValueError(f"{source}: field {key!r} = {value!r} is not a valid {t}") from err
+    return out
 
 
 def load_yaml_config(path: str | Path) -> dict[str, Any]:

@@ -28,7 +28,7 @@ from dyn3d.rl.collate import (
     pad_completions,
     training_inputs,
 )
-from dyn3d.rl.config import LORA_TARGETS, VISION_MODULES_REGEX, load_yaml_config
+from dyn3d.rl.config import LORA_TARGETS, VISION_MODULES_REGEX, coerce_fields, load_yaml_config
 from dyn3d.rl.data import SFTDataset, build_messages, load_images
 
 __all__ = ["SFTConfig", "AnswerOnlySFT", "merge_adapter"]
@@ -43,6 +43,7 @@ class SFTConfig:
         train_file: SFT rows (``sft_train.jsonl``, benchmark.md §9.4).
         output_dir, project_root, dtype (``"bfloat16"``), trust_remote_code, system_prompt.
         max_pixels: 200,704 (the authors' Qwen SFT; ``None`` keeps the processor's).
+        image_processor_kwargs: attributes set on the image processor (InternVL: single tile).
         max_length: 4096 tokens (prompt + answer); longer samples raise.
 
     Optimisation (paper: effective batch 16, lr 2e-5, 1 epoch; code: wd 0.05, cosine, warmup 3 %)
@@ -68,6 +69,7 @@ class SFTConfig:
     trust_remote_code: bool = False
     system_prompt: str | None = None
     max_pixels: int | None = 200_704
+    image_processor_kwargs: dict[str, Any] | None = None
     max_length: int = 4096
 
     learning_rate: float = 2e-5
@@ -129,6 +131,7 @@ class SFTConfig:
         unknown = sorted(set(values) - known)
         if unknown:
             raise ValueError(f"{path}: unknown SFTConfig field(s) {unknown}")
+        values = coerce_fields(cls, values, str(path))
         try:
             return cls(**values)
         except (TypeError, ValueError) as err:
@@ -217,7 +220,8 @@ class AnswerOnlySFT:
             if not cfg.model_name_or_path:
                 raise ValueError("SFTConfig.model_name_or_path is empty and no model was given")
             model, processor = load_vlm(cfg.model_name_or_path, dtype=None if cfg.dtype == "auto" else cfg.dtype,
-                                        max_pixels=cfg.max_pixels, trust_remote_code=cfg.trust_remote_code)  # fmt: skip
+                                        max_pixels=cfg.max_pixels, trust_remote_code=cfg.trust_remote_code,
+                                        image_processor_kwargs=cfg.image_processor_kwargs)  # fmt: skip
         elif processor is None:
             raise ValueError("AnswerOnlySFT: a processor is required when a model is given")
         self.processor = processor

@@ -214,6 +214,7 @@ class KinematicGSPO:
                 dtype=None if cfg.dtype == "auto" else cfg.dtype,
                 max_pixels=cfg.max_pixels,
                 trust_remote_code=cfg.trust_remote_code,
+                image_processor_kwargs=cfg.image_processor_kwargs,
             )
         elif processor is None:
             raise ValueError("KinematicGSPO: a processor is required when a model is given")

@@ -296,3 +296,40 @@ def test_camera_path_roundtrip_with_dataparser_transform(tmp_path):
         load_camera_path(f)
     with pytest.raises(ValueError, match="exactly one"):
         save_camera_path(tmp_path / "y.json", c2w, width=10, height=10)
+
+
+def _room_vertices(step=0.1):
+    g = [np.arange(lo, hi + 1e-9, step) for lo, hi in zip(SCENE_MIN, SCENE_MAX, strict=True)]
+    pts = []
+    for axis in range(3):
+        for val in (SCENE_MIN[axis], SCENE_MAX[axis]):
+            others = [g[i] for i in range(3) if i != axis]
+            a, b = np.meshgrid(*others, indexing="ij")
+            face = np.zeros((a.size, 3))
+            face[:, [i for i in range(3) if i != axis]] = np.stack([a.ravel(), b.ravel()], -1)
+            face[:, axis] = val
+            pts.append(face)
+    return np.concatenate(pts)
+
+
+def test_clearance_checks_with_mesh_vertices():
+    cap = room_walk()
+    walls = _room_vertices()
+    info: dict = {}
+    a = counterfactual_trajectories(cap, SCENE_MIN, SCENE_MAX, vertices=walls, info=info)
+    assert info["num_clusters"] == 8 and info["translation_start_fraction"] == 0.0
+    assert info["path_clearance_m"] >= 0.2 and info["translation_clearance_m"] >= 0.2
+    assert info["depth_source"] == "vertices"
+    # the translation depth now comes from the vertices: the same room, so the same length
+    b = counterfactual_trajectories(cap, SCENE_MIN, SCENE_MAX)
+    L = lambda c2w: trajectory_stats(c2w).path_length.item()  # noqa: E731
+    assert L(a["translation"]) == pytest.approx(L(b["translation"]), rel=1e-2)
+    # a pillar in the middle of the straight segment forces a later start on the smooth path
+    mid = a["translation"][60, :3, 3].numpy()
+    pillar = np.stack([np.full(30, mid[0]), np.full(30, mid[1]), np.linspace(0, 2.8, 30)], -1)
+    info2: dict = {}
+    c = counterfactual_trajectories(cap, SCENE_MIN, SCENE_MAX, vertices=np.concatenate([walls, pillar]), info=info2)
+    assert info2["translation_start_fraction"] > 0.0
+    d = np.linalg.norm(c["translation"][:, None, :3, 3].numpy() - pillar[None], axis=-1).min()
+    assert d >= info2["translation_clearance_m"] - 1e-12 and info2["translation_clearance_m"] >= 0.2
+    assert torch.equal(c["fast"], a["fast"])  # the smooth path itself was clear

@@ -506,6 +506,10 @@ def _aabb_corners(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
 
 
+def _clearance(tree: Any, positions: np.ndarray) -> float:
+    return float(tree.query(positions, k=1)[0].min())
+
+
 def counterfactual_trajectories(
     capture_c2w: Any,
     scene_min: Any,
@@ -515,7 +519,9 @@ def counterfactual_trajectories(
     seed: int = 0,
     num_clusters: int = 8,
     vertices: Any = None,
+    min_clearance: float = 0.2,
     frames: Mapping[str, int] | None = None,
+    info: dict[str, Any] | None = None,
 ) -> dict[str, Tensor]:
     """The five counterfactual trajectories of a scene: fast, smooth, slow, rotation, translation.
 
@@ -526,6 +532,13 @@ def counterfactual_trajectories(
     The construction is deterministic: ``seed`` does not change any pose (nothing is random); it is
     accepted so callers can pass one seed through a whole build and record it.
 
+    With mesh ``vertices`` the safety checks of spec §5.3 step 6 and §5.5 run: if the smooth path
+    passes closer than ``min_clearance`` to a vertex it is rebuilt with K − 1 clusters (down to 2;
+    the attempt with the largest clearance wins if none passes); if the translation segment does, it
+    restarts from the smooth-path pose at 10 %, 20 %, … of its length. What happened is written into
+    ``info`` (if a dict is given): ``num_clusters``, ``path_clearance_m``, ``translation_start_fraction``,
+    ``translation_clearance_m``, ``depth_source``, ``seed``.
+
     Args:
         capture_c2w: capture poses ``[M, 4, 4]`` (OpenCV c2w, world metric, z up), capture order,
             blurry frames removed.
@@ -534,10 +547,12 @@ def counterfactual_trajectories(
             timing (a different fps changes durations, not poses).
         seed: recorded, unused (see above).
         num_clusters: K of the smooth path (8).
-        vertices: optional mesh vertices ``[P, 3]`` for the exact depth along the translation
-            direction; without them the 8 corners of the bounds are used (a slight overestimate for
-            rotated rooms).
+        vertices: optional mesh vertices ``[P, 3]``: exact depth along the translation direction and
+            the clearance checks; without them the 8 corners of the bounds give the depth (a slight
+            overestimate for rotated rooms) and no clearance check runs.
+        min_clearance: metres (0.2).
         frames: override of :data:`TRAJECTORY_FRAMES`.
+        info: optional dict that receives the construction record.
 
     Returns:
         ``{"fast", "smooth", "slow", "rotation", "translation"}`` → ``[N, 4, 4]`` float64 tensors.
@@ -561,15 +576,50 @@ def counterfactual_trajectories(
     if frames:
         counts.update({str(k): int(v) for k, v in frames.items()})
     center = (lo + hi) / 2
+    record: dict[str, Any] = {"seed": int(seed), "depth_source": "aabb" if vertices is None else "vertices"}
+    tree = None
+    if vertices is not None:
+        from scipy.spatial import cKDTree
+
+        V = _np(vertices, "vertices", (3,)).reshape(-1, 3)
+        if len(V) == 0:
+            raise ValueError("vertices: empty")
+        tree = cKDTree(V)
     path = smooth_path(capture_c2w, num_clusters=num_clusters)
+    if tree is not None:
+        best = (_clearance(tree, path.positions(path.u_grid[::10])), path)
+        kk = path.num_clusters
+        while best[0] < min_clearance and kk > 2:
+            kk -= 1
+            cand = smooth_path(capture_c2w, num_clusters=kk)
+            c = _clearance(tree, cand.positions(cand.u_grid[::10]))
+            if c > best[0]:
+                best = (c, cand)
+        record["path_clearance_m"] = best[0]
+        path = best[1]
+    record["num_clusters"] = path.num_clusters
     out: dict[str, Tensor] = {name: retime(path, counts[name]) for name in ("fast", "smooth", "slow")}
     first = out["fast"][0].numpy()
     psi0 = heading_of(first[:3, :3])
     out["rotation"] = rotation_in_place(center, num_frames=counts["rotation"], yaw0=psi0)
-    pts = _aabb_corners(lo, hi) if vertices is None else vertices
-    out["translation"] = translation(
-        first[:3, 3], center, pts, num_frames=counts["translation"], fallback_heading=psi0
-    )
+    pts = _aabb_corners(lo, hi) if vertices is None else V
+    tr = translation(first[:3, 3], center, pts, num_frames=counts["translation"], fallback_heading=psi0)
+    record["translation_start_fraction"] = 0.0
+    if tree is not None:
+        best_t = (_clearance(tree, tr[:, :3, 3].numpy()), tr, 0.0)
+        for frac in np.arange(1, 10) / 10.0:
+            if best_t[0] >= min_clearance:
+                break
+            start = path.poses(path.u_at_arclength(np.array([frac * path.length])))[0]
+            cand = translation(start[:3, 3], center, pts, num_frames=counts["translation"],
+                               fallback_heading=heading_of(start[:3, :3]))  # fmt: skip
+            c = _clearance(tree, cand[:, :3, 3].numpy())
+            if c > best_t[0]:
+                best_t = (c, cand, float(frac))
+        record["translation_clearance_m"], tr, record["translation_start_fraction"] = best_t
+    out["translation"] = tr
+    if info is not None:
+        info.update(record)
     return out
 
 

@@ -20,6 +20,7 @@ COMMAND_MODULES: list[str] = [
     "dyn3d.cli.scene",
     "dyn3d.cli.bench_build",
     "dyn3d.cli.train",
+    "dyn3d.cli.demo",
 ]
 
 GROUP_HELP = {

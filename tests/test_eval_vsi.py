@@ -95,10 +95,7 @@ class _FreeForm:
     """Answers with option text, never a letter: exercises parser rule 5 (D4)."""
 
     def generate(self, batch):
-        out = []
-        for frames, prompt in batch:
-            out.append("bed" if "B. bed" in prompt else "The front")
-        return out
+        return ["bed" if "B. bed" in prompt else "The front" for _frames, prompt in batch]
 
 
 def test_full_run_counts_table_and_free_form(tmp_path):

@@ -5,7 +5,8 @@
 
 For each N the script times ``se3_fps`` (best and median of several runs) and a plain Python
 transcription of the same formula (pure-Python floats, one pair at a time, sorted-list percentile),
-checks that both select the same frames, and prints the speed ratio. The plain version is O(N²) in
+checks that both select the same frames, and prints the speed ratio (best of 3 runs of the plain
+version against the best and the median of ``se3_fps``; the pass/fail check uses best vs best). The plain version is O(N²) in
 the interpreter; above ``--plain-max-n`` (default 900) its time is extrapolated from the largest
 measured N with the N² law unless ``--plain-full`` is given (N = 10,000 then takes minutes and
 ~2 GB for the list of 5·10⁷ distances). Peak memory of ``se3_fps`` at each N is measured in a fresh
@@ -140,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
         row = {"n": n, "k": args.k, "se3_fps_best_s": best, "se3_fps_median_s": med}
         if args.plain_full or n <= args.plain_max_n:
             as_list = c2w.tolist()
-            p_best, _ = time_call(lambda as_list=as_list: plain_se3_fps(as_list, args.k), 1 if n > 300 else 3)
+            p_best, _ = time_call(lambda as_list=as_list: plain_se3_fps(as_list, args.k), 3 if n <= 1000 else 1)
             row.update(plain_s=p_best, plain_measured=True, same_frames=plain_se3_fps(as_list, args.k) == ours)
             plain_ref = (n, p_best)
         elif plain_ref is not None:
@@ -166,7 +167,8 @@ def main(argv: list[str] | None = None) -> int:
     checks = []
     if 900 in by_n:
         r = by_n[900]
-        checks.append(("N=900 >= 50x faster than plain", r.get("ratio_median", 0) >= 50))
+        # best-of-runs on both sides: the robust statistic on a shared machine (as timeit advises)
+        checks.append(("N=900 >= 50x faster than plain (best vs best)", r.get("ratio_best", 0) >= 50))
         checks.append(("N=900 under 5 ms (best)", r["se3_fps_best_s"] < 5e-3))
     if 10000 in by_n:
         checks.append(("N=10000 peak memory < 2 GB", by_n[10000]["peak_mem_growth_bytes"] < 2e9))

@@ -269,9 +269,11 @@ def test_percentile_matches_numpy(n, q, numpy_path, monkeypatch):
     assert pairwise_distance_percentile(t, q) == np.percentile(pdist(t.numpy()), q)
 
 
-def test_percentile_blocked_and_refined_paths_are_exact(monkeypatch):
+@pytest.mark.parametrize("numpy_path", [True, False])
+def test_percentile_blocked_and_refined_paths_are_exact(monkeypatch, numpy_path):
     # force many small blocks and a tiny collection cap so the histogram refinement runs
     monkeypatch.setattr(sampling_mod, "_SELECT_CAP", 50)
+    monkeypatch.setattr(sampling_mod, "_CPU_NUMPY", numpy_path)
     rng = np.random.default_rng(9)
     for pts in (
         rng.normal(size=(300, 3)),
@@ -367,3 +369,11 @@ def test_samplers_share_the_protocol():
         SE3FPSSampler()(8, num_frames=90)
     with pytest.raises(ValueError, match="frames"):
         FlowSampler()(8, c2w=c2w)
+
+
+@pytest.mark.parametrize("numpy_path", [True, False])
+def test_percentile_above_the_single_block_size(monkeypatch, numpy_path):
+    # N = 2100: more than one default block on both paths (no N×N matrix is built)
+    monkeypatch.setattr(sampling_mod, "_CPU_NUMPY", numpy_path)
+    t = np.cumsum(np.random.default_rng(11).normal(size=(2100, 3)), 0)
+    assert pairwise_distance_percentile(torch.tensor(t), 95.0) == np.percentile(pdist(t), 95.0)

@@ -107,78 +107,34 @@ def _in_window(v: Tensor, lo: float, hi: float) -> Tensor:
     return v[(v >= lo) & (v < hi)]
 
 
-def _select_ranks_condensed(t: np.ndarray, ranks: Sequence[int]) -> list[float]:
-    """CPU fast path for N ≤ 2048: ranks among the condensed squared distances (scipy ``pdist``,
-    upper triangle only), selected inside a window guessed from a strided sample and verified by
-    counting; an exact full partition if the guess misses."""
-    from scipy.spatial.distance import pdist
+def _select_ranks_stream(
+    each_block: Any, total: int, ranks: Sequence[int], sample_np: np.ndarray, device: torch.device
+) -> list[float]:
+    """Exact values of the given ascending ranks among ``total`` values that ``each_block()``
+    regenerates block by block (1-D tensors), with memory bounded by the blocks and ``_SELECT_CAP``.
 
-    d = pdist(t, "sqeuclidean")
-    m = d.size
-    r_min = min(ranks)
-    step = max(1, m // 16384)
-    sample = d[step // 2 :: step]
-    ms = sample.size
-    p = r_min / m
-    margin = 6.0 * math.sqrt(max(p * (1.0 - p), 1e-4) / ms) + 2.0 / ms
-    i_lo = int((p - margin) * (ms - 1))
-    if ms >= 64 and i_lo > 0:
-        lo = float(np.partition(sample, i_lo)[i_lo])
-        ge = d >= lo
-        below = m - int(np.count_nonzero(ge))
-        if below <= r_min:
-            part = np.partition(d[ge], sorted({r - below for r in ranks}))
-            return [float(part[r - below]) for r in ranks]
-    part = np.partition(d, sorted(set(ranks)))
-    return [float(part[r]) for r in ranks]
-
-
-def _select_ranks_full(t: Tensor, ranks: Sequence[int], block_rows: int) -> list[float]:
-    """Values of the given ascending ranks among all N² squared distances (full matrix, both
-    triangles and the zero diagonal), exactly, with memory bounded by a few blocks."""
-    n = t.shape[0]
-    total = n * n
-    coords = t.T.contiguous()
+    A window ``[lo, hi)`` is guessed from ``sample_np`` (±6 standard deviations of the sample
+    quantile) and verified by counting; only values inside it are kept and partitioned. A missed guess
+    repeats the pass without a window; a window holding more than ``_SELECT_CAP`` values is narrowed by
+    a histogram pass.
+    """
     r_min, r_max = min(ranks), max(ranks)
-    blocks = [(r0, min(n, r0 + block_rows)) for r0 in range(0, n, block_rows)]
-    cache = _sq_dist_block(coords, 0, n).reshape(-1) if len(blocks) == 1 else None
-    buf = None
-    if cache is None:
-        buf = (t.new_empty(block_rows, n), t.new_empty(block_rows, n))
-
-    def each_block():
-        if cache is not None:
-            yield cache
-        else:
-            for r0, r1 in blocks:
-                yield _sq_dist_block(coords, r0, r1, buf).reshape(-1)
-
-    # A window [lo, hi) guessed from a deterministic sample of entries, then verified by counting:
-    # only values inside it are kept, so memory stays ~1 % of the matrix even for N = 10,000.
-    gen = torch.Generator(device="cpu").manual_seed(0)
-    m = min(max(total // 32, 4096), _SAMPLE_SIZE, total)
-    flat_idx = torch.randint(0, total, (m,), generator=gen).to(t.device)
-    if cache is not None:
-        sample = cache[flat_idx]
-    else:
-        diff = (t[flat_idx // n] - t[flat_idx % n]).square()
-        sample = (diff[:, 0] + diff[:, 1]) + diff[:, 2]  # same summation order as the blocks
-    # ±6 standard deviations of a sample quantile, so the verification below almost never fails.
+    m = sample_np.size
     p = r_min / total
-    margin = 6.0 * math.sqrt(max(p * (1.0 - p), 1e-4) / m) + 1.0 / m
+    margin = 6.0 * math.sqrt(max(p * (1.0 - p), 1e-4) / max(m, 1)) + 2.0 / max(m, 1)
     q_lo, q_hi = p - margin, (r_max + 1) / total + margin
-    i_lo, i_hi = int(q_lo * (m - 1)), min(m - 1, int(math.ceil(q_hi * (m - 1))))
-    sample_np = sample.cpu().numpy()
     lo, hi = -math.inf, math.inf
-    if 0 < q_lo and q_hi < 1:
-        part = np.partition(sample_np, [i_lo, i_hi])
-        lo, hi = float(part[i_lo]), float(part[i_hi])
-    elif 0 < q_lo:
-        lo = float(np.partition(sample_np, i_lo)[i_lo])
-    elif q_hi < 1:
-        hi = float(np.partition(sample_np, i_hi)[i_hi])
-    if not lo < hi:
-        lo, hi = -math.inf, math.inf
+    if m >= 64:
+        i_lo, i_hi = int(q_lo * (m - 1)), min(m - 1, int(math.ceil(q_hi * (m - 1))))
+        if 0 < q_lo and q_hi < 1:
+            part = np.partition(sample_np, [i_lo, i_hi])
+            lo, hi = float(part[i_lo]), float(part[i_hi])
+        elif 0 < q_lo:
+            lo = float(np.partition(sample_np, i_lo)[i_lo])
+        elif q_hi < 1:
+            hi = float(np.partition(sample_np, i_hi)[i_hi])
+        if not lo < hi:
+            lo, hi = -math.inf, math.inf
     for _ in range(64):
         count_lo, inside, vmin, vmax = 0, 0, math.inf, -math.inf
         kept: list[Tensor] | None = []
@@ -207,8 +163,8 @@ def _select_ranks_full(t: Tensor, ranks: Sequence[int], block_rows: int) -> list
         # Histogram the window over [vmin, vmax] and narrow it to the bins holding the wanted ranks.
         # Bin b is [edges[b], edges[b+1]) (the last also holds vmax): the same comparisons as the
         # window test, so the next pass's counts agree with this one's.
-        edges = torch.linspace(vmin, vmax, _HIST_BINS + 1, dtype=torch.float64, device=t.device)
-        hist = torch.zeros(_HIST_BINS, dtype=torch.int64, device=t.device)
+        edges = torch.linspace(vmin, vmax, _HIST_BINS + 1, dtype=torch.float64, device=device)
+        hist = torch.zeros(_HIST_BINS, dtype=torch.int64, device=device)
         for v in each_block():
             sel = _in_window(v, lo, hi)
             b = (torch.bucketize(sel, edges, right=True) - 1).clamp_(0, _HIST_BINS - 1)
@@ -219,6 +175,72 @@ def _select_ranks_full(t: Tensor, ranks: Sequence[int], block_rows: int) -> list
         lo = float(edges[b_lo]) if b_lo > 0 else lo
         hi = float(edges[b_hi + 1]) if b_hi + 1 < _HIST_BINS else hi
     raise RuntimeError("pairwise percentile selection did not converge")  # pragma: no cover
+
+
+def _select_ranks_full(t: Tensor, ranks: Sequence[int], block_rows: int) -> list[float]:
+    """Torch path (any device): ranks among all N² squared distances (full matrix, both triangles
+    and the zero diagonal), from row blocks written into two reused buffers."""
+    n = t.shape[0]
+    total = n * n
+    coords = t.T.contiguous()
+    blocks = [(r0, min(n, r0 + block_rows)) for r0 in range(0, n, block_rows)]
+    cache = _sq_dist_block(coords, 0, n).reshape(-1) if len(blocks) == 1 else None
+    buf = None
+    if cache is None:
+        buf = (t.new_empty(block_rows, n), t.new_empty(block_rows, n))
+
+    def each_block():
+        if cache is not None:
+            yield cache
+        else:
+            for r0, r1 in blocks:
+                yield _sq_dist_block(coords, r0, r1, buf).reshape(-1)
+
+    gen = torch.Generator(device="cpu").manual_seed(0)
+    m = min(max(total // 32, 4096), _SAMPLE_SIZE, total)
+    flat_idx = torch.randint(0, total, (m,), generator=gen).to(t.device)
+    if cache is not None:
+        sample = cache[flat_idx]
+    else:
+        diff = (t[flat_idx // n] - t[flat_idx % n]).square()
+        sample = (diff[:, 0] + diff[:, 1]) + diff[:, 2]  # same summation order as the blocks
+    return _select_ranks_stream(each_block, total, ranks, sample.cpu().numpy(), t.device)
+
+
+def _select_ranks_condensed(t: np.ndarray, ranks: Sequence[int], block_elements: int) -> list[float]:
+    """CPU path: ranks among the M = N(N−1)/2 condensed squared distances (upper triangle only,
+    scipy's C loops: ``pdist`` for the whole set when it fits one block, else per row block ``pdist``
+    inside the block plus ``cdist`` to the rows after it)."""
+    from scipy.spatial.distance import cdist, pdist
+
+    n = len(t)
+    total = n * (n - 1) // 2
+    if total <= block_elements:
+        d = torch.from_numpy(pdist(t, "sqeuclidean"))
+
+        def each_block():
+            yield d
+
+        step = max(1, total // 16384)
+        sample = d.numpy()[step // 2 :: step]
+    else:
+        rows = max(1, block_elements // n)
+
+        def each_block():
+            for r0 in range(0, n, rows):
+                r1 = min(n, r0 + rows)
+                if r1 - r0 > 1:
+                    yield torch.from_numpy(pdist(t[r0:r1], "sqeuclidean"))
+                if r1 < n:
+                    yield torch.from_numpy(cdist(t[r0:r1], t[r1:], "sqeuclidean").reshape(-1))
+
+        rng = np.random.default_rng(0)
+        i = rng.integers(0, n, size=_SAMPLE_SIZE)
+        j = rng.integers(0, n, size=_SAMPLE_SIZE)
+        keep = i != j
+        diff = (t[i[keep]] - t[j[keep]]) ** 2
+        sample = (diff[:, 0] + diff[:, 1]) + diff[:, 2]
+    return _select_ranks_stream(each_block, total, ranks, np.ascontiguousarray(sample), torch.device("cpu"))
 
 
 def pairwise_distance_percentile(
@@ -260,8 +282,8 @@ def pairwise_distance_percentile(
     a = int(math.floor(h))
     b = min(a + 1, m - 1)
     gamma = float(h - a)
-    if t.device.type == "cpu" and _CPU_NUMPY and m <= block_elements // 2:
-        va, vb = _select_ranks_condensed(t.numpy(), [a, b])  # t is a view when it came from numpy
+    if t.device.type == "cpu" and _CPU_NUMPY:
+        va, vb = _select_ranks_condensed(t.numpy(), [a, b], block_elements // 2)
     else:
         # Among the full N×N matrix (zero diagonal first, every pair twice), unordered rank r sits
         # at N + 2r; blocks of whole rows keep that bookkeeping trivial.

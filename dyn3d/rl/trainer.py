@@ -403,8 +403,14 @@ class KinematicGSPO:
 
     # ------------------------------------------------------------------ training
 
-    def train(self) -> dict[str, Any]:
-        """Run until ``max_steps`` optimiser steps; returns ``{"step", "metrics"}`` (last step's)."""
+    def train(
+        self, on_step: Callable[[int, dict[str, float]], Any] | None = None
+    ) -> dict[str, Any]:
+        """Run until ``max_steps`` optimiser steps; returns ``{"step", "metrics"}`` (last step's).
+
+        ``on_step(step, metrics)`` is called after every optimiser step (return ``False`` to stop
+        early; a checkpoint is written at the end of that rollout).
+        """
         from tqdm.auto import tqdm
 
         cfg = self.config
@@ -417,7 +423,8 @@ class KinematicGSPO:
         )
         last: dict[str, float] = {}
         last_saved = self.step
-        while self.step < cfg.max_steps:
+        stop = False
+        while self.step < cfg.max_steps and not stop:
             for metrics in self._rollout_steps():
                 last = metrics
                 bar.update(1)
@@ -425,9 +432,12 @@ class KinematicGSPO:
                     reward=f"{metrics.get('reward', float('nan')):.3f}",
                     loss=f"{metrics['loss']:.4f}",
                 )
+                if on_step is not None and on_step(self.step, metrics) is False:
+                    stop = True
             if (
                 self.step // cfg.save_steps > last_saved // cfg.save_steps
                 or self.step >= cfg.max_steps
+                or stop
             ):
                 self.save_checkpoint()
                 last_saved = self.step

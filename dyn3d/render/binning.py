@@ -35,12 +35,23 @@ def isect_tiles(
     tile_height: int,
     *,
     sort: bool = True,
+    conics: Tensor | None = None,
+    opacities: Tensor | None = None,
+    alpha_min: float = 1.0 / 255.0,
+    image_size: tuple[int, int] | None = None,
 ) -> tuple[Tensor, Tensor, Tensor]:
     """Enumerate (image, tile, Gaussian) intersections and sort them by (image, tile, depth).
 
     The tile range of a Gaussian on each axis is ``[floor((μ − r)/ts), ceil((μ + r)/ts))`` clamped
     to the grid; Gaussians with a zero radius are skipped. Keys are
     ``image << (32 + tile_bits) | tile << 32 | float32_bits(depth)``.
+
+    With ``conics`` and ``opacities`` (after compensation), each candidate tile of the box is
+    kept only if the ellipse {σ ≤ ln(o / alpha_min)} reaches one of its pixel centres (exact
+    minimum of the quadratic form over the tile's pixel-centre rectangle, with a small slack), so
+    tiles the compositor would skip entirely are dropped. This is conservative like the box
+    itself (spec §8): images are unchanged, ``tiles_per_gauss`` counts the kept tiles.
+    ``image_size = (width, height)`` clips the rectangles of border tiles.
 
     Args:
         means2d: ``[C, N, 2]`` pixel means.
@@ -90,6 +101,12 @@ def isect_tiles(
     wx = span[..., 0].reshape(-1)[gauss]
     tx = lo[..., 0].reshape(-1)[gauss] + local % wx.clamp(min=1)
     ty = lo[..., 1].reshape(-1)[gauss] + local // wx.clamp(min=1)
+    if conics is not None and opacities is not None and n_isects > 0:
+        keep = _tile_reaches_ellipse(m2.reshape(-1, 2)[gauss], conics.detach().reshape(-1, 3)[gauss].to(m2.dtype),
+                                     opacities.detach().reshape(-1)[gauss].to(m2.dtype), tx, ty,
+                                     tile_size, alpha_min, image_size)
+        gauss, tx, ty = gauss[keep], tx[keep], ty[keep]
+        counts = torch.bincount(gauss, minlength=n_img * n).reshape(n_img, n)
     image = gauss // n
     # Keys use the float32 bit pattern of z (monotone for z > 0), as gsplat does.
     depth_bits = depths.detach().float().reshape(-1)[gauss].view(torch.int32).long() & 0xFFFFFFFF
@@ -99,6 +116,39 @@ def isect_tiles(
         isect_ids, order = torch.sort(isect_ids, stable=True)
         flatten_ids = flatten_ids[order]
     return counts.int(), isect_ids, flatten_ids
+
+
+def _tile_reaches_ellipse(
+    mu: Tensor, conic: Tensor, opac: Tensor, tx: Tensor, ty: Tensor, tile_size: int,
+    alpha_min: float, image_size: tuple[int, int] | None,
+) -> Tensor:
+    """Whether min over the tile's pixel centres of σ(p) is ≤ ln(o / alpha_min) (per candidate)."""
+    x0 = tx.to(mu.dtype) * tile_size + 0.5
+    y0 = ty.to(mu.dtype) * tile_size + 0.5
+    x1, y1 = x0 + (tile_size - 1), y0 + (tile_size - 1)
+    if image_size is not None:
+        x1 = x1.clamp(max=image_size[0] - 0.5)
+        y1 = y1.clamp(max=image_size[1] - 0.5)
+    a, b, c = conic.unbind(-1)
+    mx, my = mu.unbind(-1)
+    # Δ = p − μ over the rectangle [x0 − μx, x1 − μx] × [y0 − μy, y1 − μy]
+    lx, hx, ly, hy = x0 - mx, x1 - mx, y0 - my, y1 - my
+    inside = (lx <= 0) & (hx >= 0) & (ly <= 0) & (hy >= 0)
+
+    def q(dx: Tensor, dy: Tensor) -> Tensor:
+        return 0.5 * (a * dx * dx + c * dy * dy) + b * dx * dy
+
+    def edge_x(dx: Tensor) -> Tensor:  # fixed Δx, best Δy in [ly, hy]
+        dy = -b * dx / c.clamp(min=1e-12)
+        return q(dx, torch.minimum(torch.maximum(dy, ly), hy))
+
+    def edge_y(dy: Tensor) -> Tensor:
+        dx = (-b * dy / a.clamp(min=1e-12))
+        return q(torch.minimum(torch.maximum(dx, lx), hx), dy)
+
+    best = torch.minimum(torch.minimum(edge_x(lx), edge_x(hx)), torch.minimum(edge_y(ly), edge_y(hy)))
+    limit = torch.log((opac / alpha_min).clamp(min=1.0))
+    return inside | (best <= limit * (1 + 1e-4) + 1e-3)
 
 
 @torch.no_grad()

@@ -13,7 +13,7 @@ Memory is bounded by ``max_pairs`` (Gaussian-pixel pairs held at once):
 
 * **Inference** (no input needs a gradient): tiles are processed in groups of
   ``max_pairs // (slice_size · tile_size²)`` tiles and each tile's depth list in slices of
-  ``slice_size``; T and a per-pixel ``alive`` flag are carried between slices and a tile leaves the
+  ``slice_size``; T is carried between slices (0 once a pixel stopped) and a tile leaves the
   loop as soon as all its pixels stopped (early exit). Peak ≈ 25 temporaries × 4 B × max_pairs.
 * **Training**: a first inference-style pass (no graph) finds, per tile, how many Gaussians any of
   its pixels visits before stopping (``need``); Gaussians beyond it have exactly zero weight and
@@ -28,18 +28,24 @@ Memory is bounded by ``max_pairs`` (Gaussian-pixel pairs held at once):
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor
 from torch.utils.checkpoint import checkpoint as _checkpoint
 
 __all__ = ["composite_slice", "rasterize_to_pixels"]
 
-# Packed per-Gaussian attribute layout: [mx, my, a, b, c, opacity, f_0 .. f_{D-1}].
+# Packed per-Gaussian attribute layout: [mx, my, a, b, c, opacity, f_0 .. f_{D-1}, 1].
 _NPACK = 6
+
+
+def _below(x: float, dtype: torch.dtype) -> float:
+    """Largest ``dtype`` value below ``x``: ``threshold(α, _below(m))`` keeps exactly α ≥ m."""
+    t = torch.tensor(x, dtype=dtype)
+    return float(torch.nextafter(t, torch.zeros((), dtype=dtype)))
 
 
 def composite_slice(
     T: Tensor,
-    alive: Tensor,
     gauss: Tensor,
     px: Tensor,
     py: Tensor,
@@ -47,63 +53,97 @@ def composite_slice(
     alpha_max: float = 0.999,
     alpha_min: float = 1.0 / 255.0,
     t_min: float = 1e-4,
-) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    with_colors: bool = True,
+    need_any: bool = False,
+) -> tuple[Tensor | None, Tensor, Tensor, Tensor | None]:
     """One depth slice of the exact compositing rule for a batch of tiles.
 
+    Transmittance of a pixel that has stopped is carried as exactly 0, so its ``T·∏(1 − α)`` can
+    never pass the ``> t_min`` test again and it needs no separate flag. The σ < 0 skip of the
+    rule is vacuous here: every conic that survives culling is positive definite (det > 0 and
+    Σ₁₁ ≥ eps2d), so σ ≥ 0 in exact arithmetic; a rounding-level negative σ (cancellation along
+    the major axis of a thin splat) is treated as the ≈ 0 it is, as the float64 oracle does. ``log α = log o − σ`` is
+    evaluated as one broadcast sum of per-row and per-column terms (σ is separable up to the
+    cross term), and the exclusive and inclusive transmittances come from one cumprod.
+
     Args:
-        T: ``[A, P]`` transmittance before the slice (P = ts² pixels, row-major in the tile).
-        alive: ``[A, P]`` bool, pixel has not stopped (and lies inside the image).
-        gauss: ``[A, S, 6 + D]`` packed ``(mx, my, a, b, c, opacity, features...)`` of the slice's
-            Gaussians in depth order; padding rows have opacity 0.
+        T: ``[A, P]`` transmittance before the slice (P = ts² pixels, row-major in the tile); 0 for
+            stopped pixels and pixels outside the image.
+        gauss: ``[A, S, 7 + D]`` packed ``(mx, my, a, b, c, opacity, features..., 1)`` of the
+            slice's Gaussians in depth order (the trailing 1 accumulates Σ weights); padding rows
+            have opacity 0.
         px: ``[A, ts]`` pixel-centre x of the tile's columns; py: ``[A, ts]`` of its rows.
+        with_colors: compute ``dC`` and ``T_final`` (False: only the scan state).
+        need_any: also return which (tile, slice position) any pixel accepted.
 
     Returns:
-        ``dC [A, P, D]`` colour added, ``T_new [A, P]`` last accepted transmittance,
-        ``alive_new [A, P]`` and ``n_acc [A, P]`` (Gaussians of the slice before the stop).
+        ``dC [A, P, D]`` colour added (or None), ``T_scan [A, P]`` transmittance to carry (0 once
+        stopped), ``T_final [A, P]`` last accepted transmittance (or None) and
+        ``accepted_any [A, S]`` (or None).
 
     Example:
         >>> import torch
-        >>> g = torch.tensor([[[0.5, 0.5, 1.0, 0.0, 1.0, 0.5, 1.0]]])  # one Gaussian, centre pixel
-        >>> dC, T, alive, n = composite_slice(torch.ones(1, 1), torch.ones(1, 1, dtype=torch.bool),
-        ...                                   g, torch.tensor([[0.5]]), torch.tensor([[0.5]]))
+        >>> g = torch.tensor([[[0.5, 0.5, 1.0, 0.0, 1.0, 0.5, 1.0, 1.0]]])  # one Gaussian, centre pixel
+        >>> dC, T, T_final, _ = composite_slice(torch.ones(1, 1), g, torch.tensor([[0.5]]), torch.tensor([[0.5]]))
         >>> dC.flatten().tolist(), T.flatten().tolist()
         ([0.5], [0.5])
     """
     a_, s_ = gauss.shape[:2]
     ts = px.shape[-1]
+    p_ = ts * ts
+    inplace = not (torch.is_grad_enabled() and (gauss.requires_grad or T.requires_grad))
+    log_o = torch.log(gauss[..., 5, None].clamp(min=1e-30))  # [A, S, 1]; padding: α ≈ 0
     dx = gauss[..., 0, None] - px[:, None, :]  # [A, S, ts]
     dy = gauss[..., 1, None] - py[:, None, :]
-    sx = 0.5 * gauss[..., 2, None] * dx * dx
-    sy = 0.5 * gauss[..., 4, None] * dy * dy
-    bdx = gauss[..., 3, None] * dx
-    # σ[a, s, row, col] from separable row/column terms: 3 full-size ops instead of ~8.
-    sigma = torch.addcmul(sy[..., :, None], dy[..., :, None], bdx[..., None, :]) + sx[..., None, :]
-    sigma = sigma.reshape(a_, s_, ts * ts)
-    alpha = torch.clamp(gauss[..., 5, None] * torch.exp(-sigma), max=alpha_max)
-    keep = (sigma >= 0) & (alpha >= alpha_min)
-    alpha = torch.where(keep, alpha, torch.zeros((), dtype=alpha.dtype, device=alpha.device))
-    t_incl = T[:, None, :] * torch.cumprod(1.0 - alpha, dim=1)
-    mask = (t_incl.detach() > t_min) & alive[:, None, :]
-    t_excl = torch.cat([T[:, None, :], t_incl[:, :-1]], dim=1)
-    w = torch.where(mask, alpha * t_excl, torch.zeros((), dtype=alpha.dtype, device=alpha.device))
-    d_c = torch.bmm(w.transpose(1, 2), gauss[..., _NPACK:])  # [A, P, D]
-    n_acc = mask.sum(1)
-    t_last = t_incl.gather(1, (n_acc - 1).clamp(min=0)[:, None, :]).squeeze(1)
-    t_new = torch.where(n_acc > 0, t_last, T)
-    return d_c, t_new, mask[:, -1, :], n_acc
+    row = log_o - 0.5 * gauss[..., 4, None] * dy * dy  # log o − ½c·Δy²
+    col = -0.5 * gauss[..., 2, None] * dx * dx  # −½a·Δx²
+    cross = -gauss[..., 3, None] * dx  # −b·Δx
+    log_alpha = torch.addcmul(row[..., :, None], dy[..., :, None], cross[..., None, :])
+    log_alpha = (log_alpha.add_(col[..., None, :]) if inplace else log_alpha + col[..., None, :])
+    log_alpha = log_alpha.reshape(a_, s_, p_)
+    clamp_max = float(gauss[..., 5].detach().max()) > alpha_max  # α ≤ o, so usually a no-op
+    if inplace:
+        alpha = F.threshold_(log_alpha.exp_(), _below(alpha_min, log_alpha.dtype), 0.0)
+        if clamp_max:
+            alpha.clamp_(max=alpha_max)
+        ext = alpha.new_empty(a_, s_ + 1, p_)
+        ext[:, 0] = 1
+        torch.sub(torch.ones((), dtype=alpha.dtype, device=alpha.device), alpha, out=ext[:, 1:])
+        trans = torch.cumprod(ext, dim=1).mul_(T[:, None, :])
+    else:
+        alpha = F.threshold(torch.exp(log_alpha), _below(alpha_min, log_alpha.dtype), 0.0)
+        if clamp_max:
+            alpha = torch.clamp(alpha, max=alpha_max)
+        ext = torch.cat([torch.ones_like(alpha[:, :1]), 1.0 - alpha], dim=1)
+        trans = torch.cumprod(ext, dim=1) * T[:, None, :]
+    t_excl, t_incl = trans[:, :-1], trans[:, 1:]
+    mask = t_incl.detach() > t_min
+    t_last = t_incl[:, -1]
+    alive = mask[:, -1]
+    t_scan = torch.where(alive, t_last, torch.zeros((), dtype=T.dtype, device=T.device))
+    accepted_any = mask.any(2) if need_any else None
+    if not with_colors:
+        return None, t_scan, None, accepted_any
+    w = alpha.mul_(t_excl).mul_(mask) if inplace else alpha * t_excl * mask
+    acc = torch.bmm(w.transpose(1, 2), gauss[..., _NPACK:])  # [A, P, D + 1]
+    t_final = torch.where(alive, t_last, T - acc[..., -1])
+    return acc[..., :-1], t_scan, t_final, accepted_any
 
 
 def _segment(
-    C: Tensor, T: Tensor, alive: Tensor, gauss: Tensor, px: Tensor, py: Tensor,
+    C: Tensor, T: Tensor, T_final: Tensor, gauss: Tensor, px: Tensor, py: Tensor,
     slice_size: int, alpha_max: float, alpha_min: float, t_min: float,
 ) -> tuple[Tensor, Tensor, Tensor]:
     for k0 in range(0, gauss.shape[1], slice_size):
-        d_c, T, alive, _ = composite_slice(
-            T, alive, gauss[:, k0 : k0 + slice_size], px, py,
+        d_c, t_scan, t_fin, _ = composite_slice(
+            T, gauss[:, k0 : k0 + slice_size], px, py,
             alpha_max=alpha_max, alpha_min=alpha_min, t_min=t_min,
         )
         C = C + d_c
-    return C, T, alive
+        # pixels alive before the slice take its final T; stopped ones keep theirs
+        T_final = torch.where(T.detach() > 0, t_fin, T_final)
+        T = t_scan
+    return C, T, T_final
 
 
 def _tile_pixels(
@@ -125,45 +165,49 @@ def _scan_inference(
 ) -> tuple[Tensor | None, Tensor, Tensor, int]:
     """Early-exit scan of tiles; returns colours, final T, ``need`` per tile and pairs evaluated."""
     n_act, p_ = inside.shape
-    d_ = packed.shape[1] - _NPACK
+    d_ = packed.shape[1] - _NPACK - 1
     pad = fid.numel() - 1
+    device = packed.device
     out_c = packed.new_zeros(n_act, p_, d_) if with_colors else None
     out_t = packed.new_ones(n_act, p_)
-    need = torch.zeros(n_act, dtype=torch.long, device=packed.device)
+    need = torch.zeros(n_act, dtype=torch.long, device=device)
     pairs = 0
     group = max(1, max_pairs // (slice_size * p_))
-    ar = torch.arange(slice_size, device=packed.device)
+    ar = torch.arange(slice_size, device=device)
+    ar1 = ar + 1
     for g0 in range(0, n_act, group):
-        pos = torch.arange(g0, min(g0 + group, n_act), device=packed.device)
+        pos = torch.arange(g0, min(g0 + group, n_act), device=device)
         st, cnt = starts[pos], counts[pos]
-        T = packed.new_ones(pos.numel(), p_)
-        alive = inside[pos].clone()
+        T = inside[pos].to(packed.dtype)  # 1 inside the image, 0 (= stopped) outside
+        T_fin = packed.new_ones(pos.numel(), p_)
         C = packed.new_zeros(pos.numel(), p_, d_) if with_colors else None
         gx, gy = px[pos], py[pos]
-        nd = torch.zeros(pos.numel(), dtype=torch.long, device=packed.device)
+        nd = torch.zeros(pos.numel(), dtype=torch.long, device=device)
         k0 = 0
         while pos.numel() > 0:
             k = k0 + ar
             idx = torch.where(k < cnt[:, None], st[:, None] + k, pad)
-            gauss = packed[fid[idx]]
-            if not with_colors:
-                gauss = gauss[..., :_NPACK + 1]  # one dummy channel keeps shapes valid
-            d_c, T, alive, n_acc = composite_slice(T, alive, gauss, gx, gy, **consts)
+            gauss = packed[idx]
+            d_c, t_scan, t_fin, acc_any = composite_slice(
+                T, gauss, gx, gy, with_colors=with_colors, need_any=not with_colors, **consts)
             pairs += gauss.shape[0] * gauss.shape[1] * p_
             if with_colors:
                 C += d_c
-            nd = torch.maximum(nd, k0 + n_acc.amax(1))
+                T_fin = torch.where(T > 0, t_fin, T_fin)
+            else:  # first pass of the training path: only the per-tile depth actually used
+                nd = torch.maximum(nd, k0 + (acc_any * ar1).amax(1))
+            T = t_scan
             k0 += slice_size
-            done = ~alive.any(1) | (cnt <= k0)
+            done = (T.amax(1) <= 0) | (cnt <= k0)
             if bool(done.any()):
                 fin = pos[done]
                 if with_colors:
                     out_c[fin] = C[done]
-                out_t[fin] = T[done]
+                out_t[fin] = T_fin[done]
                 need[fin] = torch.minimum(nd[done], cnt[done])
                 keep = ~done
-                pos, st, cnt, T, alive, gx, gy, nd = (
-                    pos[keep], st[keep], cnt[keep], T[keep], alive[keep], gx[keep], gy[keep], nd[keep]
+                pos, st, cnt, T, T_fin, gx, gy, nd = (
+                    pos[keep], st[keep], cnt[keep], T[keep], T_fin[keep], gx[keep], gy[keep], nd[keep]
                 )
                 if with_colors:
                     C = C[keep]
@@ -185,7 +229,7 @@ def rasterize_to_pixels(
     alpha_max: float = 0.999,
     alpha_min: float = 1.0 / 255.0,
     t_min: float = 1e-4,
-    max_pairs: int = 1 << 22,
+    max_pairs: int = 1 << 20,
     slice_size: int = 32,
     checkpoint: bool = True,
     stats: dict | None = None,
@@ -234,8 +278,9 @@ def rasterize_to_pixels(
     ends = torch.cat([offsets[1:], offsets.new_full((1,), m_)])
     counts = ends - offsets
     tiles = torch.nonzero(counts > 0).flatten()
-    packed = torch.cat([means2d, conics, opacities[..., None], colors.to(dtype)], -1)
-    packed = packed.reshape(n_cam * n, _NPACK + d_)
+    ones = torch.ones_like(opacities[..., None])
+    packed = torch.cat([means2d, conics, opacities[..., None], colors.to(dtype), ones], -1)
+    packed = packed.reshape(n_cam * n, _NPACK + d_ + 1)
     packed = torch.cat([packed, packed.new_zeros(1, packed.shape[1])])  # padding row, opacity 0
     fid = torch.cat([flatten_ids.long(), flatten_ids.new_full((1,), n_cam * n).long()])
     px, py, inside = _tile_pixels(tiles, tile_w, tile_h, ts, image_width, image_height, dtype)
@@ -244,8 +289,9 @@ def rasterize_to_pixels(
     st, cnt = offsets[tiles], counts[tiles]
 
     with torch.no_grad():
+        # attributes in sorted-intersection order (+ the padding row at index M): one gather
         c_t, t_t, need, pairs = _scan_inference(
-            packed.detach(), fid, st, cnt, px, py, inside, slice_size, max_pairs, consts,
+            packed.detach()[fid], fid, st, cnt, px, py, inside, slice_size, max_pairs, consts,
             with_colors=not needs_grad,
         )
     pairs_grad = 0
@@ -270,18 +316,18 @@ def rasterize_to_pixels(
         for (sel, kc), part in zip(chunks, parts):
             gauss = part.reshape(sel.numel(), kc, -1)
             C = packed.new_zeros(sel.numel(), p_, d_)
-            T = packed.new_ones(sel.numel(), p_)
-            alive = inside[sel]
+            T = inside[sel].to(dtype)
+            T_final = packed.new_ones(sel.numel(), p_)
             for s0 in range(0, kc, kseg):
-                args = (C, T, alive, gauss[:, s0 : s0 + kseg], px[sel], py[sel], slice_size,
+                args = (C, T, T_final, gauss[:, s0 : s0 + kseg], px[sel], py[sel], slice_size,
                         alpha_max, alpha_min, t_min)
                 if checkpoint:
-                    C, T, alive = _checkpoint(_segment, *args, use_reentrant=False)
+                    C, T, T_final = _checkpoint(_segment, *args, use_reentrant=False)
                 else:
-                    C, T, alive = _segment(*args)
+                    C, T, T_final = _segment(*args)
             pairs_grad += sel.numel() * kc * p_
             outs_c.append(C)
-            outs_t.append(T)
+            outs_t.append(T_final)
         sel_all = torch.cat([sel for sel, _ in chunks]) if chunks else order
         tiles_out = tiles[sel_all]
         c_t = torch.cat(outs_c) if outs_c else packed.new_zeros(0, p_, d_)

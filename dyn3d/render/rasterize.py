@@ -66,8 +66,9 @@ def rasterization(
     t_min: float = 1e-4,
     radius_clip: float = 0.0,
     radius_mode: str = "opacity",
+    tile_culling: bool = True,
     compensation_floor: float = 0.0,
-    max_pairs: int = 1 << 22,
+    max_pairs: int = 1 << 20,
     slice_size: int = 32,
     checkpoint: bool = True,
 ) -> tuple[Tensor, Tensor, dict[str, Any]]:
@@ -90,6 +91,8 @@ def rasterization(
         alpha_min, t_min: skip and exclusive-stop thresholds (1/255, 1e-4).
         radius_mode: ``"opacity"`` (opacity-aware boxes, fewer tiles) or ``"3.33"`` (gsplat torch);
             both are exact (spec §8).
+        tile_culling: drop the tiles of a Gaussian's box that its α ≥ alpha_min ellipse misses
+            (exact test over the tile's pixel centres; conservative, images unchanged).
         compensation_floor: lower bound of ρ in antialiased mode (0 = gsplat 1.5.3).
         max_pairs, slice_size, checkpoint: compositor memory budget and scan controls
             (see :mod:`dyn3d.render.composite`).
@@ -161,7 +164,9 @@ def rasterization(
 
     tile_w, tile_h = tile_grid(width, height, tile_size)
     tiles_per_gauss, isect_ids, flatten_ids = isect_tiles(
-        proj.means2d, proj.radii, proj.depths, tile_size, tile_w, tile_h
+        proj.means2d, proj.radii, proj.depths, tile_size, tile_w, tile_h,
+        conics=proj.conics if tile_culling else None, opacities=opac if tile_culling else None,
+        alpha_min=alpha_min, image_size=(width, height),
     )
     isect_offsets = isect_offset_encode(isect_ids, n_cam, tile_w, tile_h)
     stats: dict[str, int] = {}

@@ -38,9 +38,10 @@ __all__ = [
     "DENSE_BLOCK_ELEMENTS",
 ]
 
-#: Pairwise distances are evaluated in row blocks of at most this many entries (float64: 32 MiB per
-#: block). Up to N = 2048 frames the whole N×N matrix is one block; above that no N×N matrix is ever
-#: built and D_max is found by an exact, multi-pass selection over the blocks (memory ~ a few blocks).
+#: Block bound for pairwise distances. On CPU the upper triangle is streamed from scipy in blocks of
+#: at most half this many values (16 MiB; one block up to N = 2048); on other devices torch computes
+#: full rows in blocks of at most this many (32 MiB). No N×N matrix is built above those sizes: D_max
+#: comes from an exact selection over the blocks (memory ~ two blocks plus ~1 % of the values).
 DENSE_BLOCK_ELEMENTS = 1 << 22
 
 #: CPU tensors take numpy fast paths (scipy ``pdist``, numpy FPS loop); the torch paths serve other
@@ -248,10 +249,10 @@ def pairwise_distance_percentile(
 ) -> float:
     """``numpy.percentile(pdist(t), q)`` (linear interpolation), exactly, with bounded memory.
 
-    The ``M = N(N−1)/2`` unordered pairwise distances are never materialised: squared distances are
-    evaluated in row blocks of at most ``block_elements`` entries and the two order statistics that the
-    linear interpolation needs are found by exact selection (a sampled lower bound, verified by
-    counting, then a partition; a histogram refinement pass when the window is still too large).
+    The ``M = N(N−1)/2`` unordered pairwise distances are never materialised beyond one block:
+    squared distances are evaluated in blocks (see :data:`DENSE_BLOCK_ELEMENTS`) and the two order
+    statistics that the linear interpolation needs are found by exact selection (a sampled window,
+    verified by counting, then a partition; a histogram refinement pass when the window is too large).
 
     Args:
         t: points ``[N, 3]``, ``N ≥ 2``.

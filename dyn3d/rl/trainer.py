@@ -676,6 +676,15 @@ class KinematicGSPO:
                 self.processor.save_pretrained(str(path))
         acc.wait_for_everyone()
 
+    @property
+    def _sharded_optimizer(self) -> bool:
+        return str(self.accelerator.distributed_type).split(".")[-1] in ("FSDP", "DEEPSPEED")
+
+    def _optimizer_file(self, ckpt: Path) -> Path:
+        if self._sharded_optimizer:
+            return ckpt / f"optimizer_{self.rank}.pt"
+        return ckpt / "optimizer.pt"
+
     def save_checkpoint(self) -> Path:
         """Write ``output_dir/checkpoint-<step>``; returns its path."""
         acc = self.accelerator
@@ -684,8 +693,13 @@ class KinematicGSPO:
             ckpt.mkdir(parents=True, exist_ok=True)
         acc.wait_for_everyone()
         self.save_adapter(ckpt / "adapter")
+        opt_file = self._optimizer_file(ckpt)
+        if self._sharded_optimizer:
+            # each rank holds its own shard of the optimizer state
+            torch.save(self.optimizer.state_dict(), opt_file)
         if acc.is_main_process:
-            torch.save(self.optimizer.state_dict(), ckpt / "optimizer.pt")
+            if not self._sharded_optimizer:
+                torch.save(self.optimizer.state_dict(), opt_file)
             torch.save(self.scheduler.state_dict(), ckpt / "scheduler.pt")
             (ckpt / TRAINER_STATE).write_text(
                 json.dumps(
@@ -743,7 +757,7 @@ class KinematicGSPO:
                 sd.update(load_file(str(f)))
             unwrapped.load_state_dict(sd, strict=False)
         self.optimizer.load_state_dict(
-            torch.load(ckpt / "optimizer.pt", map_location="cpu", weights_only=True)
+            torch.load(self._optimizer_file(ckpt), map_location="cpu", weights_only=True)
         )
         self.scheduler.load_state_dict(
             torch.load(ckpt / "scheduler.pt", map_location="cpu", weights_only=True)

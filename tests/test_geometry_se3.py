@@ -14,8 +14,10 @@ from dyn3d.geometry import (
     geodesic_angle,
     inverse,
     make_pose,
+    matrix_to_quaternion,
     opencv_to_opengl,
     opengl_to_opencv,
+    quaternion_to_matrix,
     relative_pose,
     se3_exp,
     se3_log,
@@ -112,6 +114,21 @@ def test_dtypes_preserved(dtype, atol):
     torch.testing.assert_close(se3_exp(xi), T, atol=atol * 10, rtol=0)
     assert inverse(T).dtype == dtype
     assert geodesic_angle(T[:, :3, :3], T[:, :3, :3]).dtype == dtype
+
+
+def test_quaternion_roundtrip_against_scipy_with_order_conversion():
+    rot = Rotation.random(200, random_state=13)
+    R = torch.tensor(rot.as_matrix())
+    q = matrix_to_quaternion(R)
+    ref = rot.as_quat()  # scipy: x, y, z, w
+    ref = np.concatenate([ref[:, 3:], ref[:, :3]], 1)  # -> w, x, y, z
+    ref *= np.sign(ref[:, :1])
+    np.testing.assert_allclose(q.numpy(), ref, atol=1e-12)
+    np.testing.assert_allclose(quaternion_to_matrix(q).numpy(), rot.as_matrix(), atol=1e-12)
+    # unnormalised input is normalised; a zero quaternion is rejected
+    torch.testing.assert_close(quaternion_to_matrix(3.0 * q), R, atol=1e-12, rtol=0)
+    with pytest.raises(ValueError):
+        quaternion_to_matrix(torch.zeros(4))
 
 
 # ------------------------------------------------------------------ group identities (hypothesis)

@@ -30,6 +30,8 @@ __all__ = [
     "so3_log",
     "so3_exp",
     "geodesic_angle",
+    "matrix_to_quaternion",
+    "quaternion_to_matrix",
     "opencv_to_opengl",
     "opengl_to_opencv",
     "make_pose",
@@ -252,6 +254,42 @@ def so3_exp(omega: Tensor) -> Tensor:
     if not isinstance(omega, Tensor) or omega.ndim < 1 or omega.shape[-1] != 3:
         raise ValueError(f"omega: expected shape [..., 3], got {getattr(omega, 'shape', omega)}")
     return se3_exp(torch.cat([torch.zeros_like(omega), omega], dim=-1))[..., :3, :3]
+
+
+def matrix_to_quaternion(R: Tensor) -> Tensor:
+    """Unit quaternions **(w, x, y, z)** of rotations ``[..., 3, 3]`` → ``[..., 4]`` (kornia), with
+    ``w ≥ 0`` (the sign is fixed so round trips and comparisons are unambiguous).
+
+    scipy, pypose and pytorch-kinematics' ``matrix_to_pos_rot`` use x, y, z, w: convert at the boundary.
+
+    Example:
+        >>> matrix_to_quaternion(torch.eye(3))
+        tensor([1., 0., 0., 0.])
+    """
+    from kornia.geometry.conversions import rotation_matrix_to_quaternion
+
+    _check_rot_shape(R, "R")
+    q = rotation_matrix_to_quaternion(R.contiguous())
+    return torch.where(q[..., :1] < 0, -q, q)
+
+
+def quaternion_to_matrix(q: Tensor) -> Tensor:
+    """Rotations ``[..., 3, 3]`` of quaternions **(w, x, y, z)** ``[..., 4]`` (normalised first; kornia).
+
+    Example:
+        >>> quaternion_to_matrix(torch.tensor([0.0, 0.0, 0.0, 1.0]))  # half turn about z
+        tensor([[-1.,  0.,  0.],
+                [ 0., -1.,  0.],
+                [ 0.,  0.,  1.]])
+    """
+    from kornia.geometry.conversions import quaternion_to_rotation_matrix
+
+    if not isinstance(q, Tensor) or q.ndim < 1 or q.shape[-1] != 4:
+        raise ValueError(f"q: expected a tensor of shape [..., 4] (w, x, y, z), got {getattr(q, 'shape', q)}")
+    norm = torch.linalg.vector_norm(q, dim=-1, keepdim=True)
+    if bool((norm == 0).any()):
+        raise ValueError("q: zero quaternion")
+    return quaternion_to_rotation_matrix(q / norm)
 
 
 def geodesic_angle(R1: Tensor, R2: Tensor) -> Tensor:

@@ -333,3 +333,20 @@ def test_clearance_checks_with_mesh_vertices():
     d = np.linalg.norm(c["translation"][:, None, :3, 3].numpy() - pillar[None], axis=-1).min()
     assert d >= info2["translation_clearance_m"] - 1e-12 and info2["translation_clearance_m"] >= 0.2
     assert torch.equal(c["fast"], a["fast"])  # the smooth path itself was clear
+
+
+def test_degenerate_captures():
+    # one camera position (rotating in place): the path is that pose, every timing repeats it
+    cap = np.tile(np.eye(4), (10, 1, 1))
+    cap[:, :3, :3] = heading_rotation(torch.linspace(0, 1, 10, dtype=F64)).numpy()
+    p = smooth_path(cap)
+    assert p.length == 0.0
+    out = retime(p, 5)
+    assert torch.equal(out[0], out[-1])
+    trajs = counterfactual_trajectories(cap, SCENE_MIN, SCENE_MAX)
+    assert trajectory_stats(trajs["slow"]).path_length.item() == 0.0
+    # two positions only
+    cap2 = np.tile(np.eye(4), (6, 1, 1))
+    cap2[3:, 0, 3] = 1.0
+    p2 = smooth_path(cap2)
+    assert p2.num_clusters == 2 and p2.length == pytest.approx(1.0)

@@ -276,8 +276,12 @@ def smooth_path(
     relabel[order] = np.arange(K)
     labels = relabel[labels]
     chords = np.linalg.norm(np.diff(key_pos, axis=0), axis=1)
+    if np.any(chords == 0.0):  # coincident consecutive centroids: keep the first of each run
+        keep = np.concatenate([[True], chords > 0.0])
+        key_pos, key_rot = key_pos[keep], key_rot[keep]
+        chords = chords[chords > 0.0]
     u_grid = np.linspace(0.0, 1.0, dense_samples)
-    if K < 2 or chords.sum() == 0.0:
+    if len(key_pos) < 2:
         return SmoothPath(key_pos[:1], key_rot[:1], np.zeros(1), u_grid, np.zeros(dense_samples), K, labels)
     key_u = np.concatenate([[0.0], np.cumsum(chords)]) / chords.sum()
     pos = CubicSpline(key_u, key_pos, bc_type="natural")

@@ -63,6 +63,14 @@ def test_layout_and_qc(built):
     assert "Δd buckets" in (built / "stats.md").read_text()
 
 
+def test_review_sheets(built):
+    from dyn3d.bench.stats import review_sheets
+
+    paths = review_sheets(built, per_type=2)
+    types = {r["type_id"] for r in read_jsonl(built / "questions.jsonl")} | {"AO"}
+    assert {p.stem for p in paths} == types and all(p.stat().st_size > 0 for p in paths)
+
+
 def test_letters_balanced_within_each_scene(built):
     rows = read_jsonl(built / "questions.jsonl")
     for sid in {r["scene_id"] for r in rows}:

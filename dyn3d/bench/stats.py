@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["PAPER_STATS", "compute_stats", "contact_sheet", "stats_markdown", "write_stats"]
+__all__ = ["PAPER_STATS", "compute_stats", "contact_sheet", "review_sheets", "stats_markdown", "write_stats"]
 
 _BUCKETS = (0.1, 0.5, 1.0, 2.0, 5.0)
 _DIMS = ("kinematic", "spatial", "trajectory")
@@ -168,3 +168,88 @@ def contact_sheet(frames: Sequence[tuple[int, np.ndarray]], path: str | Path, *,
     fig.savefig(path, dpi=80, metadata={"Software": None})
     plt.close(fig)
     return path
+
+
+_SIGNS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64)
+#: the 12 edges: corner pairs whose sign patterns differ in exactly one axis
+_EDGES = [(i, j) for i in range(8) for j in range(i + 1, 8) if int(np.abs(_SIGNS[i] - _SIGNS[j]).sum()) == 2]
+
+
+def _obb_corners(obj: Mapping[str, Any]) -> np.ndarray:
+    """``[8, 3]`` corners of a metadata object's box in the sign order of ``_SIGNS``."""
+    R = np.asarray(obj["obb"]["rotation"], dtype=np.float64)
+    half = np.asarray(obj["obb"]["axes_lengths"], dtype=np.float64) / 2.0
+    return np.asarray(obj["centroid"], dtype=np.float64) + (_SIGNS * half) @ R.T
+
+
+def review_sheets(out: str | Path, *, per_type: int = 20, seed: int = 0, cols: int = 4) -> list[Path]:
+    """Manual-review sheets (benchmark.md §11.2 step 3): a fixed, seeded sample of ``per_type``
+    questions of each type, each drawn as its keyframe with the referenced objects' projected boxes,
+    the question, the options and the gold letter. Writes ``out/review/<type>.png``.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import textwrap
+
+    import matplotlib.pyplot as plt
+    from PIL import Image
+
+    from dyn3d.bench.build import read_jsonl
+    from dyn3d.bench.questions import seeded_rng
+
+    out = Path(out)
+    rows = read_jsonl(out / "questions.jsonl")
+    extra = out / "extra_questions.jsonl"
+    if extra.is_file():
+        rows += read_jsonl(extra)
+    by_type: dict[str, list] = {}
+    for r in rows:
+        by_type.setdefault(str(r["type_id"]), []).append(r)
+    written = []
+    for t in sorted(by_type, key=_type_key):
+        group = by_type[t]
+        pick = [group[int(i)] for i in sorted(seeded_rng(seed, "review", t).permutation(len(group))[:per_type])]
+        n_cols = max(1, min(cols, len(pick)))
+        n_rows = (len(pick) + n_cols - 1) // n_cols
+        fig, axes = plt.subplots(n_rows, n_cols, figsize=(4.2 * n_cols, 4.6 * n_rows), squeeze=False)
+        for ax in axes.ravel():
+            ax.axis("off")
+        for ax, r in zip(axes.ravel(), pick):
+            f = r["facts"].get("keyframe_index")
+            frame = int(f) if f is not None else int(r["keyframe_indices"][0])
+            sid, traj = r["scene_id"], r["trajectory_name"]
+            img_path = out / "frames" / sid / f"video_{traj}" / f"frame_{frame:04d}.jpg"
+            if img_path.is_file():
+                with Image.open(img_path) as im:
+                    ax.imshow(np.asarray(im.convert("RGB")))
+            meta_path = out / "metadata" / sid / f"video_{traj}.meta.json"
+            pose_path = out / "videos" / f"{sid}_hq" / f"video_{traj}.json"
+            ids = list(r["facts"].get("object_ids") or []) + list(r["facts"].get("reference_object_ids") or [])
+            if ids and meta_path.is_file() and pose_path.is_file():
+                meta = json.loads(meta_path.read_text(encoding="utf-8"))
+                pose = json.loads(pose_path.read_text(encoding="utf-8"))
+                c2w = np.asarray(pose["frames"][frame]["camera_to_world"], dtype=np.float64)
+                K = meta["intrinsics"]
+                for o in meta["objects"]:
+                    if o["object_id"] not in ids:
+                        continue
+                    pc = (_obb_corners(o) - c2w[:3, 3]) @ c2w[:3, :3]
+                    if (pc[:, 2] <= 0.05).any():
+                        continue
+                    u = K["fx"] * pc[:, 0] / pc[:, 2] + K["cx"]
+                    v = K["fy"] * pc[:, 1] / pc[:, 2] + K["cy"]
+                    for a, b in _EDGES:
+                        ax.plot([u[a], u[b]], [v[a], v[b]], lw=0.8, color="yellow")
+                    ax.text(float(u.mean()), float(v.mean()), o["label"], color="yellow", fontsize=6, clip_on=True)
+                ax.set_xlim(0, meta["width"])
+                ax.set_ylim(meta["height"], 0)
+            text = "\n".join(textwrap.fill(line, 60) for line in r["question"].split("\n"))
+            ax.set_title(f"{r['id']}  gold {r['correct_answer']}\n{text}", fontsize=5.5, loc="left")
+        fig.subplots_adjust(wspace=0.05, hspace=0.45)
+        path = out / "review" / f"{t}.png"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, dpi=90, metadata={"Software": None})
+        plt.close(fig)
+        written.append(path)
+    return written

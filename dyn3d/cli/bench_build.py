@@ -6,6 +6,7 @@ Examples::
     dyn3d bench build --scenes data/scannetpp/data --out OUT --shard 0/4
     dyn3d bench merge --out OUT
     dyn3d bench export --out OUT --split split.json             # Dyn-3D-Instruct RL/SFT rows
+    dyn3d bench review --out OUT                                # per-type review sheets (PNG)
 """
 
 from __future__ import annotations
@@ -52,6 +53,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     e.add_argument("--dest", default=None, help="folder of rl_train.jsonl / sft_train.jsonl (OUT/instruct)")
     e.add_argument("--absolute-paths", action="store_true", help="write absolute image paths")
     e.set_defaults(func=run_export)
+
+    r = subparsers.add_parser("review", help="manual-review sheets: a seeded sample per type with projected boxes")
+    r.add_argument("--out", required=True, help="build output directory (sheets go to OUT/review/)")
+    r.add_argument("--per-type", type=int, default=20, help="questions per type (20)")
+    r.add_argument("--seed", type=int, default=0, help="sampling seed (0)")
+    r.set_defaults(func=run_review)
 
 
 def run_build(args: argparse.Namespace) -> int:
@@ -101,4 +108,12 @@ def run_export(args: argparse.Namespace) -> int:
                           absolute_paths=args.absolute_paths)
     print(f"RL rows {res['rl_rows']}, SFT rows {res['sft_rows']} from {len(res['train_scenes'])} training scenes "
           f"-> {res['dest']}")
+    return 0
+
+
+def run_review(args: argparse.Namespace) -> int:
+    from dyn3d.bench.stats import review_sheets
+
+    paths = review_sheets(args.out, per_type=args.per_type, seed=args.seed)
+    print(f"wrote {len(paths)} review sheets to {args.out}/review/")
     return 0

@@ -66,6 +66,8 @@ __all__ = [
     "run_vsi",
     "run_training_ablation",
     "run_sampling_ablation",
+    "example_parser",
+    "example_main",
 ]
 
 #: Baselines of the embedded setting, in report order.
@@ -389,21 +391,33 @@ def resolve_models(
     tiny_dir: str | Path | None = None,
     options: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Map ``LABEL=SPEC`` strings to built models. Shorthands: ``tiny`` (the tiny VLM in
-    ``tiny_dir``), ``prior`` without a file (``<bench>/questions_train.jsonl``). ``options`` go to
-    every ``hf``/``internvl`` model (e.g. ``dtype``, ``adapter``)."""
+    """Map ``[LABEL=]SPEC[,KEY=VALUE...]`` strings to built models.
+
+    Shorthands: ``tiny`` (the tiny VLM in ``tiny_dir``; ``tiny:ADAPTER`` with a PEFT adapter),
+    ``prior`` without a file (``<bench>/questions_train.jsonl``). ``KEY=VALUE`` pairs after the spec
+    are that model's options (``hf:/ckpt/merged,adapter=/runs/gspo/adapter,dtype=bfloat16``);
+    ``options`` go to every ``hf``/``internvl`` model.
+    """
     from dyn3d.models import load_model
+    from dyn3d.models.registry import coerce_value
 
     out: dict[str, Any] = {}
     for text in specs:
         label, spec = parse_model_arg(text)
+        spec, *pairs = spec.split(",")
+        per_model: dict[str, Any] = {}
+        for pair in pairs:
+            key, sep, value = pair.partition("=")
+            if not sep or not key.strip():
+                raise ValueError(f"model {text!r}: option {pair!r} is not KEY=VALUE")
+            per_model[key.strip()] = coerce_value(value)
         if spec == "tiny" or spec.startswith("tiny:"):
             if tiny_dir is None:
                 raise ValueError("model 'tiny' needs the tiny VLM directory (tiny_dir)")
             extra = {}
             if spec.startswith("tiny:"):
                 extra["adapter"] = spec.split(":", 1)[1]
-            out[label] = load_model(f"hf:{tiny_dir}", **{**tiny_model_options(), **extra})
+            out[label] = load_model(f"hf:{tiny_dir}", **{**tiny_model_options(), **extra, **per_model})
         elif spec == "prior":
             if bench is None:
                 raise ValueError("model 'prior' without a file needs the benchmark (questions_train.jsonl)")
@@ -413,7 +427,8 @@ def resolve_models(
             out[label] = load_model(f"prior:{train}")
         else:
             kind = spec.partition(":")[0].lower()
-            out[label] = load_model(spec, **(dict(options or {}) if kind in ("hf", "internvl") else {}))
+            base = dict(options or {}) if kind in ("hf", "internvl") else {}
+            out[label] = load_model(spec, **{**base, **per_model})
     return out
 
 
@@ -446,6 +461,12 @@ def evaluate_models(
             questions_file=questions_file, progress=progress, model_name=label, batch_size=batch_size,
         )
     return res
+
+
+def _results_dir(work: Path, kind: str) -> Path:
+    """``work/results`` for the default protocol (SE(3)-FPS frames; the demo's folder, so examples
+    reuse its evaluations), ``work/results_<kind>`` for the others."""
+    return Path(work) / ("results" if kind == "se3fps" else f"results_{kind}")
 
 
 def _results_rows(out: str | Path, label: str) -> list[dict[str, Any]]:
@@ -823,7 +844,7 @@ def run_main_results(out: str | Path, *, models: Sequence[str] | None = None, da
     """Main results table (Kinematic / Spatial / Trajectory / Overall per model) → ``main_results.md``."""
     out = Path(out)
     ctx = _context(out, models, data, quick, progress, workdir)
-    sums = evaluate_models(ctx.bench, ctx.models, ctx.work / "results" / "se3fps", questions_file=ctx.questions_file,
+    sums = evaluate_models(ctx.bench, ctx.models, _results_dir(ctx.work, "se3fps"), questions_file=ctx.questions_file,
                            progress=progress)
     return write_report(out, "main_results", "Dyn-3D main results", ctx.setting, [main_results_table(sums)],
                         paper=[_paper_main()] if paper else ())
@@ -862,7 +883,7 @@ def run_pilot_displacement(out: str | Path, *, models: Sequence[str] | None = No
     """Accuracy by Δd bucket and dimension (paper Table 1) → ``pilot_displacement.md`` + PNG."""
     out = Path(out)
     ctx = _context(out, models, data, quick, progress, workdir)
-    sums = evaluate_models(ctx.bench, ctx.models, ctx.work / "results" / "se3fps", questions_file=ctx.questions_file,
+    sums = evaluate_models(ctx.bench, ctx.models, _results_dir(ctx.work, "se3fps"), questions_file=ctx.questions_file,
                            progress=progress)
     out.mkdir(parents=True, exist_ok=True)
     png = _plot_pilot(sums, out / "pilot_displacement.png")
@@ -879,7 +900,7 @@ def run_b17_misalignment(out: str | Path, *, models: Sequence[str] | None = None
 
     out = Path(out)
     ctx = _context(out, models, data, quick, progress, workdir)
-    sums = evaluate_models(ctx.bench, ctx.models, ctx.work / "results" / "b17_shuffle4", option_shuffle=4,
+    sums = evaluate_models(ctx.bench, ctx.models, _results_dir(ctx.work, "b17_shuffle4"), option_shuffle=4,
                            questions_file=ctx.questions_file, progress=progress)
     out.mkdir(parents=True, exist_ok=True)
     images = [(f"{label}: confusion", plot_confusion(s["option_shuffle"], out / f"b17_confusion_{_slug(label)}.png"))
@@ -929,7 +950,7 @@ def run_vsi(out: str | Path, *, models: Sequence[str] | None = None, data: str |
     if data is None:
         bench = prepare_embedded_benchmark(work, quick=quick, progress=progress)
         vsi_dir = vsi_from_benchmark(bench, work / "vsi")
-        specs = list(models or ("random", "prior", "tiny"))
+        specs = list(models or ("random", "oracle", "tiny"))
         tiny = prepare_tiny_vlm(work) if any(parse_model_arg(m)[1].startswith("tiny") for m in specs) else None
         resolved = resolve_models(specs, bench=bench, tiny_dir=tiny)
         num_frames = 8
@@ -943,7 +964,7 @@ def run_vsi(out: str | Path, *, models: Sequence[str] | None = None, data: str |
         resolved = resolve_models(models)
         num_frames = 32
         setting = Setting(False, tuple(resolved), str(vsi_dir), f"Subset: {subset}; 32 frames per video.")
-    sums = {label: evaluate_vsi(vsi_dir, m, work / "results" / f"vsi_{subset}" / _slug(label), subset=subset,
+    sums = {label: evaluate_vsi(vsi_dir, m, _results_dir(work, f"vsi_{subset}") / _slug(label), subset=subset,
                                 num_frames=num_frames, model_name=label, progress=progress)
             for label, m in resolved.items()}
     return write_report(out, "vsi", "VSI-Bench MCQ", setting, [vsi_table(sums)], paper=[_paper_vsi()] if paper else ())
@@ -992,7 +1013,7 @@ def run_training_ablation(out: str | Path, *, models: Sequence[str] | None = Non
         resolved = resolve_models(models, bench=bench)
         setting = Setting(False, tuple(resolved), str(bench))
         qfile = "questions.jsonl"
-    sums = evaluate_models(bench, resolved, work / "results" / "training_ablation", questions_file=qfile,
+    sums = evaluate_models(bench, resolved, _results_dir(work, "training_ablation"), questions_file=qfile,
                            progress=progress)
     rows = [[label, _pct(s["main"]["overall"]), _pct(s["main"]["kinematic"]), _pct(s["main"]["spatial"]),
              _pct(s["main"]["trajectory"]), s["total"]] for label, s in sums.items()]
@@ -1021,7 +1042,7 @@ def run_sampling_ablation(out: str | Path, *, models: Sequence[str] | None = Non
     names = {"uniform": "(a) uniform", "flow": "(b) flow proxy", "se3fps": "(c) oracle SE(3)-FPS"}
     rows = []
     for frames, name in names.items():
-        res = ctx.work / "results" / frames
+        res = _results_dir(ctx.work, frames)
         sums = evaluate_models(ctx.bench, ctx.models, res, frames=frames, questions_file=ctx.questions_file,
                                progress=progress)
         for label, s in sums.items():
@@ -1035,3 +1056,46 @@ def run_sampling_ablation(out: str | Path, *, models: Sequence[str] | None = Non
                [list(r) for r in PAPER["sampling"]])
     return write_report(out, "sampling_ablation", "Frame-sampling ablation", ctx.setting, [t],
                         paper=[pt] if paper else ())
+
+
+# --------------------------------------------------------------------------------------------
+# command line of the example scripts
+
+
+def example_parser(description: str, default_out: str, *, models: bool = True) -> Any:
+    """The shared arguments of ``examples/table_*.py``: ``--quick``, ``--model``, ``--data``,
+    ``--out``, ``--paper``, ``--workdir``, ``--no-progress``."""
+    import argparse
+
+    p = argparse.ArgumentParser(
+        description=description,
+        epilog="Without --data: the embedded setting (tiny offline model and baselines on procedural rooms; "
+        "no download). With --data (and --model): your benchmark and models, the paper's setting when "
+        "they are the paper's.",
+    )
+    p.add_argument("--out", default=default_out, help=f"output folder for the .md/.csv/.png (default {default_out})")
+    p.add_argument("--data", default=None, help="a built Dyn-3D benchmark (or VSI-Bench folder for table_vsi.py)")
+    if models:
+        p.add_argument("--model", action="append", default=None, metavar="[LABEL=]SPEC",
+                       help="model SPEC (hf:PATH, internvl:PATH, openai:URL@MODEL, random, prior[:TRAIN.jsonl], "
+                       "oracle, geometry, tiny, py:module:factory); repeatable")
+    p.add_argument("--quick", action="store_true", help="small embedded build (seconds to minutes; used by the tests)")
+    p.add_argument("--paper", action="store_true",
+                   help="also print the paper's numbers, in a separate section labelled as the paper's")
+    p.add_argument("--workdir", default=None, help="where the embedded build, models and results go (default OUT/_work)")
+    p.add_argument("--no-progress", action="store_true", help="no tqdm bars")
+    return p
+
+
+def example_main(runner: Any, description: str, default_out: str, argv: Sequence[str] | None = None,
+                 *, models: bool = True, **extra: Any) -> Path:
+    """Parse the example arguments, call ``runner`` and print where the report is (and the report)."""
+    args = example_parser(description, default_out, models=models).parse_args(argv)
+    kw: dict[str, Any] = dict(data=args.data, quick=args.quick, paper=args.paper, progress=not args.no_progress,
+                              workdir=args.workdir, **extra)
+    if models:
+        kw["models"] = args.model
+    path = runner(args.out, **kw)
+    print(path.read_text(encoding="utf-8"))
+    print(f"wrote {path} and {path.with_suffix('.csv')}")
+    return path

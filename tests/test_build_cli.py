@@ -1,5 +1,6 @@
 """``dyn3d bench build / merge / export`` end to end on one embedded room with the paper's
-trajectories (rotation and translation only, tiny renders, SE(3)-FPS frames only)."""
+trajectories (rotation and translation only, plus one robot-rig video; tiny renders, SE(3)-FPS
+frames only)."""
 
 from __future__ import annotations
 
@@ -16,8 +17,8 @@ pytestmark = pytest.mark.slow
 def test_cli_build_merge_export(tmp_path, capsys):
     out = tmp_path / "out"
     args = ["bench", "build", "--synthetic", "1", "--out", str(out), "--width", "48", "--height", "32",
-            "--frame-sets", "se3fps", "--trajectories", "rotation,translation", "--no-contact-sheets",
-            "--no-progress"]
+            "--frame-sets", "se3fps", "--trajectories", "rotation,translation", "--rig", "1",
+            "--no-contact-sheets", "--no-progress"]
     assert main(args) == 0
     assert "built 1" in capsys.readouterr().out
     rows = read_jsonl(out / "questions.jsonl")
@@ -27,6 +28,7 @@ def test_cli_build_merge_export(tmp_path, capsys):
     assert b4["answer_text"] == "less than 0.5 m" and b4["trap"]
     assert next(r for r in rows if r["type_id"] == "B17" and r["trajectory_name"] == "translation")[
         "answer_text"] == "pure translation"
+    assert {r["trajectory_type"] for r in rows if r["trajectory_name"] == "rig_0"} == {"rig"}  # embodied rig video
     # rerun: everything is skipped
     assert main(args) == 0
     assert "skipped 1" in capsys.readouterr().out

@@ -84,6 +84,7 @@ FLOW_MAX_SIDE = 224
 EMBEDDED_FLOW_MAX_SIDE = 112
 FRAME_SETS = ("se3fps", "uniform", "flow")
 _SYNTHETIC_MARKER = "synthetic_room.json"
+_STANDARD_TRAJECTORIES = ("fast", "smooth", "slow", "rotation", "translation")
 
 
 @dataclass(frozen=True)
@@ -104,6 +105,10 @@ class BuildConfig:
         trajectory_kwargs: extra keyword arguments of
             :func:`~dyn3d.geometry.counterfactual_trajectories` (e.g. ``frames={"fast": 150, ...}``
             to change frame counts, ``num_clusters``).
+        rig_trajectories: number of extra embodied robot-rig videos ``rig_0``, ``rig_1``, … per scene
+            (:func:`dyn3d.geometry.embodied_trajectory`: a mobile base with a pan-tilt camera, seeds
+            ``seed + i``; trajectory type "rig"). Default 0 (the paper's five videos only).
+        rig_frames: frames of each rig video (300 = 10 s at 30 fps).
         seed: seed of trajectories and questions (0).
         jpeg_quality: JPEG quality (95, OpenCV's default, as the authors' extractor).
         questions: :class:`~dyn3d.bench.questions.GenerationConfig` (its seed is replaced by ``seed``).
@@ -120,6 +125,8 @@ class BuildConfig:
     flow_max_side: int | None = None
     trajectories: tuple[str, ...] | None = ("fast", "smooth", "slow", "rotation", "translation")
     trajectory_kwargs: Mapping[str, Any] = field(default_factory=dict)
+    rig_trajectories: int = 0
+    rig_frames: int = 300
     seed: int = 0
     jpeg_quality: int = 95
     questions: GenerationConfig = field(default_factory=GenerationConfig)
@@ -153,6 +160,7 @@ class BuildConfig:
             "version": BUILD_VERSION, "width": self.width, "height": self.height, "fps": self.fps, "k": self.k,
             "alpha": self.alpha, "frame_sets": list(self.frame_sets), "flow_max_side": self.flow_max_side,
             "trajectories": None if self.trajectories is None else list(self.trajectories),
+            "rig_trajectories": self.rig_trajectories, "rig_frames": self.rig_frames,
             "trajectory_kwargs": {k: repr(v) for k, v in sorted(self.trajectory_kwargs.items())},
             "seed": self.seed, "jpeg_quality": self.jpeg_quality, "questions": self.question_config().as_dict(),
         }
@@ -321,6 +329,12 @@ def _default_trajectories(scene: Any, cfg: BuildConfig) -> dict[str, np.ndarray]
     out = counterfactual_trajectories(
         scene.capture_c2w, scene.bounds[0], scene.bounds[1], fps=cfg.fps, seed=cfg.seed, **kw
     )
+    if cfg.rig_trajectories:
+        from dyn3d.geometry import embodied_trajectory
+
+        for i in range(cfg.rig_trajectories):
+            out[f"rig_{i}"], _ = embodied_trajectory(scene.bounds[0], scene.bounds[1], num_frames=cfg.rig_frames,
+                                                     fps=cfg.fps, seed=cfg.seed + i)
     return {str(k): np.asarray(v.detach().cpu() if hasattr(v, "detach") else v, dtype=np.float64) for k, v in out.items()}
 
 
@@ -367,6 +381,7 @@ def build_scene(
     dtype = gaussians.means.dtype
     trajs = dict((trajectory_fn or _default_trajectories)(scene, cfg))
     names = [n for n in (cfg.trajectories or tuple(trajs)) if n in trajs]
+    names += [f"rig_{i}" for i in range(cfg.rig_trajectories) if f"rig_{i}" in trajs and f"rig_{i}" not in names]
     missing = [n for n in (cfg.trajectories or ()) if n not in trajs]
     if missing:
         raise ValueError(f"{scene_dir}: trajectory function returned no {missing} (got {sorted(trajs)})")
@@ -419,11 +434,12 @@ def build_scene(
         depth_by_video[name] = depths
         sheets[name] = [(i, rgb[pos[i]]) for i in sets["se3fps"]]
         pose_rel = f"{sid}_hq/video_{name}.json"
+        ttype = name if name in _STANDARD_TRAJECTORIES else ("rig" if name.startswith("rig_") else name)
         save_poses_json(out / "videos" / pose_rel, c2w, fps=cfg.fps, width=W, height=H,
                         intrinsics={"fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2]},
-                        trajectory_type=name, generator=gen)
+                        trajectory_type=ttype, generator=gen)
         meta = build_metadata(
-            scene, name, torch.as_tensor(c2w), fps=cfg.fps, width=W, height=H, K=K,
+            scene, name, torch.as_tensor(c2w), fps=cfg.fps, width=W, height=H, K=K, trajectory_type=ttype,
             keyframe_indices=sets["se3fps"], sampler="se3fps", alpha=cfg.alpha, poses_file=pose_rel,
             generator={**gen, "parameters": {"frame_sets": sets}}, keyframe_depths=depths,
         )

@@ -34,6 +34,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="comma-separated frame sets: se3fps (always), uniform, flow")
     p.add_argument("--trajectories", default="fast,smooth,slow,rotation,translation",
                    help="comma-separated trajectory names")
+    p.add_argument("--rig", type=int, default=0, metavar="N",
+                   help="add N embodied robot-rig videos rig_0..rig_{N-1} per scene (pan-tilt camera on a mobile base)")
     p.add_argument("--seed", type=int, default=0, help="seed of trajectories and questions (0)")
     p.add_argument("--device", default="cpu", help="torch device for rendering (cpu)")
     p.add_argument("--no-contact-sheets", action="store_true", help="skip the per-video PNG contact sheets")
@@ -82,7 +84,7 @@ def run_build(args: argparse.Namespace) -> int:
     cfg = BuildConfig(
         width=args.width, height=args.height, fps=args.fps, k=args.k, alpha=args.alpha,
         frame_sets=tuple(s for s in args.frame_sets.split(",") if s),
-        trajectories=tuple(t for t in args.trajectories.split(",") if t), seed=args.seed,
+        trajectories=tuple(t for t in args.trajectories.split(",") if t), seed=args.seed, rig_trajectories=args.rig,
         contact_sheets=not args.no_contact_sheets, device=args.device,
     )
     report = build(scenes, args.out, cfg, shard=shard, progress=not args.no_progress)

@@ -146,6 +146,36 @@ def test_user_sampler_and_reward_term(tiny_vlm_dir, tmp_path):
     assert trainer.history[0]["reward"] == 0.5
 
 
+def test_micro_batch_size_does_not_change_the_gradient(tiny_vlm_dir, tmp_path):
+    """Partial losses over the global mini-batch: micro-batch 1 and 8 give the same step."""
+    from dyn3d.models.loading import load_vlm
+
+    out = {}
+    for mbs in (1, 8):
+        model, processor = load_vlm(tiny_vlm_dir)
+        ids = processor.tokenizer("<answer>B</answer> and more words", add_special_tokens=False)[
+            "input_ids"
+        ]
+
+        def reward(texts, batch):
+            return torch.tensor([float(len(t)) for t in texts])
+
+        for level, avg in (("sequence_token", "seq"), ("token", "token")):
+            cfg = _cfg(tiny_vlm_dir, tmp_path / f"{mbs}{level}", max_steps=1, micro_batch_size=mbs, beta=0.05,
+                       importance_sampling_level=level, loss_avg_mode=avg, lora_target_modules=["q_proj", "lm_head"])  # fmt: skip
+            trainer = KinematicGSPO(cfg, model=model if level == "token" else load_vlm(tiny_vlm_dir)[0],
+                                    processor=processor, train_dataset=RLDataset(make_rows(2)),
+                                    reward=reward, sampler=FixedSampler(ids))  # fmt: skip
+            trainer.train()
+            out[(mbs, level)] = trainer.history[0]
+    for level in ("sequence_token", "token"):
+        a, b = out[(1, level)], out[(8, level)]
+        assert a["grad_norm"] > 0 and a["grad_norm"] == pytest.approx(b["grad_norm"], rel=1e-4), (
+            level
+        )
+        assert a["loss"] == pytest.approx(b["loss"], rel=1e-4, abs=1e-7), level
+
+
 def test_per_field_kinematic_metrics(tiny_vlm_dir, tmp_path):
     from dyn3d.models.loading import load_vlm
 

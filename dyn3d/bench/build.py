@@ -26,7 +26,8 @@ Output layout under ``out``::
     contact_sheets/<scene_id>/video_<traj>.png          keyframes of each video
     scenes/<scene_id>/questions.jsonl                   this scene's benchmark questions (B1–B19)
     scenes/<scene_id>/extra_questions.jsonl             training-only types (appearance order)
-    scenes/<scene_id>/DONE.json                         written last; a build skips scenes that have it
+    scenes/<scene_id>/DONE.json                         written last (counts, frame sets, stage timings);
+                                                        a build skips scenes that have it
     scenes/<scene_id>/FAILED.json                       error of a failed scene (retried next time)
     questions.jsonl, extra_questions.jsonl, stats.md, stats.json, build_report.json   (merge)
 
@@ -55,7 +56,9 @@ import numpy as np
 from dyn3d.bench.questions import GenerationConfig, generate_scene_questions
 
 __all__ = [
+    "EMBEDDED_FLOW_MAX_CANDIDATES",
     "EMBEDDED_FLOW_MAX_SIDE",
+    "FLOW_MAX_CANDIDATES",
     "EMBEDDED_RESOLUTION",
     "FLOW_MAX_SIDE",
     "PAPER_RESOLUTION",
@@ -82,6 +85,11 @@ EMBEDDED_RESOLUTION = (240, 160)
 #: images still tracks the room textures).
 FLOW_MAX_SIDE = 224
 EMBEDDED_FLOW_MAX_SIDE = 112
+#: Candidate cap of the flow proxy: the authors' 96 for real scenes; 32 for the embedded rooms, because
+#: every candidate is one render and rendering dominates an embedded build (measured: ~75 % of the
+#: time with 96 candidates). The proxy's algorithm is otherwise unchanged.
+FLOW_MAX_CANDIDATES = 96
+EMBEDDED_FLOW_MAX_CANDIDATES = 32
 FRAME_SETS = ("se3fps", "uniform", "flow")
 _SYNTHETIC_MARKER = "synthetic_room.json"
 _STANDARD_TRAJECTORIES = ("fast", "smooth", "slow", "rotation", "translation")
@@ -101,6 +109,8 @@ class BuildConfig:
         flow_max_side: long side of the low-resolution render for the flow proxy; None =
             :data:`FLOW_MAX_SIDE` (224, the proxy's own resize limit, so the low-res pass loses
             nothing) for real scenes and :data:`EMBEDDED_FLOW_MAX_SIDE` (112) for embedded rooms.
+        flow_max_candidates: candidate cap of the flow proxy; None = :data:`FLOW_MAX_CANDIDATES` (96,
+            the authors') for real scenes and :data:`EMBEDDED_FLOW_MAX_CANDIDATES` (32) for embedded rooms.
         trajectories: names to build (the five of the paper); None = all returned.
         trajectory_kwargs: extra keyword arguments of
             :func:`~dyn3d.geometry.counterfactual_trajectories` (e.g. ``frames={"fast": 150, ...}``
@@ -123,6 +133,7 @@ class BuildConfig:
     alpha: float = 0.7
     frame_sets: tuple[str, ...] = FRAME_SETS
     flow_max_side: int | None = None
+    flow_max_candidates: int | None = None
     trajectories: tuple[str, ...] | None = ("fast", "smooth", "slow", "rotation", "translation")
     trajectory_kwargs: Mapping[str, Any] = field(default_factory=dict)
     rig_trajectories: int = 0
@@ -159,6 +170,7 @@ class BuildConfig:
         d = {
             "version": BUILD_VERSION, "width": self.width, "height": self.height, "fps": self.fps, "k": self.k,
             "alpha": self.alpha, "frame_sets": list(self.frame_sets), "flow_max_side": self.flow_max_side,
+            "flow_max_candidates": self.flow_max_candidates,
             "trajectories": None if self.trajectories is None else list(self.trajectories),
             "rig_trajectories": self.rig_trajectories, "rig_frames": self.rig_frames,
             "trajectory_kwargs": {k: repr(v) for k, v in sorted(self.trajectory_kwargs.items())},
@@ -299,18 +311,17 @@ class _LowResFrames:
         return self.rendered[i]
 
 
-def _flow_candidate_guess(n: int) -> list[int]:
+def _flow_candidate_guess(n: int, config: Any) -> list[int]:
     """The flow proxy's candidate frames, to render them in batches before it asks for them.
 
     Uses the sampler's own candidate rule when it is importable; otherwise nothing is prefetched and
     the lazy sequence renders each frame when the sampler reads it (same result, slower).
     """
     try:
-        from dyn3d.geometry.sampling import FlowFPSConfig, _flow_candidates
+        from dyn3d.geometry.sampling import _flow_candidates
     except ImportError:  # pragma: no cover - depends on the geometry package's internals
         return []
-    c = FlowFPSConfig()
-    return list(_flow_candidates(n, c.stride, c.max_candidates)) if n > 0 else []
+    return list(_flow_candidates(n, config.stride, config.max_candidates)) if n > 0 else []
 
 
 # --------------------------------------------------------------------------------------------
@@ -366,7 +377,7 @@ def build_scene(
     from dyn3d.bench.metadata import build_metadata, metadata_path, save_metadata
     from dyn3d.bench.qc import VideoEvidence, check_questions
     from dyn3d.bench.scannetpp import load_scene
-    from dyn3d.geometry import flow_fps, save_poses_json, se3_fps, uniform_frames
+    from dyn3d.geometry import FlowFPSConfig, flow_fps, save_poses_json, se3_fps, uniform_frames
 
     cfg = config or BuildConfig()
     out = Path(out)
@@ -400,6 +411,15 @@ def build_scene(
         return np.concatenate(rgbs), (np.concatenate(deps) if depth else None)
 
     metas, depth_by_video, frame_sets, sheets = [], {}, {}, {}
+    clock: dict[str, float] = {"flow_proxy": 0.0, "render": 0.0, "write_frames": 0.0, "metadata": 0.0}
+    counts = {"rendered_full": 0, "rendered_low_res": 0}
+    tick = time.perf_counter()
+
+    def lap(stage: str) -> None:
+        nonlocal tick
+        now = time.perf_counter()
+        clock[stage] = clock.get(stage, 0.0) + now - tick
+        tick = now
     bar = tqdm(names, desc=f"{sid}", leave=False, disable=not progress)
     for name in bar:
         c2w = trajs[name]
@@ -413,11 +433,17 @@ def build_scene(
             wl, hl = max(8, round(W * s)), max(8, round(H * s))
             Kl = np.asarray(scene.intrinsics.scaled(wl, hl).K, dtype=np.float64)
             lazy = _LowResFrames(lambda idx, _c=c2w, _w=wl, _h=hl, _K=Kl: render(_c, idx, _w, _h, _K, False)[0], n)
-            lazy.prefetch(_flow_candidate_guess(n))
-            sets["flow"] = [int(i) for i in flow_fps(lazy, k=cfg.k).tolist()]
+            fcfg = FlowFPSConfig(max_candidates=cfg.flow_max_candidates or (
+                EMBEDDED_FLOW_MAX_CANDIDATES if embedded else FLOW_MAX_CANDIDATES))
+            lazy.prefetch(_flow_candidate_guess(n, fcfg))
+            sets["flow"] = [int(i) for i in flow_fps(lazy, k=cfg.k, config=fcfg).tolist()]
+            counts["rendered_low_res"] += len(lazy.rendered)
         frame_sets[name] = sets
+        lap("flow_proxy")
         union = sorted(set().union(*sets.values()))
         rgb, dep = render(c2w, union, W, H, K, True)
+        counts["rendered_full"] += len(union)
+        lap("render")
         folder = out / "frames" / sid / f"video_{name}"
         if folder.exists():
             shutil.rmtree(folder)
@@ -429,6 +455,7 @@ def build_scene(
                 shutil.rmtree(sub)
             for i in idx:
                 _link_or_copy(folder / f"frame_{i:04d}.jpg", sub / f"frame_{i:04d}.jpg")
+        lap("write_frames")
         pos = {i: j for j, i in enumerate(union)}
         depths = {i: dep[pos[i]] for i in sets["se3fps"]}
         depth_by_video[name] = depths
@@ -445,6 +472,7 @@ def build_scene(
         )
         save_metadata(metadata_path(out / "metadata", sid, name), meta)
         metas.append(meta)
+        lap("metadata")
 
     rows = generate_scene_questions(metas, cfg.question_config(),
                                     sources=[str(metadata_path(out / "metadata", sid, m["trajectory_name"])) for m in metas])
@@ -455,12 +483,14 @@ def build_scene(
             r["frame_sets"] = {k: list(v) for k, v in frame_sets[name].items()}
         ev = VideoEvidence.from_files(out / "videos" / f"{sid}_hq" / f"video_{name}.json", anno, depth_by_video[name])
         check_questions(vrows, ev, cfg.question_config())
+    lap("questions_and_qc")
 
     if cfg.contact_sheets:
         from dyn3d.bench.stats import contact_sheet
 
         for name in names:
             contact_sheet(sheets[name], out / "contact_sheets" / sid / f"video_{name}.png", title=f"{sid} / {name}")
+        lap("contact_sheets")
 
     sdir = out / "scenes" / sid
     bench_rows = [r for r in rows if r["type_id"] != "AO"]
@@ -470,7 +500,8 @@ def build_scene(
     (sdir / "FAILED.json").unlink(missing_ok=True)
     done = {"scene_id": sid, "scene_dir": str(scene_dir), "config_sha256": cfg.digest(), "trajectories": names,
             "resolution": [W, H], "num_questions": len(bench_rows), "num_extra_questions": len(extra_rows),
-            "frame_sets": frame_sets}
+            "frame_sets": frame_sets, "rendered_frames": counts,
+            "timings_s": {k: round(v, 3) for k, v in clock.items()}}
     _atomic_write(sdir / "DONE.json", json.dumps(done, indent=1) + "\n")
     return rows
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import shutil
 import subprocess
 import sys
@@ -439,3 +440,16 @@ def test_two_processes_gloo(tiny_vlm_dir, tmp_path):
     assert sorted(consumed) == sorted(f"s{i}" for i in range(12))
     # rewards are gathered before the statistics: both ranks log the same global values
     assert r0["rewards"] == r1["rewards"] and r0["losses"] == r1["losses"]
+
+
+@pytest.mark.parametrize("arch", ["qwen2_vl", "qwen3_vl"])
+def test_other_qwen_families(tiny_vlm_factory, tmp_path, arch):
+    model_dir = tiny_vlm_factory(arch)
+    size = 64 if arch == "qwen3_vl" else 56
+    cfg = _cfg(model_dir, tmp_path, max_steps=1, mini_batches_per_rollout=2, beta=0.05)
+    trainer = KinematicGSPO(
+        cfg, train_dataset=RLDataset(make_rows(2, size=size)), reward=digit_reward
+    )
+    trainer.train()
+    m = trainer.history[0]
+    assert m["ratio_mean"] == 1.0 and m["kl"] == 0.0 and math.isfinite(m["loss"])

@@ -133,12 +133,12 @@ def peer_render(s: dict, gs):
     return img[None], alpha_img[None, ..., None], m
 
 
-def ours_render(s: dict, compile_fn=None):
+def ours_render(s: dict, tile_size: int = 16):
     from dyn3d.render import rasterization
 
     img, alpha, meta = rasterization(
         s["means"], s["quats"], s["scales"], s["opacities"], s["colors"], s["viewmats"], s["Ks"],
-        s["width"], s["height"], sh_degree=s["sh_degree"])
+        s["width"], s["height"], sh_degree=s["sh_degree"], tile_size=tile_size)
     return img, alpha, meta["n_isects"]
 
 
@@ -149,25 +149,34 @@ def worker(args: argparse.Namespace) -> None:
     torch.set_num_threads(args.threads)
     s = make_garden() if args.scene == "garden" else make_scene(args.n, args.width, args.height)
     gs = _load_gsplat() if args.impl == "peer" else None
-    if args.impl == "dyn3d" and args.compile:
+    if args.impl != "peer" and args.compile:
         import dyn3d.render.composite as comp
 
         comp.composite_slice = torch.compile(comp.composite_slice, dynamic=True)
     grad = args.mode == "fwdbwd"
     keys = ("means", "quats", "scales", "opacities", "colors")
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    times, fwd_times = [], []
-    for _ in range(args.repeats):
+    times, fwd_times, cpu_times = [], [], []
+    cold_s = None
+    for rep in range(args.repeats + 1):  # the first (cold) run is reported separately
         if grad:
             for k in keys:
                 s[k] = s[k].detach().requires_grad_(True)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         with torch.inference_mode(not grad):
-            img, alpha, m = peer_render(s, gs) if args.impl == "peer" else ours_render(s)
+            if args.impl == "peer":
+                img, alpha, m = peer_render(s, gs)
+            else:
+                img, alpha, m = ours_render(s, tile_size=8 if args.impl == "dyn3d-t8" else 16)
             t1 = time.perf_counter()
             if grad:
                 (img.sum() + alpha.sum()).backward()
+        if rep == 0:
+            cold_s = time.perf_counter() - t0
+            del img, alpha
+            continue
         times.append(time.perf_counter() - t0)
+        cpu_times.append(time.process_time() - c0)
         fwd_times.append(t1 - t0)
         del img, alpha
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
@@ -176,8 +185,30 @@ def worker(args: argparse.Namespace) -> None:
         impl=args.impl, scene=args.scene, n=int(s["means"].shape[0]), width=s["width"], height=s["height"],
         mode=args.mode, threads=args.threads, compile=bool(args.compile), n_isects=int(m),
         best_s=min(times), median_s=sorted(times)[len(times) // 2], fwd_part_s=min(fwd_times),
+        best_cpu_s=min(cpu_times), cold_s=cold_s, load_avg=os.getloadavg()[0],
         ns_per_pair=min(times) / max(1, m * p) * 1e9, peak_rss_mb=peak, render_peak_mb=peak - rss0,
         repeats=args.repeats)))
+
+
+# --------------------------------------------------------------------------- report
+def table(path: Path) -> str:
+    """Markdown table of a results file: dyn3d variants beside the peer of the same configuration."""
+    rows = [json.loads(ln) for ln in path.read_text().splitlines() if ln.strip()]
+    peer = {(r["scene"], r["n"], r["width"], r["height"], r["mode"], r["threads"]): r
+            for r in rows if r["impl"] == "peer"}
+    out = ["| scene | N | image | mode | impl | threads | wall ms | cpu ms | ns/pair | intersections "
+           "| peak RSS MB (+render) | vs peer (wall) | load |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    rows.sort(key=lambda r: (r["scene"], r["width"] * r["height"], r["n"], r["mode"], r["threads"], r["impl"]))
+    for r in rows:
+        p = peer.get((r["scene"], r["n"], r["width"], r["height"], r["mode"], r["threads"]))
+        ratio = f"{p['best_s'] / r['best_s']:.1f}x" if p and r["impl"] != "peer" else ""
+        impl = r["impl"] + (" +compile" if r.get("compile") else "")
+        out.append(f"| {r['scene']} | {r['n']:,} | {r['width']}x{r['height']} | {r['mode']} | {impl} | "
+                   f"{r['threads']} | {r['best_s'] * 1e3:.0f} | {r.get('best_cpu_s', float('nan')) * 1e3:.0f} | "
+                   f"{r['ns_per_pair']:.1f} | {r['n_isects']:,} | {r['peak_rss_mb']:.0f} "
+                   f"(+{r['render_peak_mb']:.0f}) | {ratio} | {r.get('load_avg', float('nan')):.1f} |")
+    return "\n".join(out)
 
 
 # --------------------------------------------------------------------------- driver
@@ -186,16 +217,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sizes", type=int, nargs="+", default=[10_000, 100_000])
     ap.add_argument("--resolutions", nargs="+", default=["256x256"])
     ap.add_argument("--modes", nargs="+", default=["fwd", "fwdbwd"], choices=["fwd", "fwdbwd"])
-    ap.add_argument("--impls", nargs="+", default=["dyn3d", "peer"], choices=["dyn3d", "peer"])
+    ap.add_argument("--impls", nargs="+", default=["dyn3d", "dyn3d-t8", "peer"], choices=["dyn3d", "dyn3d-t8", "peer"])
     ap.add_argument("--garden", action="store_true", help="only the garden scene (camera 0)")
     ap.add_argument("--peer-max-n", type=int, default=100_000,
                     help="skip the peer above this many Gaussians (its memory grows with pairs)")
     ap.add_argument("--peer-fwdbwd-max-n", type=int, default=10_000)
-    ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--repeats", type=int, default=2, help="timed runs after one cold run")
+    ap.add_argument("--threads", type=int, default=1,
+                    help="torch intra-op threads for both implementations (1 is robust on a shared box)")
     ap.add_argument("--compile", action="store_true", help="torch.compile dyn3d's slice kernel")
     ap.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results" / "bench_render.jsonl")
     ap.add_argument("--timeout", type=int, default=900)
+    ap.add_argument("--table", action="store_true", help="print the results file as markdown and exit")
     # worker-only
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--impl", default="dyn3d", help=argparse.SUPPRESS)
@@ -207,6 +240,9 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.worker:
         worker(args)
+        return 0
+    if args.table:
+        print(table(args.out))
         return 0
     from tqdm import tqdm
 
@@ -236,13 +272,13 @@ def main(argv: list[str] | None = None) -> int:
                       r.get("req_h", r["height"]), r["mode"], r["threads"], r["compile"]))
     for job in tqdm(jobs, desc="bench_render", unit="config"):
         key = (job["impl"], job["scene"], job["n"], job["width"], job["height"], job["mode"],
-               args.threads, bool(args.compile) and job["impl"] == "dyn3d")
+                      args.threads, bool(args.compile) and job["impl"] != "peer")
         if key in done:
             continue
         cmd = [sys.executable, __file__, "--worker", "--impl", job["impl"], "--scene", job["scene"],
                "--n", str(job["n"]), "--width", str(job["width"]), "--height", str(job["height"]),
                "--mode", job["mode"], "--repeats", str(args.repeats), "--threads", str(args.threads)]
-        if args.compile and job["impl"] == "dyn3d":
+        if args.compile and job["impl"] != "peer":
             cmd.append("--compile")
         env = {**os.environ, "OMP_NUM_THREADS": str(args.threads)}
         try:
@@ -257,8 +293,8 @@ def main(argv: list[str] | None = None) -> int:
         r.update(req_n=job["n"], req_w=job["width"], req_h=job["height"])
         with open(args.out, "a") as fh:
             fh.write(json.dumps(r) + "\n")
-        tqdm.write(f"{r['impl']:6s} {r['scene']:6s} n={r['n']:>8d} {r['width']}x{r['height']} {r['mode']:7s} "
-                   f"{r['best_s'] * 1e3:9.1f} ms  {r['ns_per_pair']:6.1f} ns/pair  "
+        tqdm.write(f"{r['impl']:8s} {r['scene']:6s} n={r['n']:>8d} {r['width']}x{r['height']} {r['mode']:7s} "
+                   f"{r['best_s'] * 1e3:9.1f} ms (cpu {r['best_cpu_s'] * 1e3:8.1f})  {r['ns_per_pair']:6.1f} ns/pair  "
                    f"isects={r['n_isects']}  peak={r['peak_rss_mb']:.0f} MB (+{r['render_peak_mb']:.0f})")
     return 0
 

@@ -115,18 +115,26 @@ def test_plain_features_and_per_camera_colors():
         assert np.abs(alpha[c].numpy() - ref_a).max() <= 1e-6
 
 
-@pytest.mark.parametrize("tile_size", [8, 32, 64])
-def test_tile_size_and_radius_rule_invariance(tile_size):
+@pytest.mark.parametrize(("tile_size", "radius_mode", "tile_culling"), [
+    (8, "3.33", False), (8, "opacity", True), (32, "3.33", True), (64, "opacity", False), (4, "opacity", True),
+])
+def test_tile_size_radius_rule_and_tile_culling_invariance(tile_size, radius_mode, tile_culling):
+    """Binning is only an acceleration: any conservative tile set gives the same image (spec §8)."""
     scene = random_scene(300, seed=4, dtype=torch.float32)
     vms, Ks = cameras(W, H, dtype=torch.float32)
-    base, base_a, m0 = _render(scene, vms, Ks, sh_degree=3, render_mode="RGB+D")
+    base, base_a, m0 = _render(scene, vms, Ks, sh_degree=3, render_mode="RGB+D", radius_mode="3.33",
+                               tile_culling=False)
     img, alpha, m1 = _render(scene, vms, Ks, sh_degree=3, render_mode="RGB+D", tile_size=tile_size,
-                             radius_mode="3.33")
+                             radius_mode=radius_mode, tile_culling=tile_culling)
     assert np.abs(img[..., :3] - base[..., :3]).max() <= 1e-6
     assert np.abs(alpha - base_a).max() <= 1e-6
     assert np.abs(img[..., 3] - base[..., 3]).max() <= 1e-5  # depth ~ 5 m: 1e-6 relative
-    if tile_size == 8:
+    if tile_size == 8 and not tile_culling:
         assert m1["n_isects"] > m0["n_isects"] * 1.5
+    if tile_size == 8 and tile_culling:  # the exact ellipse test removes box corners
+        _, _, m2 = _render(scene, vms, Ks, sh_degree=3, tile_size=8, radius_mode=radius_mode,
+                           tile_culling=False)
+        assert m1["n_isects"] < m2["n_isects"]
 
 
 def test_training_path_equals_inference_path_and_budget_does_not_matter():

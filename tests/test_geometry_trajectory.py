@@ -350,3 +350,19 @@ def test_degenerate_captures():
     cap2[3:, 0, 3] = 1.0
     p2 = smooth_path(cap2)
     assert p2.num_clusters == 2 and p2.length == pytest.approx(1.0)
+
+
+def test_plot_trajectories_png(tmp_path):
+    from PIL import Image
+
+    from dyn3d.geometry import plot_trajectories, se3_fps
+
+    trajs = counterfactual_trajectories(room_walk(), SCENE_MIN, SCENE_MAX)
+    keys = {k: se3_fps(v).tolist() for k, v in trajs.items()}
+    f = plot_trajectories(trajs, tmp_path / "top.png", keyframes=keys, scene_min=SCENE_MIN, scene_max=SCENE_MAX)
+    im = Image.open(f)
+    assert im.format == "PNG" and im.size[0] > 300
+    colours = np.unique(np.asarray(im.convert("RGB")).reshape(-1, 3), axis=0)
+    assert len(colours) > 20  # five coloured trajectories, not a blank canvas
+    with pytest.raises(ValueError):
+        plot_trajectories({}, tmp_path / "x.png")

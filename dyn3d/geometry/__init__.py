@@ -29,6 +29,7 @@ from .kinematics import (
     trajectory_shape,
     trajectory_stats,
 )
+from .plot import plot_trajectories
 from .rig import (
     embodied_joint_trajectory,
     embodied_trajectory,
@@ -132,6 +133,8 @@ __all__ = [
     "load_camera_path",
     "save_poses_json",
     "load_poses_json",
+    # plot
+    "plot_trajectories",
     # rig
     "rig_trajectory",
     "rig_joint_names",

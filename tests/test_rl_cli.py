@@ -115,6 +115,17 @@ def test_cli_sft_merge_gspo(tiny_vlm_dir, tmp_path, capsys):
     )
     state = json.loads((tmp_path / "gspo" / "checkpoint-2" / "trainer_state.json").read_text())
     assert state["step"] == 2 and state["data_position"] == 4
+    logs = tmp_path / "gspo" / "logs"
+    assert [json.loads(x)["step"] for x in (logs / "metrics.jsonl").read_text().splitlines()] == [
+        1,
+        2,
+    ]
+    assert (
+        len((logs / "rollouts.jsonl").read_text().splitlines()) == 2 * 2 * 4
+    )  # 2 rollouts x 2 prompts x G
+    # a fresh run in the same directory starts its logs anew
+    assert main(["train", "gspo", "--config", str(tmp_path / "gspo.yaml")]) == 0
+    assert [json.loads(x)["step"] for x in (logs / "metrics.jsonl").read_text().splitlines()] == [1]
     assert "finished at step 2" in capsys.readouterr().out
     with pytest.raises(ValueError, match="unknown GSPOConfig field"):
         main(["train", "gspo", "--config", str(tmp_path / "gspo.yaml"), "--set", "learnin_rate=1"])

@@ -92,6 +92,7 @@ def test_two_steps_lora_clip_path_and_frozen_vision(tiny_vlm_dir, tmp_path):
     assert (tmp_path / "adapter" / "adapter_model.safetensors").is_file()
     logged = read_metrics(tmp_path / "logs" / "metrics.jsonl")
     assert [r["step"] for r in logged] == [1, 2]
+    assert (tmp_path / "logs" / "metrics.png").stat().st_size > 1000
 
 
 def test_default_reward_logs_every_term(tiny_vlm_dir, tmp_path):

@@ -199,7 +199,7 @@ class AnswerOnlySFT:
         resume_step = (
             json.loads((self.resume_dir / "trainer_state.json").read_text())["step"]
             if self.resume_dir
-            else None
+            else 0
         )
         state = PartialState(cpu=not torch.cuda.is_available())
         trackers = (
@@ -379,6 +379,12 @@ class AnswerOnlySFT:
                 self.save_checkpoint()
         bar.close()
         self._save_adapter(self.output_dir / "adapter")
+        if self.accelerator.is_main_process:
+            from dyn3d.rl.tracking import plot_metrics
+
+            metrics_file = self.output_dir / "logs" / "metrics.jsonl"
+            if metrics_file.is_file():
+                plot_metrics(metrics_file, self.output_dir / "logs" / "metrics.png")
         acc.end_training()
         return {"step": self.step, "metrics": self.history[-1] if self.history else {}}
 

@@ -162,7 +162,7 @@ class KinematicGSPO:
         init_distributed()
         self.output_dir = Path(cfg.output_dir)
         self.resume_dir = self._resolve_resume(cfg.resume_from)
-        resume_step = None
+        resume_step = 0
         if self.resume_dir is not None:
             resume_step = int(json.loads((self.resume_dir / TRAINER_STATE).read_text())["step"])
         if accelerator is None:
@@ -176,6 +176,13 @@ class KinematicGSPO:
 
             state = PartialState(cpu=not torch.cuda.is_available())
             if state.is_main_process:
+                from dyn3d.rl.tracking import truncate_jsonl
+
+                # rollouts logged after the checkpoint (or by an earlier run) would be duplicated
+                truncate_jsonl(
+                    self.output_dir / "logs" / "rollouts.jsonl",
+                    lambda row: int(row.get("step", -1)) < resume_step,
+                )
                 trackers.append(
                     JsonlTracker(
                         self.output_dir / "logs" / "metrics.jsonl", resume_step=resume_step
@@ -443,6 +450,12 @@ class KinematicGSPO:
                 last_saved = self.step
         bar.close()
         self.save_adapter(self.output_dir / "adapter")
+        if self.accelerator.is_main_process:
+            from dyn3d.rl.tracking import plot_metrics
+
+            metrics_file = self.output_dir / "logs" / "metrics.jsonl"
+            if metrics_file.is_file():
+                plot_metrics(metrics_file, self.output_dir / "logs" / "metrics.png")
         self.accelerator.end_training()
         return {"step": self.step, "metrics": last}
 

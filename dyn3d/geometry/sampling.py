@@ -380,7 +380,7 @@ def se3_fps(
         q = percentile if d_max_mode == "percentile" else 100.0
         xp: Any = np if device.type == "cpu" and _CPU_NUMPY else torch
         if xp is np:
-            P = c2w.detach().numpy().astype(np.float64, copy=False)
+            P = c2w.detach().to(torch.float64).numpy()
             coords = np.ascontiguousarray(P[:, :3, 3].T)
             R9 = np.ascontiguousarray(P[:, :3, :3].reshape(n, 9).T)
             d_max = pairwise_distance_percentile(np.ascontiguousarray(P[:, :3, 3]), q) + 1e-6

@@ -403,7 +403,10 @@ def validate_poses(c2w: Tensor, *, atol: float = 1e-4, name: str = "poses") -> T
     batch = c2w.shape[:-2]
     # Checked on the host in numpy: a handful of tiny batched ops, where torch's thread pool costs
     # more than the maths (10x slower on a busy 2-core machine); CUDA poses are copied once.
-    flat = c2w.detach().reshape(-1, 4, 4).cpu().numpy()
+    flat_t = c2w.detach().reshape(-1, 4, 4).cpu()
+    if flat_t.dtype not in (torch.float32, torch.float64):  # half / bfloat16 have no numpy view
+        flat_t = flat_t.to(torch.float64)
+    flat = flat_t.numpy()
     if flat.shape[0] == 0:
         return c2w
 

@@ -855,3 +855,26 @@ def test_property_structured_fragments_bounded(texts):
     s = score_responses(texts, [_truth({}, "B")] * len(texts))
     assert bool(((s["overall"] >= -0.2 - 1e-12) & (s["overall"] <= 1.2 + 1e-12)).all())
     assert bool(((s["kinematic"] >= -1) & (s["kinematic"] <= 1)).all())
+
+
+def test_motion_truth_from_fields_equals_from_dicts():
+    dicts = [GT_MOTION, {"total_distance": 9.5}, {}]
+    nan = float("nan")
+    fields = {
+        "total_distance": torch.tensor([2.0, 9.5, nan]),
+        "displacement_distance": torch.tensor([1.0, nan, nan]),
+        "displacement_vector": torch.tensor([[0.0, 0.0, 1.0], [nan, 0.0, 0.0], [nan, nan, nan]]),
+        "rotation_angle": torch.tensor([30.0, nan, nan]),
+        "average_speed": torch.tensor([0.2, nan, nan]),
+    }
+    a, b = MotionTruth.from_dicts(dicts), MotionTruth.from_fields(fields)
+    for name in ("scalars", "scalar_present", "vector", "vector_present"):
+        assert torch.equal(getattr(a, name), getattr(b, name)), name
+    texts = [layout(), layout(total_distance="9"), layout()]
+    torch.testing.assert_close(KinematicReward()(texts, a)[0], KinematicReward()(texts, b)[0])
+    masked = MotionTruth.from_fields(
+        fields, present={"total_distance": torch.tensor([False, True, True])}
+    )
+    assert masked.scalar_present[:, 0].tolist() == [False, True, False]
+    with pytest.raises(ValueError, match="unknown field"):
+        MotionTruth.from_fields({"speed": torch.zeros(2)})

@@ -218,6 +218,59 @@ class MotionTruth:
         )
 
     @classmethod
+    def from_fields(
+        cls, fields: Mapping[str, Tensor], present: Mapping[str, Tensor] | None = None
+    ) -> MotionTruth:
+        """Build from per-field tensors: scalars [B], ``displacement_vector`` [B, 3].
+
+        A field left out is absent for every sample; NaN entries (any NaN component of a vector) are
+        absent; ``present`` optionally gives explicit [B] bool masks per field.
+
+        Example:
+            >>> import torch
+            >>> from dyn3d.rl import MotionTruth
+            >>> t = MotionTruth.from_fields({"total_distance": torch.tensor([2.0, float("nan")]),
+            ...                              "displacement_vector": torch.zeros(2, 3)})
+            >>> t.scalar_present[:, 0].tolist(), t.vector_present.tolist()
+            ([True, False], [True, True])
+        """
+        unknown = sorted(set(fields) - set(MOTION_FIELDS))
+        if unknown:
+            raise ValueError(f"MotionTruth.from_fields: unknown field(s) {unknown}")
+        if not fields:
+            raise ValueError("MotionTruth.from_fields: no field given")
+        first = next(iter(fields.values()))
+        b, dev = int(first.shape[0]), first.device
+        present = present or {}
+        sc = torch.zeros(b, 4, dtype=torch.float64, device=dev)
+        sp = torch.zeros(b, 4, dtype=torch.bool, device=dev)
+        for j, f in enumerate(SCALAR_FIELDS):
+            if f in fields:
+                v = fields[f].to(device=dev, dtype=torch.float64).reshape(-1)
+                if v.shape != (b,):
+                    raise ValueError(
+                        f"MotionTruth.from_fields: {f} must be [{b}], got {tuple(v.shape)}"
+                    )
+                ok = ~torch.isnan(v)
+                if f in present:
+                    ok = ok & present[f].to(dev, torch.bool)
+                sc[:, j] = torch.where(ok, v, 0.0)
+                sp[:, j] = ok
+        vec = torch.zeros(b, 3, dtype=torch.float64, device=dev)
+        vp = torch.zeros(b, dtype=torch.bool, device=dev)
+        if VECTOR_FIELD in fields:
+            v = fields[VECTOR_FIELD].to(device=dev, dtype=torch.float64)
+            if v.shape != (b, 3):
+                raise ValueError(
+                    f"MotionTruth.from_fields: {VECTOR_FIELD} must be [{b}, 3], got {tuple(v.shape)}"
+                )
+            vp = ~torch.isnan(v).any(-1)
+            if VECTOR_FIELD in present:
+                vp = vp & present[VECTOR_FIELD].to(dev, torch.bool)
+            vec = torch.where(vp[:, None], v, 0.0)
+        return cls(sc, sp, vec, vp)
+
+    @classmethod
     def from_dicts(cls, motion_truths: Sequence[Mapping[str, Any] | None]) -> MotionTruth:
         """Build from ``motion_truth`` dicts (authors' field names; missing/null fields absent).
 

@@ -861,11 +861,13 @@ def test_motion_truth_from_fields_equals_from_dicts():
     dicts = [GT_MOTION, {"total_distance": 9.5}, {}]
     nan = float("nan")
     fields = {
-        "total_distance": torch.tensor([2.0, 9.5, nan]),
-        "displacement_distance": torch.tensor([1.0, nan, nan]),
-        "displacement_vector": torch.tensor([[0.0, 0.0, 1.0], [nan, 0.0, 0.0], [nan, nan, nan]]),
-        "rotation_angle": torch.tensor([30.0, nan, nan]),
-        "average_speed": torch.tensor([0.2, nan, nan]),
+        "total_distance": torch.tensor([2.0, 9.5, nan], dtype=torch.float64),
+        "displacement_distance": torch.tensor([1.0, nan, nan], dtype=torch.float64),
+        "displacement_vector": torch.tensor(
+            [[0.0, 0.0, 1.0], [nan, 0.0, 0.0], [nan, nan, nan]], dtype=torch.float64
+        ),
+        "rotation_angle": torch.tensor([30.0, nan, nan], dtype=torch.float64),
+        "average_speed": torch.tensor([0.2, nan, nan], dtype=torch.float64),  # float32 0.2 != 0.2,
     }
     a, b = MotionTruth.from_dicts(dicts), MotionTruth.from_fields(fields)
     for name in ("scalars", "scalar_present", "vector", "vector_present"):

@@ -283,17 +283,18 @@ def write_report(
 def embedded_build_config(quick: bool = False) -> Any:
     """The :class:`~dyn3d.bench.build.BuildConfig` of the embedded setting.
 
-    Full: the builder's defaults (324×216 renders, the paper's frame counts 150/450/900/120/120,
-    k = 8, all three frame sets). Quick: 96×64 renders and the frame counts divided by 5 (30/90/180
-    for fast/smooth/slow keep the paper's 1 : 3 : 6 timing; 24 for rotation and translation), so
-    a test-suite run stays short.
+    Full: the paper's frame counts (150 / 450 / 900 / 120 / 120 at 30 fps), k = 8, all three frame
+    sets, at 162×108 (half the builder's embedded default, so the whole demo fits in minutes on 2
+    cores). Quick: 96×64 renders and a fifth of the frames at a fifth of the frame rate (6 fps), so
+    every video keeps the paper's duration and speeds (a 30-frame "fast" video at 30 fps would
+    move at ~6 m/s and its speed questions would be filtered as out of range).
     """
     from dyn3d.bench.build import BuildConfig
 
     if not quick:
-        return BuildConfig()
+        return BuildConfig(width=162, height=108, flow_max_side=162)
     frames = {"fast": 30, "smooth": 90, "slow": 180, "rotation": 24, "translation": 24}
-    return BuildConfig(width=96, height=64, flow_max_side=96, trajectory_kwargs={"frames": frames})
+    return BuildConfig(width=96, height=64, fps=6.0, flow_max_side=96, trajectory_kwargs={"frames": frames})
 
 
 def prepare_embedded_benchmark(
@@ -625,16 +626,18 @@ def pilot_tables(summaries: Mapping[str, Mapping[str, Any]]) -> list[Table]:
     """Accuracy by inter-frame displacement Δd bucket and dimension (paper Table 1 layout) per model,
     and the question counts per cell."""
     cols = ["model", "subset", *(f"{b:g} m" for b in DELTA_D_BUCKETS)]
-    acc, cnt = [], []
+    acc, cnt, seen = [], [], set()
     for label, s in summaries.items():
+        counts = json.dumps(s["pilot_counts"], sort_keys=True)
         for name in ("all", *_DIMS):
             cells = s["pilot"][name]
-            acc.append([label, "All" if name == "all" else name.capitalize(),
-                        *(_pct(cells[f"{b:g}"]) for b in DELTA_D_BUCKETS)])
-            cnt.append([label, "All" if name == "all" else name.capitalize(),
-                        *(s["pilot_counts"][name][f"{b:g}"] for b in DELTA_D_BUCKETS)])
+            sub = "All" if name == "all" else name.capitalize()
+            acc.append([label, sub, *(_pct(cells[f"{b:g}"]) for b in DELTA_D_BUCKETS)])
+            if counts not in seen:  # models evaluated on the same questions share one count table
+                cnt.append([label, sub, *(s["pilot_counts"][name][f"{b:g}"] for b in DELTA_D_BUCKETS)])
+        seen.add(counts)
     return [Table("Accuracy by Δd bucket (accuracy %; – = no question in the cell)", cols, acc),
-            Table("Questions per Δd cell (#)", cols, cnt)]
+            Table("Questions per Δd cell (#; one block per distinct question set)", cols, cnt)]
 
 
 def _paper_pilot() -> list[Table]:
@@ -950,7 +953,8 @@ def run_vsi(out: str | Path, *, models: Sequence[str] | None = None, data: str |
     if data is None:
         bench = prepare_embedded_benchmark(work, quick=quick, progress=progress)
         vsi_dir = vsi_from_benchmark(bench, work / "vsi")
-        specs = list(models or ("random", "oracle", "tiny"))
+        # no oracle here: dyn3d.models.OracleBaseline does not strip the "A. " prefix of VSI-style options
+        specs = list(models or ("random", "tiny"))
         tiny = prepare_tiny_vlm(work) if any(parse_model_arg(m)[1].startswith("tiny") for m in specs) else None
         resolved = resolve_models(specs, bench=bench, tiny_dir=tiny)
         num_frames = 8

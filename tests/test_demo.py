@@ -170,3 +170,46 @@ def test_tables_from_summaries_match_hand_counts():
     acc, cnt = ex.pilot_tables({"m": s})
     assert acc.rows[0] == ["m", "All", 50.0, None, None, 50.0, None]
     assert cnt.rows[0] == ["m", "All", 2, 0, 0, 2, 0]
+
+
+# ------------------------------------------------------------------ README
+
+
+def _readme_python_blocks() -> list[str]:
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    return re.findall(r"```python\n(.*?)```", text, flags=re.S)
+
+
+def test_readme_lists_the_demo_and_its_picture():
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    for needle in ("dyn3d demo", "pip install torch==2.13.0", 'pip install -e ".[dev]"', "pytest"):
+        assert needle in text
+    pic = re.search(r"!\[[^\]]*\]\((docs/img/[^)]+\.png)\)", text)
+    assert pic and (ROOT / pic.group(1)).is_file()
+    # every `dyn3d ...` command of the Commands table is a registered command
+    from dyn3d.cli import build_parser
+
+    parser = build_parser()
+    table = text.split("## Commands")[1].split("\n## ")[0]
+    for cmd in re.findall(r"^\| `dyn3d ([a-z-]+(?: [a-z-]+)?)", table, flags=re.M):
+        words = [w for w in cmd.split() if not w.startswith("-")]
+        with pytest.raises(SystemExit) as e:
+            parser.parse_args([*words, "--help"])
+        assert e.value.code == 0, cmd
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+def test_readme_python_example_runs(tmp_path):
+    blocks = _readme_python_blocks()
+    assert len(blocks) == 1
+    code = blocks[0]
+    for name in ("se3_fps", "GaussianScene", "KinematicReward", "KinematicGSPO"):
+        assert name in code
+    env = {**__import__("os").environ, "HF_HUB_OFFLINE": "1", "TOKENIZERS_PARALLELISM": "false"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, env=env,
+                         timeout=850)
+    assert out.returncode == 0, out.stderr[-3000:]
+    lines = out.stdout.strip().splitlines()
+    assert lines[0].startswith("R_kin") and "'total_distance': 1.0" in lines[0]
+    assert -0.2 - 1e-9 <= float(lines[-1]) <= 1.2 + 1e-9

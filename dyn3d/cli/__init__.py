@@ -18,6 +18,7 @@ COMMAND_MODULES: list[str] = [
     "dyn3d.cli.info",
     "dyn3d.cli.bench_eval",
     "dyn3d.cli.scene",
+    "dyn3d.cli.render",
     "dyn3d.cli.bench_build",
     "dyn3d.cli.train",
     "dyn3d.cli.demo",

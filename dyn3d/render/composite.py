@@ -14,7 +14,7 @@ Memory is bounded by ``max_pairs`` (Gaussian-pixel pairs held at once):
 * **Inference** (no input needs a gradient): tiles are processed in groups of
   ``max_pairs // (slice_size · tile_size²)`` tiles and each tile's depth list in slices of
   ``slice_size``; T is carried between slices (0 once a pixel stopped) and a tile leaves the
-  loop as soon as all its pixels stopped (early exit). Peak ≈ 25 temporaries × 4 B × max_pairs.
+  loop as soon as all its pixels stopped (early exit). Peak ≈ 10 temporaries × 4 B × max_pairs.
 * **Training**: a first inference-style pass (no graph) finds, per tile, how many Gaussians any of
   its pixels visits before stopping (``need``); Gaussians beyond it have exactly zero weight and
   zero gradient, so the differentiable pass sees only the first ``need`` per tile. That pass runs
@@ -160,13 +160,16 @@ def _tile_pixels(
 
 
 def _scan_inference(
-    packed: Tensor, fid: Tensor, starts: Tensor, counts: Tensor, px: Tensor, py: Tensor,
+    packed: Tensor, starts: Tensor, counts: Tensor, px: Tensor, py: Tensor,
     inside: Tensor, slice_size: int, max_pairs: int, consts: dict, with_colors: bool,
 ) -> tuple[Tensor | None, Tensor, Tensor, int]:
-    """Early-exit scan of tiles; returns colours, final T, ``need`` per tile and pairs evaluated."""
+    """Early-exit scan of tiles; returns colours, final T, ``need`` per tile and pairs evaluated.
+
+    ``packed`` holds the attributes in sorted-intersection order with the padding row last.
+    """
     n_act, p_ = inside.shape
     d_ = packed.shape[1] - _NPACK - 1
-    pad = fid.numel() - 1
+    pad = packed.shape[0] - 1
     device = packed.device
     out_c = packed.new_zeros(n_act, p_, d_) if with_colors else None
     out_t = packed.new_ones(n_act, p_)
@@ -291,7 +294,7 @@ def rasterize_to_pixels(
     with torch.no_grad():
         # attributes in sorted-intersection order (+ the padding row at index M): one gather
         c_t, t_t, need, pairs = _scan_inference(
-            packed.detach()[fid], fid, st, cnt, px, py, inside, slice_size, max_pairs, consts,
+            packed.detach()[fid], st, cnt, px, py, inside, slice_size, max_pairs, consts,
             with_colors=not needs_grad,
         )
     pairs_grad = 0

@@ -174,7 +174,8 @@ class GaussianScene(nn.Module):
             Ks: ``[C, 3, 3]`` (or ``[3, 3]``) intrinsics in pixels.
             **options: any :func:`~dyn3d.render.rasterization` keyword. Defaults: ``sh_degree`` =
                 the scene's, ``rasterize_mode`` = the scene's, ``backgrounds`` = the scene's
-                background, ``tile_size`` = 8 on CPU (faster there, same image) and 16 elsewhere. ``near_plane`` / ``far_plane`` given here are in **metres**; when left
+                background, ``tile_size`` = 8 on CPU when N ≤ 2·W·H (faster there, same image),
+                else 16. ``near_plane`` / ``far_plane`` given here are in **metres**; when left
                 out splatfacto's 0.01 / 1e10 in normalised units apply.
 
         Returns:
@@ -191,8 +192,10 @@ class GaussianScene(nn.Module):
         opts = dict(options)
         opts.setdefault("sh_degree", self.sh_degree)
         opts.setdefault("rasterize_mode", self.rasterize_mode)
-        # 8-px tiles waste fewer Gaussian-pixel pairs; on CPU that is ~1.5-2x faster (same image)
-        opts.setdefault("tile_size", 8 if device.type == "cpu" else 16)
+        # On CPU 8-px tiles waste fewer Gaussian-pixel pairs (1.5-2.7x faster, same image) until
+        # binning dominates: measured slower from ~7 Gaussians per pixel (1M at 448x300) on.
+        small = self.num_gaussians <= 2 * int(width) * int(height)
+        opts.setdefault("tile_size", 8 if device.type == "cpu" and small else 16)
         for key in ("near_plane", "far_plane"):
             if opts.get(key) is not None:
                 opts[key] = float(opts[key]) * self._scale

@@ -195,7 +195,7 @@ def test_group_advantages_unbiased_std_and_constant_groups():
 # ----------------------------------------------------------------------------- TRL oracle
 
 
-def _trl_loss(logps, old, ref, mask, adv, beta, eps_low, eps_high):
+def _trl_loss(logps, old, ref, mask, adv, beta, eps_low, eps_high, level="sequence"):
     pytest.importorskip("trl", reason="optional oracle: pip install 'trl==1.20.*'")
     import trl
     from trl.trainer.grpo_trainer import GRPOTrainer
@@ -210,7 +210,7 @@ def _trl_loss(logps, old, ref, mask, adv, beta, eps_low, eps_high):
     fake = SimpleNamespace(
         _get_per_token_logps_and_entropies=lambda *a, **k: (x, torch.zeros_like(x), None),
         aux_loss_enabled=False, top_entropy_quantile=1.0, use_vllm=False,
-        off_policy_mask_threshold=None, importance_sampling_level="sequence", beta=beta,
+        off_policy_mask_threshold=None, importance_sampling_level=level, beta=beta,
         args=SimpleNamespace(use_bias_correction_kl=False, delta=None), loss_type="grpo",
         epsilon_low=eps_low, epsilon_high=eps_high, model=SimpleNamespace(training=True),
         current_gradient_accumulation_steps=1, _entropy_bonus_enabled=False,
@@ -240,3 +240,16 @@ def test_trl_oracle_sequence_level(beta, spread):
     # GSPO-token has no TRL oracle; it matches through the sequence level (rl.md §7.1)
     _, g_st, _ = _grad("sequence_token", "seq", logps, old, ref, mask, adv, beta=beta)
     assert (g_st - g_trl).abs().max().item() < 1e-12
+
+
+@pytest.mark.parametrize("beta", [0.0, 0.04])
+def test_trl_oracle_token_level(beta):
+    """GRPO (token ratios) with per-sequence averaging equals TRL's loss_type="grpo"."""
+    logps, old, ref, mask, adv = _batch(b=8, t=7, dtype=torch.float64, spread=5e-3)
+    l_trl, g_trl, m_trl = _trl_loss(logps, old, ref, mask, adv, beta, 3e-4, 4e-4, level="token")
+    l_ours, g_ours, m_ours = _grad("token", "seq", logps, old, ref, mask, adv, beta=beta)
+    assert l_ours.item() == pytest.approx(l_trl.item(), abs=1e-12)
+    assert (g_ours - g_trl).abs().max().item() < 1e-12
+    assert m_ours["clip_ratio/region_mean"].item() == pytest.approx(
+        m_trl["clip_ratio/region_mean"][0], abs=1e-12
+    )

@@ -259,9 +259,9 @@ def gspo_loss(
             "ratio_mean": rv.mean(),
             "ratio_min": rv.min(),
             "ratio_max": rv.max(),
-            "clip_ratio/low_mean": low.sum() / denom,
-            "clip_ratio/high_mean": high.sum() / denom,
-            "clip_ratio/region_mean": (low | high).sum() / denom,
+            "clip_ratio/low_mean": low.sum().to(logps.dtype) / denom,
+            "clip_ratio/high_mean": high.sum().to(logps.dtype) / denom,
+            "clip_ratio/region_mean": (low | high).sum().to(logps.dtype) / denom,
         }
         if entropy is not None:
             metrics["entropy"] = masked_mean(entropy.detach().to(logps.dtype), m)

@@ -3,6 +3,7 @@ exports. Builds are tiny (48×32 px, 20/16-frame trajectories) so the whole file
 
 from __future__ import annotations
 
+import importlib
 import json
 from collections import Counter
 from pathlib import Path
@@ -10,11 +11,12 @@ from pathlib import Path
 import _build_fixtures as BF
 import pytest
 
-from dyn3d.bench import build as build_mod
 from dyn3d.bench.build import BuildConfig, build, discover_scenes, merge, parse_shard, read_jsonl
 from dyn3d.bench.metadata import load_metadata
 
 pytestmark = pytest.mark.slow
+# the module (dyn3d.bench re-exports the function ``build`` under the same name)
+build_mod = importlib.import_module("dyn3d.bench.build")
 
 
 @pytest.fixture(scope="module")
@@ -63,10 +65,10 @@ def test_layout_and_qc(built):
     assert "Δd buckets" in (built / "stats.md").read_text()
 
 
-def test_review_sheets(built):
+def test_review_sheets(built, tmp_path):
     from dyn3d.bench.stats import review_sheets
 
-    paths = review_sheets(built, per_type=2)
+    paths = review_sheets(built, per_type=2, dest=tmp_path)
     types = {r["type_id"] for r in read_jsonl(built / "questions.jsonl")} | {"AO"}
     assert {p.stem for p in paths} == types and all(p.stat().st_size > 0 for p in paths)
 

@@ -182,10 +182,13 @@ def _obb_corners(obj: Mapping[str, Any]) -> np.ndarray:
     return np.asarray(obj["centroid"], dtype=np.float64) + (_SIGNS * half) @ R.T
 
 
-def review_sheets(out: str | Path, *, per_type: int = 20, seed: int = 0, cols: int = 4) -> list[Path]:
+def review_sheets(
+    out: str | Path, *, per_type: int = 20, seed: int = 0, cols: int = 4, dest: str | Path | None = None
+) -> list[Path]:
     """Manual-review sheets (benchmark.md §11.2 step 3): a fixed, seeded sample of ``per_type``
     questions of each type, each drawn as its keyframe with the referenced objects' projected boxes,
-    the question, the options and the gold letter. Writes ``out/review/<type>.png``.
+    the question, the options and the gold letter. Writes ``<dest>/<type>.png`` (default
+    ``out/review``).
     """
     import matplotlib
 
@@ -247,7 +250,7 @@ def review_sheets(out: str | Path, *, per_type: int = 20, seed: int = 0, cols: i
             text = "\n".join(textwrap.fill(line, 60) for line in r["question"].split("\n"))
             ax.set_title(f"{r['id']}  gold {r['correct_answer']}\n{text}", fontsize=5.5, loc="left")
         fig.subplots_adjust(wspace=0.05, hspace=0.45)
-        path = out / "review" / f"{t}.png"
+        path = (Path(dest) if dest is not None else out / "review") / f"{t}.png"
         path.parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(path, dpi=90, metadata={"Software": None})
         plt.close(fig)

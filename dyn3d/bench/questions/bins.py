@@ -6,8 +6,10 @@ split into exactly four half-open ranges by three thresholds; a value equal to a
 the higher range (the reward's strict ``<`` rule), and the bin index is the number of thresholds
 ``t`` with ``|value| >= t``.
 
-The thresholds are imported from :data:`dyn3d.rl.rewards.KINEMATIC_BINS` (one home for the numbers);
-the values of rl.md §2.3 below are only a fallback for a checkout without :mod:`dyn3d.rl`.
+The thresholds are those of :data:`dyn3d.rl.rewards.KINEMATIC_BINS` (rl.md §2.3). They are not
+imported from there, because that module imports torch and the question generators must stay a
+light, numpy-only import (``import dyn3d.bench`` loads them); ``tests/test_questions_types.py``
+asserts that both tables are equal, so they cannot drift apart.
 """
 
 from __future__ import annotations
@@ -20,23 +22,13 @@ __all__ = [
     "bin_index",
 ]
 
-# rl.md §2.3 (the reward's thresholds). Kept here only as the fallback for a checkout without the
-# RL package; the RL module is the owner of these values.
+# rl.md §2.3, equal to dyn3d.rl.rewards.KINEMATIC_BINS (checked by the tests)
 _THRESHOLDS: dict[str, tuple[float, float, float]] = {
     "total_distance": (0.5, 4.0, 9.0),
     "displacement_distance": (0.5, 1.5, 3.0),
     "rotation_angle": (15.0, 360.0, 600.0),
     "average_speed": (0.15, 0.4, 0.8),
 }
-
-try:  # the reward module owns the numbers; fall back to the same spec values without it
-    from dyn3d.rl.rewards import KINEMATIC_BINS as _REWARD_BINS
-
-    for _name in _THRESHOLDS:
-        _THRESHOLDS[_name] = tuple(float(t) for t in _REWARD_BINS[_name])  # type: ignore[assignment]
-except ImportError:  # pragma: no cover - a checkout without dyn3d.rl
-    pass
-
 
 def bin_index(value: float, thresholds: tuple[float, ...]) -> int:
     """Index of the range of ``|value|``: the number of thresholds ``t`` with ``|value| >= t``.

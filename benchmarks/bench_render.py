@@ -180,7 +180,7 @@ def worker(args: argparse.Namespace) -> None:
         fwd_times.append(t1 - t0)
         del img, alpha
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    p = 256
+    p = 64 if args.impl == "dyn3d-t8" else 256  # pixels per tile
     print(json.dumps(dict(
         impl=args.impl, scene=args.scene, n=int(s["means"].shape[0]), width=s["width"], height=s["height"],
         mode=args.mode, threads=args.threads, compile=bool(args.compile), n_isects=int(m),
@@ -201,6 +201,8 @@ def table(path: Path) -> str:
            "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     rows.sort(key=lambda r: (r["scene"], r["width"] * r["height"], r["n"], r["mode"], r["threads"], r["impl"]))
     for r in rows:
+        pix = 64 if r["impl"] == "dyn3d-t8" else 256  # pixels per tile (older files stored 256)
+        r["ns_per_pair"] = r["best_s"] / max(1, r["n_isects"] * pix) * 1e9
         p = peer.get((r["scene"], r["n"], r["width"], r["height"], r["mode"], r["threads"]))
         ratio = f"{p['best_s'] / r['best_s']:.1f}x" if p and r["impl"] != "peer" else ""
         impl = r["impl"] + (" +compile" if r.get("compile") else "")

@@ -137,6 +137,7 @@ def test_tile_size_radius_rule_and_tile_culling_invariance(tile_size, radius_mod
         assert m1["n_isects"] < m2["n_isects"]
 
 
+@pytest.mark.slow
 def test_training_path_equals_inference_path_and_budget_does_not_matter():
     scene = random_scene(300, seed=5)
     vms, Ks = cameras(W, H)

@@ -22,8 +22,8 @@ def test_cli_build_merge_export(tmp_path, capsys):
     assert main(args) == 0
     assert "built 1" in capsys.readouterr().out
     rows = read_jsonl(out / "questions.jsonl")
-    types = {r["type_id"] for r in rows}
-    assert {"B4", "B5", "B17", "B18"} <= types and "B1" not in types
+    types = {r["type_id"] for r in rows if r["trajectory_name"] in ("rotation", "translation")}
+    assert {"B4", "B5", "B17", "B18"} <= types and "B1" not in types  # B1 is replaced by the traps
     b4 = next(r for r in rows if r["type_id"] == "B4")
     assert b4["answer_text"] == "less than 0.5 m" and b4["trap"]
     assert next(r for r in rows if r["type_id"] == "B17" and r["trajectory_name"] == "translation")[

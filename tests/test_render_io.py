@@ -261,6 +261,9 @@ def test_all_gaussians_culled_renders_background():
     vm[2, 3] = -10.0  # everything behind the camera
     img, alpha, meta = s.render(vm, _K(), 32, 24)
     assert meta["n_isects"] == 0 and torch.allclose(img, torch.full_like(img, 0.1))
+    # a training step on such a view still works: the image stays attached to the graph
+    (img.sum() + alpha.sum()).backward()
+    assert s.means.grad is not None and s.means.grad.abs().max() == 0
 
 
 def test_render_video_selected_frames_and_mp4(tmp_path):

@@ -333,8 +333,9 @@ def rasterize_to_pixels(
             outs_t.append(T_final)
         sel_all = torch.cat([sel for sel, _ in chunks]) if chunks else order
         tiles_out = tiles[sel_all]
-        c_t = torch.cat(outs_c) if outs_c else packed.new_zeros(0, p_, d_)
-        t_t = torch.cat(outs_t) if outs_t else packed.new_ones(0, p_)
+        # empty views of `packed` keep an image without intersections attached to the graph
+        c_t = torch.cat(outs_c) if outs_c else packed[:0, None, _NPACK:-1].expand(0, p_, d_)
+        t_t = torch.cat(outs_t) if outs_t else packed[:0, None, 5].expand(0, p_)
     else:
         tiles_out = tiles
     full_c = packed.new_zeros(n_tiles, p_, d_).index_copy(0, tiles_out, c_t)

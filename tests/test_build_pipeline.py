@@ -196,3 +196,17 @@ def test_bad_inputs(tmp_path):
         BuildConfig(width=100)
     with pytest.raises(ValueError, match="no finished scene"):
         merge(tmp_path)
+
+
+def test_misregistered_scene_fails(rooms, tmp_path):
+    import shutil
+
+    bad = tmp_path / "src" / "synth_00000"
+    shutil.copytree(rooms / "synth_00000", bad)
+    p = bad / "splatfacto" / "dataparser_transforms.json"
+    d = json.loads(p.read_text())
+    d["scale"] *= 1.3  # a wrong scale: the splat no longer sits on the mesh
+    p.write_text(json.dumps(d))
+    rep = build([tmp_path / "src"], tmp_path / "out", BF.tiny_config(trajectories=("rotation",)),
+                trajectory_fn=BF.short_trajectories, progress=False, merge_outputs=False)
+    assert not rep.built and "Gaussians and mesh disagree" in rep.failed["synth_00000"]

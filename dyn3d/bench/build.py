@@ -123,6 +123,9 @@ class BuildConfig:
         jpeg_quality: JPEG quality (95, OpenCV's default, as the authors' extractor).
         questions: :class:`~dyn3d.bench.questions.GenerationConfig` (its seed is replaced by ``seed``).
         contact_sheets: write a PNG contact sheet per video.
+        check_registration: fail a scene whose Gaussians do not sit on its mesh
+            (:func:`dyn3d.bench.scannetpp.registration_error` above
+            ``REGISTRATION_TOLERANCE_M``; rasterizer.md §12.2, benchmark.md §11.2). Default on.
         device: torch device for rendering ("cpu").
     """
 
@@ -142,6 +145,7 @@ class BuildConfig:
     jpeg_quality: int = 95
     questions: GenerationConfig = field(default_factory=GenerationConfig)
     contact_sheets: bool = True
+    check_registration: bool = True
     device: str = "cpu"
 
     def __post_init__(self) -> None:
@@ -389,6 +393,16 @@ def build_scene(
     intr = scene.intrinsics.scaled(W, H)
     K = np.asarray(intr.K, dtype=np.float64)
     gaussians = scene.load_gaussians(device=cfg.device)
+    reg_err = None
+    if cfg.check_registration:
+        from dyn3d.bench.scannetpp import REGISTRATION_TOLERANCE_M, registration_error
+
+        reg_err = registration_error(scene, gaussians)
+        if not reg_err <= REGISTRATION_TOLERANCE_M:
+            raise ValueError(
+                f"{scene_dir}: Gaussians and mesh disagree (median distance {reg_err:.3f} m > "
+                f"{REGISTRATION_TOLERANCE_M} m): wrong dataparser_transforms.json or axis convention?"
+            )
     dtype = gaussians.means.dtype
     trajs = dict((trajectory_fn or _default_trajectories)(scene, cfg))
     names = [n for n in (cfg.trajectories or tuple(trajs)) if n in trajs]
@@ -501,6 +515,7 @@ def build_scene(
     done = {"scene_id": sid, "scene_dir": str(scene_dir), "config_sha256": cfg.digest(), "trajectories": names,
             "resolution": [W, H], "num_questions": len(bench_rows), "num_extra_questions": len(extra_rows),
             "frame_sets": frame_sets, "rendered_frames": counts,
+            "registration_error_m": None if reg_err is None else round(float(reg_err), 6),
             "timings_s": {k: round(v, 3) for k, v in clock.items()}}
     _atomic_write(sdir / "DONE.json", json.dumps(done, indent=1) + "\n")
     return rows

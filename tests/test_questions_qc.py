@@ -110,3 +110,18 @@ def test_evidence_from_files(tmp_path, rows):
     (tmp_path / "bad.json").write_text(json.dumps({"frames": []}))
     with pytest.raises(ValueError, match="bad.json"):
         VideoEvidence.from_files(tmp_path / "bad.json", anno)
+
+
+def test_qc_is_a_separate_code_path():
+    # QC may share the spec's vocabulary (config thresholds, bin texts) but none of the generators'
+    # geometry helpers, and it never reads the metadata.
+    import ast
+    import inspect
+
+    import dyn3d.bench.qc as qc
+
+    tree = ast.parse(inspect.getsource(qc))
+    imported = {(n.module, a.name) for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) for a in n.names}
+    ours = {x for x in imported if x[0] and x[0].startswith("dyn3d")}
+    assert ours == {("dyn3d.bench.questions.base", "GenerationConfig"), ("dyn3d.bench.questions.bins", "BINS")}
+    assert "metadata" not in {x[0].split(".")[-1] for x in ours}

@@ -40,5 +40,8 @@ def test_cli_build_merge_export(tmp_path, capsys):
     assert split["train"] == ["synth_00000"] and split["eval"] == []
     assert read_jsonl(out / "instruct" / "rl_train.jsonl")
     assert main(["bench", "build", "--out", str(out)]) == 2  # no scenes given
-    with pytest.raises(ValueError, match="shard"):
-        main(["bench", "build", "--synthetic", "1", "--out", str(out), "--shard", "x"])
+    capsys.readouterr()
+    assert main(["bench", "build", "--synthetic", "1", "--out", str(out), "--shard", "x"]) == 2
+    assert "--shard must look like i/n" in capsys.readouterr().err
+    assert main(["bench", "build", "--scenes", str(tmp_path / "nope"), "--out", str(out)]) == 2
+    assert "is not a directory" in capsys.readouterr().err

@@ -12,8 +12,25 @@ Examples::
 from __future__ import annotations
 
 import argparse
+import functools
+import sys
+from collections.abc import Callable
 
 GROUP = "bench"
+
+
+def _user_errors(func: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
+    """Bad input (a ValueError naming the file, field and value) → one line on stderr, exit 2."""
+
+    @functools.wraps(func)
+    def run(args: argparse.Namespace) -> int:
+        try:
+            return func(args)
+        except ValueError as exc:
+            print(f"dyn3d bench {args.bench_command}: error: {exc}", file=sys.stderr)
+            return 2
+
+    return run
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -63,6 +80,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     r.set_defaults(func=run_review)
 
 
+@_user_errors
 def run_build(args: argparse.Namespace) -> int:
     from pathlib import Path
 
@@ -95,6 +113,7 @@ def run_build(args: argparse.Namespace) -> int:
     return 1 if report.failed else 0
 
 
+@_user_errors
 def run_merge(args: argparse.Namespace) -> int:
     from dyn3d.bench.build import merge
 
@@ -103,6 +122,7 @@ def run_merge(args: argparse.Namespace) -> int:
     return 0
 
 
+@_user_errors
 def run_export(args: argparse.Namespace) -> int:
     from dyn3d.bench.export import export_instruct
 
@@ -113,6 +133,7 @@ def run_export(args: argparse.Namespace) -> int:
     return 0
 
 
+@_user_errors
 def run_review(args: argparse.Namespace) -> int:
     from dyn3d.bench.stats import review_sheets
 

@@ -741,22 +741,82 @@ def plot_reward_curve(metrics_jsonl: str | Path, path: str | Path, title: str = 
 
 
 def plot_trajectories(scene_dir: str | Path, bench: str | Path, path: str | Path, *, num_views: int = 2,
-                      width: int = 256) -> Path:
-    """Top-down map of a room with the five built trajectories (poses read from
-    ``bench/videos/<scene>_hq/video_<traj>.json``) and ``num_views`` renders (PNG)."""
+                      width: int = 320) -> Path:
+    """Top-down map of a room with its built trajectories and ``num_views`` renders (PNG).
+
+    The poses are read from ``bench/videos/<scene>_hq/video_<traj>.json``. fast / smooth / slow share
+    one path, so they are drawn with decreasing width and different dashes to stay visible; the
+    rotation in place is a marker; each trajectory's start is a dot. The renders are the first frames
+    of the ``fast`` and ``rotation`` videos (or of the first videos found), made with the scene's
+    Gaussians at ``width`` pixels.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+    import torch
+
     from dyn3d.bench.scannetpp import load_scene
-    from dyn3d.bench.scene_preview import save_scene_preview
-    from dyn3d.geometry import load_poses_json
+    from dyn3d.geometry import inverse, load_poses_json
 
     scene = load_scene(scene_dir)
-    trajs = {}
+    trajs: dict[str, Any] = {}
     for p in sorted((Path(bench) / "videos" / f"{scene.scene_id}_hq").glob("video_*.json")):
         trajs[p.stem.removeprefix("video_")] = load_poses_json(p)["c2w"].numpy()
     if not trajs:
         raise ValueError(f"{bench}: no poses for scene {scene.scene_id} under videos/")
     order = ["fast", "smooth", "slow", "rotation", "translation"]
-    trajs = {k: trajs[k] for k in sorted(trajs, key=lambda k: (order.index(k) if k in order else 9, k))}
-    return save_scene_preview(scene, path, num_views=num_views, width=width, trajectories=trajs)
+    names = sorted(trajs, key=lambda k: (order.index(k) if k in order else 9, k))
+    style = {"fast": dict(lw=5.0, alpha=0.35, ls="-"), "smooth": dict(lw=2.5, ls="--"),
+             "slow": dict(lw=1.2, ls=":"), "translation": dict(lw=2.0, ls="-")}
+    views = [n for n in ("fast", "rotation") if n in trajs] or names
+    views = views[:num_views]
+    fig = plt.figure(figsize=(4.6 + 3.6 * len(views), 4.4), dpi=100)
+    ax = fig.add_subplot(1, 1 + len(views), 1)
+    lo, hi = scene.bounds
+    ax.add_patch(plt.Rectangle(lo[:2], *(hi - lo)[:2], fill=False, color="k", lw=1.5))
+    for obj in scene.objects:
+        vertical = int(np.argmax(np.abs(obj.rotation[2])))
+        a, b = [i for i in range(3) if i != vertical]
+        ha = obj.rotation[:2, a] * obj.axes_lengths[a] / 2
+        hb = obj.rotation[:2, b] * obj.axes_lengths[b] / 2
+        c = obj.centroid[:2]
+        fp = np.stack([c - ha - hb, c + ha - hb, c + ha + hb, c - ha + hb, c - ha - hb])
+        ax.fill(fp[:, 0], fp[:, 1], color="tab:gray", alpha=0.25, lw=0)
+        ax.text(*c, obj.label, fontsize=6, ha="center", va="center")
+    colours = dict(zip(order, ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple")))
+    for name in names:
+        xy = trajs[name][:, :2, 3]
+        col = colours.get(name, "k")
+        if np.ptp(xy, axis=0).max() < 0.05:  # in place: a marker with the heading sweep
+            ax.plot(*xy[0], marker="*", ms=16, color=col, label=f"{name} (in place)", ls="none")
+        else:
+            ax.plot(xy[:, 0], xy[:, 1], color=col, label=name, **style.get(name, {}))
+            ax.plot(*xy[0], "o", color=col, ms=4)
+    ax.set_aspect("equal")
+    ax.set_title(f"{scene.scene_id}: top-down, {len(names)} trajectories", fontsize=9)
+    ax.legend(fontsize=7, loc="best", framealpha=0.8)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    if views and scene.splat_run is not None:
+        height = max(1, round(width * scene.intrinsics.height / scene.intrinsics.width))
+        K = torch.as_tensor(scene.intrinsics.scaled(width, height).K, dtype=torch.float32)
+        gaussians = scene.load_gaussians()
+        for j, name in enumerate(views):
+            vm = inverse(torch.as_tensor(trajs[name][0]))[None].float()
+            with torch.no_grad():
+                img, _, _ = gaussians.render(vm, K, width, height)
+            axv = fig.add_subplot(1, 1 + len(views), 2 + j)
+            axv.imshow(img[0, ..., :3].clamp(0, 1).numpy())
+            axv.set_title(f"{name}: first frame (rendered)", fontsize=9)
+            axv.axis("off")
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
 
 
 # --------------------------------------------------------------------------------------------

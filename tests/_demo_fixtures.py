@@ -8,6 +8,7 @@ module that imports it) finds the finished run and only resumes it, which is fas
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -16,7 +17,9 @@ import pytest
 def quick_demo_dir(base: Path) -> Path:
     from dyn3d.demo import run_demo
 
-    out = base / "quick_demo"
+    # DYN3D_QUICK_DEMO_DIR: reuse (and resume) a quick demo folder across sessions when iterating
+    # locally; the tests only read it or resume it, which is itself checked to change nothing.
+    out = Path(os.environ.get("DYN3D_QUICK_DEMO_DIR") or base / "quick_demo")
     run_demo(out, quick=True, progress=False, echo=lambda _msg: None)
     return out
 

@@ -57,6 +57,7 @@ __all__ = [
     "b17_tables",
     "vsi_table",
     "plot_reward_curve",
+    "plot_bars",
     "plot_trajectories",
     "vsi_from_benchmark",
     "run_pilot_displacement",
@@ -901,6 +902,36 @@ def _context(
     return _Context(Setting(False, tuple(resolved), str(bench)), bench, resolved, "questions.jsonl", work)
 
 
+def plot_bars(groups: Sequence[str], series: Mapping[str, Sequence[float | None]], path: str | Path, *,
+              ylabel: str = "accuracy (%)", title: str = "", chance: float | None = 25.0) -> Path:
+    """Grouped bar chart: one group per entry of ``groups``, one bar per ``series`` item (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = max(1, len(series))
+    width = 0.8 / n
+    fig, ax = plt.subplots(figsize=(max(5.0, 1.1 * len(groups) * max(1, n) * 0.5 + 2), 3.8), dpi=110)
+    for j, (name, vals) in enumerate(series.items()):
+        xs = [i - 0.4 + width * (j + 0.5) for i in range(len(groups))]
+        ax.bar(xs, [float("nan") if v is None else v for v in vals], width, label=name)
+    if chance is not None:
+        ax.axhline(chance, color="gray", ls="--", lw=1, label=f"chance ({chance:g} %)")
+    ax.set_xticks(range(len(groups)), list(groups))
+    ax.set_ylabel(ylabel)
+    ax.set_ylim(0, 125)  # headroom for the legend above the 100 % bars
+    ax.set_title(title, fontsize=10)
+    ax.legend(fontsize=7, ncol=min(4, n + 1), loc="upper left")
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
 def run_main_results(out: str | Path, *, models: Sequence[str] | None = None, data: str | Path | None = None,
                      quick: bool = False, paper: bool = False, progress: bool = True,
                      workdir: str | Path | None = None) -> Path:
@@ -909,8 +940,11 @@ def run_main_results(out: str | Path, *, models: Sequence[str] | None = None, da
     ctx = _context(out, models, data, quick, progress, workdir)
     sums = evaluate_models(ctx.bench, ctx.models, _results_dir(ctx.work, "se3fps"), questions_file=ctx.questions_file,
                            progress=progress)
-    return write_report(out, "main_results", "Dyn-3D main results", ctx.setting, [main_results_table(sums)],
-                        paper=[_paper_main()] if paper else ())
+    table = main_results_table(sums)
+    png = plot_bars(["Kinematic", "Spatial", "Trajectory", "Overall"], {r[0]: r[1:5] for r in table.rows},
+                    out / "main_results.png", title="Dyn-3D accuracy per dimension")
+    return write_report(out, "main_results", "Dyn-3D main results", ctx.setting, [table],
+                        paper=[_paper_main()] if paper else (), images=[("accuracy per dimension", png)])
 
 
 def _plot_pilot(sums: Mapping[str, Mapping[str, Any]], path: Path) -> Path:
@@ -1118,8 +1152,13 @@ def run_sampling_ablation(out: str | Path, *, models: Sequence[str] | None = Non
     pt = Table("Sampling ablation (paper Table 6, non-linear trajectories, overall %)",
                ["frames", "InternVL-3.5-8B + TempoVista", "Qwen3-VL-8B-Instruct + TempoVista"],
                [list(r) for r in PAPER["sampling"]])
+    series: dict[str, list[float | None]] = {}
+    for r in rows:
+        series.setdefault(r[1], []).append(r[2])
+    png = plot_bars([names[f] for f in names], series, out / "sampling_ablation.png",
+                    title="Overall accuracy by keyframe sampler (all videos)")
     return write_report(out, "sampling_ablation", "Frame-sampling ablation", ctx.setting, [t],
-                        paper=[pt] if paper else ())
+                        paper=[pt] if paper else (), images=[("overall accuracy by sampler", png)])
 
 
 # --------------------------------------------------------------------------------------------

@@ -281,7 +281,7 @@ def write_report(
 # the embedded setting: rooms, benchmark, tiny model
 
 
-def embedded_build_config(quick: bool = False) -> Any:
+def embedded_build_config(quick: bool = False, device: str | None = None) -> Any:
     """The :class:`~dyn3d.bench.build.BuildConfig` of the embedded setting.
 
     Full: the paper's frame counts (150 / 450 / 900 / 120 / 120 at 30 fps), k = 8, all three frame
@@ -290,12 +290,17 @@ def embedded_build_config(quick: bool = False) -> Any:
     every video keeps the paper's duration and speeds (a 30-frame "fast" video at 30 fps would
     move at ~6 m/s and its speed questions would be filtered as out of range).
     """
+    import torch
+
     from dyn3d.bench.build import BuildConfig
 
+    # the render device does not enter the build digest: a CPU and a GPU build resume each other
+    dev = device or ("cuda" if torch.cuda.is_available() else "cpu")
     if not quick:
-        return BuildConfig(width=162, height=108, flow_max_side=162)
+        return BuildConfig(width=162, height=108, flow_max_side=162, device=dev)
     frames = {"fast": 30, "smooth": 90, "slow": 180, "rotation": 24, "translation": 24}
-    return BuildConfig(width=96, height=64, fps=6.0, flow_max_side=96, trajectory_kwargs={"frames": frames})
+    return BuildConfig(width=96, height=64, fps=6.0, flow_max_side=96, trajectory_kwargs={"frames": frames},
+                       device=dev)
 
 
 def prepare_embedded_benchmark(
@@ -366,9 +371,10 @@ def prepare_tiny_vlm(root: str | Path, arch: str = "qwen2_5_vl", seed: int = 0) 
 
 
 def tiny_model_options() -> dict[str, Any]:
-    """Evaluation options of the tiny VLM: float32 on CPU, a 56×56 pixel budget per frame (the tiny
-    vision tower sees a handful of patches) and 16 new tokens (a random model never stops early)."""
-    return {"dtype": "float32", "device": "cpu", "max_pixels": 56 * 56, "max_new_tokens": 16}
+    """Evaluation options of the tiny VLM: float32 (on the default device: ``cuda:$LOCAL_RANK`` when
+    present, else CPU), a 56×56 pixel budget per frame (the tiny vision tower sees a handful of
+    patches) and 16 new tokens (a random model never stops early)."""
+    return {"dtype": "float32", "max_pixels": 56 * 56, "max_new_tokens": 16}
 
 
 def parse_model_arg(text: str) -> tuple[str, str]:

@@ -64,7 +64,7 @@ def run_demo(
         progress: tqdm bars of the stages.
         echo: where stage messages go (``print``).
 
-    Example (about 1–2 minutes on 2 CPU cores)::
+    Example (the quick variant: about 3 minutes of CPU time, see docs/benchmarks.md)::
 
         from dyn3d.demo import run_demo
         print(run_demo("runs/demo_quick", quick=True))

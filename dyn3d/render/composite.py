@@ -1,7 +1,8 @@
 """Front-to-back alpha compositing as a per-tile padded scan (spec §10.3-§11).
 
 For one pixel, Gaussians are visited in ascending depth with T = 1, C = 0:
-σ = ½(a·Δx² + c·Δy²) + b·Δx·Δy with Δ = μ2D − (j + ½, i + ½); skip if σ < 0;
+σ = ½(a·Δx² + c·Δy²) + b·Δx·Δy with Δ = μ2D − (j + ½, i + ½); skip if σ < 0 (vacuous for the
+positive-definite conics that reach the compositor, see :func:`composite_slice`);
 α = min(alpha_max, o·exp(−σ)); skip if α < alpha_min; T_next = T·(1 − α); stop **without adding**
 if T_next ≤ t_min; else C += f·α·T, T = T_next. Output colour C + T·background, alpha 1 − T.
 

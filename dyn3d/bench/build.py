@@ -86,8 +86,9 @@ EMBEDDED_RESOLUTION = (240, 160)
 FLOW_MAX_SIDE = 224
 EMBEDDED_FLOW_MAX_SIDE = 112
 #: Candidate cap of the flow proxy: the authors' 96 for real scenes; 32 for the embedded rooms, because
-#: every candidate is one render and rendering dominates an embedded build (measured: ~75 % of the
-#: time with 96 candidates). The proxy's algorithm is otherwise unchanged.
+#: every candidate is one render and rendering dominates an embedded build (3 rooms, measured on the
+#: shared 2 cores: 30 s with 112 px / 32 candidates, 590 s with 224 px / 96 candidates; see
+#: docs/benchmarks.md). The proxy's algorithm is otherwise unchanged.
 FLOW_MAX_CANDIDATES = 96
 EMBEDDED_FLOW_MAX_CANDIDATES = 32
 FRAME_SETS = ("se3fps", "uniform", "flow")

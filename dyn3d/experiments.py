@@ -284,9 +284,8 @@ def write_report(
 def embedded_build_config(quick: bool = False, device: str | None = None) -> Any:
     """The :class:`~dyn3d.bench.build.BuildConfig` of the embedded setting.
 
-    Full: the paper's frame counts (150 / 450 / 900 / 120 / 120 at 30 fps), k = 8, all three frame
-    sets, at 162×108 (half the builder's embedded default, so the whole demo fits in minutes on 2
-    cores). Quick: 96×64 renders and a fifth of the frames at a fifth of the frame rate (6 fps), so
+    Full: the builder's defaults for embedded rooms — the paper's frame counts (150 / 450 / 900 /
+    120 / 120 at 30 fps), k = 8, all three frame sets, 324×216 renders. Quick: 96×64 renders and a fifth of the frames at a fifth of the frame rate (6 fps), so
     every video keeps the paper's duration and speeds (a 30-frame "fast" video at 30 fps would
     move at ~6 m/s and its speed questions would be filtered as out of range).
     """
@@ -297,7 +296,7 @@ def embedded_build_config(quick: bool = False, device: str | None = None) -> Any
     # the render device does not enter the build digest: a CPU and a GPU build resume each other
     dev = device or ("cuda" if torch.cuda.is_available() else "cpu")
     if not quick:
-        return BuildConfig(width=162, height=108, flow_max_side=162, device=dev)
+        return BuildConfig(device=dev)
     frames = {"fast": 30, "smooth": 90, "slow": 180, "rotation": 24, "translation": 24}
     return BuildConfig(width=96, height=64, fps=6.0, flow_max_side=96, trajectory_kwargs={"frames": frames},
                        device=dev)

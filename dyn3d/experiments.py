@@ -206,18 +206,19 @@ class Table:
     columns: list[str]
     rows: list[list[Any]]
     notes: list[str] = field(default_factory=list)
+    #: decimals of float cells; None prints them as given (the paper's numbers keep their precision)
+    decimals: int | None = 2
 
     def __post_init__(self) -> None:
         for r in self.rows:
             if len(r) != len(self.columns):
                 raise ValueError(f"Table {self.title!r}: row {r} has {len(r)} cells, expected {len(self.columns)}")
 
-    @staticmethod
-    def _cell(v: Any) -> str:
+    def _cell(self, v: Any) -> str:
         if v is None:
             return "–"
-        if isinstance(v, float):
-            return f"{v:.2f}"
+        if isinstance(v, float) and self.decimals is not None:
+            return f"{v:.{self.decimals}f}"
         return str(v)
 
     def to_markdown(self) -> str:
@@ -625,7 +626,7 @@ def main_results_table(summaries: Mapping[str, Mapping[str, Any]], title: str | 
 
 def _paper_main() -> Table:
     return Table("Main results (paper Table 3)", ["model", "Kinematic", "Spatial", "Trajectory", "Overall"],
-                 [list(r) for r in PAPER["main"]])
+                 [list(r) for r in PAPER["main"]], decimals=None)
 
 
 def pilot_tables(summaries: Mapping[str, Mapping[str, Any]]) -> list[Table]:
@@ -649,7 +650,7 @@ def pilot_tables(summaries: Mapping[str, Mapping[str, Any]]) -> list[Table]:
 def _paper_pilot() -> list[Table]:
     p = PAPER["pilot"]
     cols = ["model", "subset", *(f"{b:g} m" for b in DELTA_D_BUCKETS)]
-    return [Table("Pilot, accuracy by Δd (paper Table 1)", cols, [[p["model"], k, *v] for k, v in p["accuracy"].items()]),
+    return [Table("Pilot, accuracy by Δd (paper Table 1)", cols, [[p["model"], k, *v] for k, v in p["accuracy"].items()], decimals=None),
             Table("Pilot, questions per cell (paper Table 1 #)", cols, [[p["model"], k, *v] for k, v in p["counts"].items()])]
 
 
@@ -686,7 +687,7 @@ def b17_tables(summaries: Mapping[str, Mapping[str, Any]]) -> list[Table]:
 def _paper_b17() -> Table:
     return Table("B17 misalignment (paper §3 pilot)",
                  ["model", "pure rotation", "pure translation", "decoupled average",
-                  "rotation read as translation plus rotation %"], [list(r) for r in PAPER["b17"]])
+                  "rotation read as translation plus rotation %"], [list(r) for r in PAPER["b17"]], decimals=None)
 
 
 def vsi_table(summaries: Mapping[str, Mapping[str, Any]]) -> Table:
@@ -706,7 +707,7 @@ def _paper_vsi() -> Table:
     from dyn3d.bench.vsi import VSI_TASK_ORDER
 
     return Table("VSI-Bench MCQ (paper Table 4, 32 frames)", ["model", "Overall", *VSI_TASK_ORDER],
-                 [list(r) for r in PAPER["vsi"]])
+                 [list(r) for r in PAPER["vsi"]], decimals=None)
 
 
 # --------------------------------------------------------------------------------------------
@@ -895,7 +896,7 @@ def _context(
         resolved = resolve_models(specs, bench=bench, tiny_dir=tiny)
         rooms = len(json.loads((bench / "split.json").read_text(encoding="utf-8"))["eval"])
         detail = (f"Evaluated on the {rooms} held-out room(s) of `{bench / 'split.json'}`"
-                  f"{' (quick build: 96×64 renders, frame counts ÷ 5)' if quick else ''}.")
+                  f"{' (quick build: 96×64 renders, a fifth of the frames at 6 fps)' if quick else ''}.")
         setting = Setting(True, tuple(resolved), str(bench), detail)
         return _Context(setting, bench, resolved, "questions_eval.jsonl", work)
     bench = Path(data)
@@ -1123,7 +1124,7 @@ def run_training_ablation(out: str | Path, *, models: Sequence[str] | None = Non
     t = Table("Training-strategy ablation (Dyn-3D accuracy %)",
               ["variant", "Overall", "Kinematic", "Spatial", "Trajectory", "questions"], rows)
     pt = Table("Training-strategy ablation (paper Table 5, overall %)",
-               ["variant", "InternVL-3.5-8B", "Qwen3-VL-8B-Instruct"], [list(r) for r in PAPER["training"]])
+               ["variant", "InternVL-3.5-8B", "Qwen3-VL-8B-Instruct"], [list(r) for r in PAPER["training"]], decimals=None)
     images = []
     metrics = work / "train" / "gspo_lambda0.1" / "logs" / "metrics.jsonl"
     if data is None and metrics.is_file():
@@ -1153,10 +1154,10 @@ def run_sampling_ablation(out: str | Path, *, models: Sequence[str] | None = Non
             g = group_stats(nl)
             rows.append([name, label, _pct(s["accuracy"]), s["total"], _pct(g["accuracy"]) if nl else None, g["total"]])
     t = Table("Sampling ablation (Dyn-3D accuracy %)",
-              ["frames", "model", "Overall (all videos)", "questions", "Overall (non-linear videos)", "questions "], rows)
+              ["frames", "model", "Overall (all videos)", "questions (all)", "Overall (non-linear videos)", "questions (non-linear)"], rows)
     pt = Table("Sampling ablation (paper Table 6, non-linear trajectories, overall %)",
                ["frames", "InternVL-3.5-8B + TempoVista", "Qwen3-VL-8B-Instruct + TempoVista"],
-               [list(r) for r in PAPER["sampling"]])
+               [list(r) for r in PAPER["sampling"]], decimals=None)
     series: dict[str, list[float | None]] = {}
     for r in rows:
         series.setdefault(r[1], []).append(r[2])

@@ -1053,8 +1053,8 @@ def run_vsi(out: str | Path, *, models: Sequence[str] | None = None, data: str |
     if data is None:
         bench = prepare_embedded_benchmark(work, quick=quick, progress=progress)
         vsi_dir = vsi_from_benchmark(bench, work / "vsi")
-        # no oracle here: dyn3d.models.OracleBaseline does not strip the "A. " prefix of VSI-style options
-        specs = list(models or ("random", "tiny"))
+        # the oracle checks the VSI conversion itself: it must score 100 %
+        specs = list(models or ("random", "oracle", "tiny"))
         tiny = prepare_tiny_vlm(work) if any(parse_model_arg(m)[1].startswith("tiny") for m in specs) else None
         resolved = resolve_models(specs, bench=bench, tiny_dir=tiny)
         num_frames = 8

@@ -316,3 +316,14 @@ def test_resume_refuses_another_model_or_frame_set(tmp_path):
         evaluate(data, "oracle", tmp_path / "o", progress=False, plots=False)
     with pytest.raises(ValueError, match="frame_set='se3fps'"):
         evaluate(data, "random", tmp_path / "o", progress=False, plots=False, frames="uniform")
+
+
+def test_oracle_answers_vsi_style_lettered_options():
+    # VSI-Bench rows keep "A. " inside each option string; the oracle must still find the answer.
+    from dyn3d.models.base import Query
+
+    opts = ("A. chair", "B. bed", "C. sofa", "D. table")
+    q = Query("v1", (), "Which is closest?", options=opts, row={"correct_answer": "C"})
+    assert OracleBaseline().answer([q]) == ["<answer>C</answer>"]
+    q2 = Query("v2", (), "Which?", options=("chair", "bed"), row={"answer_text": "B. bed"})
+    assert OracleBaseline().answer([q2]) == ["<answer>B</answer>"]

@@ -20,7 +20,7 @@ SCRIPTS = {
     "table_b17_misalignment": ("b17_misalignment", ["### Option-shuffled B17", "### Confusion of true vs predicted"]),
     "table_dataset_stats": ("dataset_stats", ["### Benchmark statistics", "### Comparison table: the Dyn-3D row"]),
     "table_main_results": ("main_results", ["### Main results", "| oracle | 100.00 | 100.00 | 100.00 | 100.00 |"]),
-    "table_vsi": ("vsi", ["### VSI-Bench MCQ", "| random | ", "| tiny | "]),
+    "table_vsi": ("vsi", ["### VSI-Bench MCQ", "| random | ", "| oracle | 100.0", "| tiny | "]),
     "table_training_ablation": ("training_ablation", ["(a) base model", "(b) SFT only", "(c) Base GSPO (λ = 0)",
                                                       "(d) Kinematic-GSPO"]),
     "table_sampling_ablation": ("sampling_ablation", ["(a) uniform", "(b) flow proxy", "(c) oracle SE(3)-FPS"]),

@@ -168,8 +168,14 @@ class OracleBaseline:
                 if not 0 <= idx < len(original):
                     raise ValueError(f"oracle: question {q.id}: gold letter {gold!r} not in options")
                 text = _strip_letter(str(original[idx]))
-            key = normalize_option_text(str(text))
-            hits = [i for i, o in enumerate(q.options) if normalize_option_text(o) == key]
+            # VSI-Bench rows carry their letters inside the option strings ("A. chair"), so both
+            # sides are compared without a leading letter prefix.
+            key = normalize_option_text(_strip_letter(str(text)))
+            hits = [
+                i
+                for i, o in enumerate(q.options)
+                if normalize_option_text(_strip_letter(str(o))) == key
+            ]
             if len(hits) != 1:
                 raise ValueError(
                     f"oracle: question {q.id}: answer text {text!r} appears {len(hits)} times "

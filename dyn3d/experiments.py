@@ -841,8 +841,8 @@ def vsi_from_benchmark(bench: str | Path, dest: str | Path, *, split: str = "eva
     appearance-order training type → ``obj_appearance_order``; no Route Plan questions. Frames: the
     8 uniform frames of each video (VSI-Bench itself uses 32).
     """
-    from dyn3d.bench.build import read_jsonl
     from dyn3d.bench.export import load_split
+    from dyn3d.jsonl import read_jsonl
 
     bench, dest = Path(bench), Path(dest)
     if (dest / "test.jsonl").is_file():
@@ -1017,8 +1017,8 @@ def run_dataset_stats(out: str | Path, *, data: str | Path | None = None, quick:
     """Benchmark statistics and the comparison table's Dyn-3D row → ``dataset_stats.md``.
 
     ``data``: a built benchmark (its ``stats.json``, or recomputed from ``questions.jsonl``)."""
-    from dyn3d.bench.build import read_jsonl
     from dyn3d.bench.stats import compute_stats
+    from dyn3d.jsonl import read_jsonl
 
     out = Path(out)
     if data is None:

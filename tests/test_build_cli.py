@@ -8,8 +8,8 @@ import json
 
 import pytest
 
-from dyn3d.bench.build import read_jsonl
 from dyn3d.cli import main
+from dyn3d.jsonl import read_jsonl
 
 pytestmark = pytest.mark.slow
 

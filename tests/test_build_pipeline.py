@@ -11,8 +11,9 @@ from pathlib import Path
 import _build_fixtures as BF
 import pytest
 
-from dyn3d.bench.build import BuildConfig, build, discover_scenes, merge, parse_shard, read_jsonl
+from dyn3d.bench.build import BuildConfig, build, discover_scenes, merge, parse_shard
 from dyn3d.bench.metadata import load_metadata
+from dyn3d.jsonl import read_jsonl
 
 pytestmark = pytest.mark.slow
 # the module (dyn3d.bench re-exports the function ``build`` under the same name)

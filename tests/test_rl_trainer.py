@@ -316,7 +316,7 @@ def test_dataset_errors(tmp_path):
     assert len(ds) == 2 and ds.skipped == 1
     bad = tmp_path / "rl.jsonl"
     bad.write_text('{"prompt": "x"}\nnot json\n')
-    with pytest.raises(ValueError, match=r"rl\.jsonl:2: invalid JSON"):
+    with pytest.raises(ValueError, match=r"rl\.jsonl:2: not valid JSON"):
         RLDataset(bad)
 
 

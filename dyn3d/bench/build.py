@@ -54,6 +54,7 @@ from typing import Any
 import numpy as np
 
 from dyn3d.bench.questions import GenerationConfig, generate_scene_questions
+from dyn3d.jsonl import read_jsonl
 
 __all__ = [
     "EMBEDDED_FLOW_MAX_CANDIDATES",
@@ -252,20 +253,6 @@ def _atomic_write(path: Path, text: str) -> None:
 
 def _jsonl(rows: Iterable[Mapping[str, Any]]) -> str:
     return "".join(json.dumps(r, ensure_ascii=False, allow_nan=False) + "\n" for r in rows)
-
-
-def read_jsonl(path: str | Path) -> list[dict[str, Any]]:
-    """Rows of a JSON Lines file (blank lines ignored); a bad line raises naming file and line."""
-    out = []
-    path = Path(path)
-    with path.open("r", encoding="utf-8") as fh:
-        for n, line in enumerate(fh, 1):
-            if line.strip():
-                try:
-                    out.append(json.loads(line))
-                except json.JSONDecodeError as exc:
-                    raise ValueError(f"{path}:{n}: not valid JSON ({exc.msg})") from exc
-    return out
 
 
 def _write_jpeg(path: Path, rgb: np.ndarray, quality: int) -> None:

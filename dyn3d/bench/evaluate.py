@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from dyn3d.bench.parse import parse_answer, question_options, split_question
+from dyn3d.jsonl import iter_jsonl
 from dyn3d.models.base import Query, respond
 
 __all__ = [
@@ -148,34 +149,23 @@ def load_questions(path: str | Path) -> list[dict[str, Any]]:
             field and value.
     """
     path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"questions file {path} does not exist")
     rows: list[dict[str, Any]] = []
     seen: dict[str, int] = {}
-    with path.open(encoding="utf-8") as f:
-        for n, line in enumerate(f, 1):
-            if not line.strip():
-                continue
-            try:
-                row = json.loads(line)
-            except json.JSONDecodeError as err:
-                raise ValueError(f"{path}:{n}: not valid JSON ({err.msg})") from err
-            if not isinstance(row, dict):
-                raise ValueError(f"{path}:{n}: expected a JSON object, got {type(row).__name__}")
-            for key in _REQUIRED:
-                if key not in row or row[key] is None:
-                    raise ValueError(f"{path}:{n}: missing field {key!r}")
-            gold = str(row["correct_answer"]).strip().upper()
-            if gold not in ("A", "B", "C", "D"):
-                raise ValueError(
-                    f"{path}:{n}: field 'correct_answer' must be a letter A-D, got "
-                    f"{row['correct_answer']!r}"
-                )
-            key = str(row["id"])
-            if key in seen:
-                raise ValueError(f"{path}:{n}: duplicate id {row['id']!r} (first on line {seen[key]})")
-            seen[key] = n
-            rows.append(row)
+    for n, row in iter_jsonl(path, what="questions file"):
+        for key in _REQUIRED:
+            if key not in row or row[key] is None:
+                raise ValueError(f"{path}:{n}: missing field {key!r}")
+        gold = str(row["correct_answer"]).strip().upper()
+        if gold not in ("A", "B", "C", "D"):
+            raise ValueError(
+                f"{path}:{n}: field 'correct_answer' must be a letter A-D, got "
+                f"{row['correct_answer']!r}"
+            )
+        key = str(row["id"])
+        if key in seen:
+            raise ValueError(f"{path}:{n}: duplicate id {row['id']!r} (first on line {seen[key]})")
+        seen[key] = n
+        rows.append(row)
     return rows
 
 

@@ -179,7 +179,7 @@ def export_instruct(
     Returns:
         ``{rl_rows, sft_rows, train_scenes, eval_scenes, dest}``.
     """
-    from dyn3d.bench.build import read_jsonl
+    from dyn3d.jsonl import read_jsonl
 
     out = Path(out)
     mode = path_mode or ("absolute" if absolute_paths else "relative")

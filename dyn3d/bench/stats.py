@@ -198,8 +198,8 @@ def review_sheets(
     import matplotlib.pyplot as plt
     from PIL import Image
 
-    from dyn3d.bench.build import read_jsonl
     from dyn3d.bench.questions import seeded_rng
+    from dyn3d.jsonl import read_jsonl
 
     out = Path(out)
     rows = read_jsonl(out / "questions.jsonl")

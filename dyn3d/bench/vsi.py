@@ -33,6 +33,7 @@ from dyn3d.bench.evaluate import (
 )
 from dyn3d.bench.parse import parse_answer, question_options, three_line_valid
 from dyn3d.bench.report import group_stats
+from dyn3d.jsonl import iter_jsonl
 from dyn3d.models.base import Query
 
 __all__ = [
@@ -74,24 +75,15 @@ def load_vsi(path: str | Path, mcq_only: bool = True) -> list[dict[str, Any]]:
         ValueError: missing file, bad JSON, or a missing field (file, line and field named).
     """
     path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"VSI-Bench file {path} does not exist")
     rows = []
-    with path.open(encoding="utf-8") as f:
-        for n, line in enumerate(f, 1):
-            if not line.strip():
-                continue
-            try:
-                row = json.loads(line)
-            except json.JSONDecodeError as err:
-                raise ValueError(f"{path}:{n}: not valid JSON ({err.msg})") from err
-            for key in _REQUIRED:
-                if key not in row:
-                    raise ValueError(f"{path}:{n}: missing field {key!r}")
-            opts = row.get("options")
-            if mcq_only and not (isinstance(opts, list) and len(opts) >= 2):
-                continue
-            rows.append(row)
+    for n, row in iter_jsonl(path, what="VSI-Bench file"):
+        for key in _REQUIRED:
+            if key not in row:
+                raise ValueError(f"{path}:{n}: missing field {key!r}")
+        opts = row.get("options")
+        if mcq_only and not (isinstance(opts, list) and len(opts) >= 2):
+            continue
+        rows.append(row)
     return rows
 
 

@@ -13,12 +13,12 @@
 
 from __future__ import annotations
 
-import json
 import random
 from collections import Counter, defaultdict
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
+from dyn3d.jsonl import iter_jsonl
 from dyn3d.models.base import Query, stable_seed
 
 __all__ = ["RandomBaseline", "PriorBaseline", "OracleBaseline", "normalize_option_text"]
@@ -103,29 +103,20 @@ class PriorBaseline:
         from dyn3d.bench.parse import question_options
 
         path = Path(path)
-        if not path.is_file():
-            raise ValueError(f"PriorBaseline: training split {path} does not exist")
         pairs: list[tuple[str, str]] = []
         letters: list[tuple[str, str]] = []
-        with path.open(encoding="utf-8") as f:
-            for n, line in enumerate(f, 1):
-                if not line.strip():
-                    continue
-                try:
-                    row = json.loads(line)
-                except json.JSONDecodeError as err:
-                    raise ValueError(f"{path}:{n}: not JSON ({err.msg})") from err
-                type_id = str(row.get("type_id") or row.get("type_name") or "")
-                gold = str(row.get("correct_answer", "")).strip().upper()
-                text = row.get("answer_text")
-                if text is None:
-                    opts = question_options(row)
-                    idx = ord(gold) - ord("A") if len(gold) == 1 else -1
-                    text = opts[idx] if 0 <= idx < len(opts) else None
-                if text is not None:
-                    pairs.append((type_id, str(text)))
-                if gold:
-                    letters.append((type_id, gold))
+        for _, row in iter_jsonl(path, what="PriorBaseline: training split"):
+            type_id = str(row.get("type_id") or row.get("type_name") or "")
+            gold = str(row.get("correct_answer", "")).strip().upper()
+            text = row.get("answer_text")
+            if text is None:
+                opts = question_options(row)
+                idx = ord(gold) - ord("A") if len(gold) == 1 else -1
+                text = opts[idx] if 0 <= idx < len(opts) else None
+            if text is not None:
+                pairs.append((type_id, str(text)))
+            if gold:
+                letters.append((type_id, gold))
         if not pairs:
             raise ValueError(f"PriorBaseline: {path} has no row with an answer text")
         return cls(pairs, letters)

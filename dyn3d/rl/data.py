@@ -10,11 +10,11 @@ and relative paths are resolved against it.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from dyn3d.jsonl import iter_jsonl
 from dyn3d.rl.rewards import load_truth
 
 __all__ = [
@@ -32,23 +32,15 @@ PROJECT_ROOT_PLACEHOLDER = "__PROJECT_ROOT__"
 
 
 def read_jsonl(path: str | Path) -> list[dict[str, Any]]:
-    """Read a JSONL file; ValueError naming the file and line on bad JSON or a non-object line."""
-    p = Path(path)
-    if not p.is_file():
-        raise ValueError(f"{p}: file does not exist")
+    """Training rows of a JSONL file, each tagged with ``_source`` (``file:line``) for errors.
+
+    Raises:
+        ValueError: as :func:`dyn3d.jsonl.iter_jsonl` (missing file, bad JSON, non-object line).
+    """
     rows: list[dict[str, Any]] = []
-    with p.open(encoding="utf-8") as fh:
-        for lineno, line in enumerate(fh, 1):
-            if not line.strip():
-                continue
-            try:
-                row = json.loads(line)
-            except ValueError as err:
-                raise ValueError(f"{p}:{lineno}: invalid JSON: {err}") from err
-            if not isinstance(row, dict):
-                raise ValueError(f"{p}:{lineno}: expected a JSON object, got {type(row).__name__}")
-            row.setdefault("_source", f"{p}:{lineno}")
-            rows.append(row)
+    for lineno, row in iter_jsonl(path, what="training file"):
+        row.setdefault("_source", f"{Path(path)}:{lineno}")
+        rows.append(row)
     return rows
 
 

@@ -44,6 +44,17 @@ def read_jsonl(path: str | Path) -> list[dict[str, Any]]:
     return rows
 
 
+def _load_rows(
+    rows: str | Path | Iterable[Mapping[str, Any]], project_root: str | Path | None
+) -> tuple[list[dict[str, Any]], Path | None, Path | None]:
+    """``(rows, source file or None, project root)``; a file's root defaults to its folder."""
+    if isinstance(rows, str | Path):
+        source = Path(rows)
+        root = Path(project_root) if project_root is not None else source.resolve().parent
+        return read_jsonl(source), source, root
+    return [dict(r) for r in rows], None, Path(project_root) if project_root is not None else None
+
+
 def build_messages(
     user_text: str, num_images: int, *, system_prompt: str | None = None, where: str = "row"
 ) -> list[dict[str, Any]]:
@@ -124,15 +135,7 @@ class RLDataset:
         project_root: str | Path | None = None,
         max_images_per_prompt: int | None = None,
     ) -> None:
-        source = None
-        if isinstance(rows, str | Path):
-            source = Path(rows)
-            raw = read_jsonl(source)
-            if project_root is None:
-                project_root = source.resolve().parent
-        else:
-            raw = [dict(r) for r in rows]
-        self.project_root = Path(project_root) if project_root is not None else None
+        raw, source, self.project_root = _load_rows(rows, project_root)
         self.skipped = 0
         self.rows: list[dict[str, Any]] = []
         for i, row in enumerate(raw):
@@ -197,15 +200,7 @@ class SFTDataset:
         *,
         project_root: str | Path | None = None,
     ) -> None:
-        source = None
-        if isinstance(rows, str | Path):
-            source = Path(rows)
-            raw = read_jsonl(source)
-            if project_root is None:
-                project_root = source.resolve().parent
-        else:
-            raw = [dict(r) for r in rows]
-        self.project_root = Path(project_root) if project_root is not None else None
+        raw, source, self.project_root = _load_rows(rows, project_root)
         self.rows: list[dict[str, Any]] = []
         for i, row in enumerate(raw):
             where = str(row.get("_source", f"{source or 'rows'}[{i}]"))

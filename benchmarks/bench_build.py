@@ -78,7 +78,7 @@ def main() -> None:
         import shutil
 
         from dyn3d.bench.build import BuildConfig, build
-        from dyn3d.bench.synthetic import make_room
+        from dyn3d.scenes import make_room
 
         if out.exists():
             shutil.rmtree(out)

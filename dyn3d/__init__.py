@@ -1,11 +1,18 @@
 """dyn3d: the Dyn-3D benchmark and Kinematic-GSPO as a PyTorch library.
 
-Subpackages (import direction points down only):
+Layers, lowest first; a module imports only its own layer and those below it
+(``docs/architecture.md``, checked by ``tests/test_layers.py``):
 
-* :mod:`dyn3d.rl` and :mod:`dyn3d.bench` -- rewards, GSPO trainer; scenes, questions, evaluation
-* :mod:`dyn3d.models` -- VLM adapters shared by ``bench`` and ``rl``
-* :mod:`dyn3d.render` -- differentiable 3D Gaussian Splatting rasterizer (CPU and CUDA)
-* :mod:`dyn3d.geometry` -- SE(3) ops, kinematics, keyframe samplers, trajectories, cameras
+* :mod:`dyn3d.spec` -- the shared constants: motion fields, bin edges, Δd buckets, letters, sectors
+* :mod:`dyn3d.io` -- file formats: atomic writes, JSON Lines, PLY, pose files, video frames
+* :mod:`dyn3d.geometry`, :mod:`dyn3d.render` -- SE(3), kinematics, samplers, trajectories; the
+  differentiable 3D Gaussian Splatting rasterizer (CPU and CUDA)
+* :mod:`dyn3d.scenes` -- ScanNet++ scenes and embedded synthetic rooms
+* :mod:`dyn3d.bench` -- the benchmark build: metadata, questions B1–B19, QC, statistics, export
+* :mod:`dyn3d.models` -- the VLM contract (:class:`~dyn3d.models.HFPolicy`) and adapters
+* :mod:`dyn3d.eval` -- evaluation, answer parsing, reports, baselines, VSI-Bench
+* :mod:`dyn3d.rl` -- response parsing, rewards, GSPO loss, the trainers
+* apps -- :mod:`dyn3d.cli`, :mod:`dyn3d.experiments`, :mod:`dyn3d.demo`, :mod:`dyn3d.plots`
 """
 
 __version__ = "0.1.0"

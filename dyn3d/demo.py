@@ -25,6 +25,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from dyn3d.io.atomic import atomic_write_json
+from dyn3d.spec import TRAJECTORY_NAMES
+
 __all__ = ["run_demo", "DEMO_MODELS"]
 
 #: Models of the demo's main table, in order (``tiny`` = the tiny offline VLM before training).
@@ -41,7 +44,7 @@ def _log_stage(out: Path, name: str, seconds: float) -> None:
     if name == "report":
         log["runs"][-1]["finished"] = True
         log["runs"][-1]["total_s"] = round(sum(log["runs"][-1]["stages"].values()), 2)
-    p.write_text(json.dumps(log, indent=1) + "\n", encoding="utf-8")
+    atomic_write_json(p, log)
 
 
 def run_demo(
@@ -122,16 +125,17 @@ def run_demo(
 def _write_demo_report(out: Path, bench: Path, sums: dict[str, Any], run_dir: Path, *, quick: bool,
                        steps: int) -> Path:
     from dyn3d import experiments as ex
+    from dyn3d.plots import plot_reward_curve, plot_room_map
 
     split = json.loads((bench / "split.json").read_text(encoding="utf-8"))
     stats = json.loads((bench / "stats.json").read_text(encoding="utf-8"))
     room = split["eval"][0]
     img = out / "img"
-    top = ex.plot_trajectories(out / "rooms" / room, bench, img / f"trajectories_{room}.png")
-    reward = ex.plot_reward_curve(run_dir / "logs" / "metrics.jsonl", img / "reward_curve.png",
-                                  title=f"Kinematic-GSPO on the tiny VLM ({steps} steps)")
+    top = plot_room_map(out / "rooms" / room, bench, img / f"trajectories_{room}.png")
+    reward = plot_reward_curve(run_dir / "logs" / "metrics.jsonl", img / "reward_curve.png",
+                               title=f"Kinematic-GSPO on the tiny VLM ({steps} steps)")
     sheets = sorted((bench / "contact_sheets" / room).glob("video_*.png"))
-    order = ["fast", "smooth", "slow", "rotation", "translation"]
+    order = list(TRAJECTORY_NAMES)
     sheets.sort(key=lambda p: order.index(p.stem[6:]) if p.stem[6:] in order else 9)
     setting = ex.Setting(
         True, tuple(sums), str(bench),

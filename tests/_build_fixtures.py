@@ -41,7 +41,7 @@ def short_trajectories(scene, cfg) -> dict[str, np.ndarray]:
 
 
 def make_rooms(root: Path, seeds=(0, 1), num_gaussians: int = 3000) -> list[Path]:
-    from dyn3d.bench.synthetic import make_room
+    from dyn3d.scenes import make_room
 
     root.mkdir(parents=True, exist_ok=True)
     return [make_room(s, root, num_gaussians=num_gaussians) for s in seeds]

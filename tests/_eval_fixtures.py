@@ -218,7 +218,7 @@ class SlowRandom:
     """A seeded random baseline that sleeps per batch (for kill-and-resume tests)."""
 
     def __init__(self, delay: float = 0.05, seed: int = 0) -> None:
-        from dyn3d.models.baselines import RandomBaseline
+        from dyn3d.eval.baselines import RandomBaseline
 
         self.inner = RandomBaseline(seed=seed)
         self.delay = float(delay)

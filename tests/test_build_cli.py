@@ -9,7 +9,7 @@ import json
 import pytest
 
 from dyn3d.cli import main
-from dyn3d.jsonl import read_jsonl
+from dyn3d.io.jsonl import read_jsonl
 
 pytestmark = pytest.mark.slow
 

@@ -13,7 +13,7 @@ import pytest
 
 from dyn3d.bench.build import BuildConfig, build, discover_scenes, merge, parse_shard
 from dyn3d.bench.metadata import load_metadata
-from dyn3d.jsonl import read_jsonl
+from dyn3d.io.jsonl import read_jsonl
 
 pytestmark = pytest.mark.slow
 # the module (dyn3d.bench re-exports the function ``build`` under the same name)

@@ -49,7 +49,7 @@ def test_quick_demo_numbers_are_consistent(quick_demo):  # noqa: F811
     eval_ids = {json.loads(line)["id"] for line in (quick_demo / "bench" / "questions_eval.jsonl").open()}
     assert eval_ids
     for label in labels:
-        s = json.loads((res / ex._slug(label) / "summary.json").read_text())
+        s = json.loads((res / ex.evaluation._slug(label) / "summary.json").read_text())
         assert s["total"] == len(eval_ids) and s["missing"] == 0, label
     oracle = json.loads((res / "oracle" / "summary.json").read_text())
     assert oracle["accuracy"] == 1.0 and oracle["parse_rate"] == 1.0
@@ -131,7 +131,7 @@ def test_table_markdown_csv_and_bad_row(tmp_path):
     assert text.index("**Setting: tiny offline model") < text.index("### T")
     assert "paper" not in text.lower().replace("not the paper's setting and not comparable to it", "")
     assert (tmp_path / "t.csv").read_text().splitlines() == ["table,model,acc", "T,a,12.345", "T,b,"]
-    p = ex.write_report(tmp_path, "t2", "Title", setting, [t], paper=[ex._paper_main()])
+    p = ex.write_report(tmp_path, "t2", "Title", setting, [t], paper=[ex.paper_main_table()])
     text = p.read_text()
     head, tail = text.split("## The paper's numbers")
     assert "61.2" not in head and "61.2" in tail and "not measured here" in tail
@@ -152,7 +152,7 @@ def test_model_arguments():
 
 
 def test_tables_from_summaries_match_hand_counts():
-    from dyn3d.bench.report import summarize
+    from dyn3d.eval.report import summarize
 
     rows = [
         {"type_name": "B1", "dimension": "kinematic", "predicted_answer": "A", "is_correct": True,

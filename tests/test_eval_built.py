@@ -2,7 +2,7 @@
 
 import pytest
 
-from dyn3d.bench.evaluate import load_questions, read_results
+from dyn3d.eval import load_questions, read_results
 
 build_mod = pytest.importorskip("dyn3d.bench.build")
 _bf = pytest.importorskip("_build_fixtures")
@@ -21,7 +21,7 @@ def built(tmp_path_factory):
 @pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_oracle_100_percent_on_every_frame_set(built, tmp_path):
-    from dyn3d.bench.evaluate import evaluate
+    from dyn3d.eval import evaluate
 
     n = len(load_questions(built / "questions.jsonl"))
     assert n > 0
@@ -37,8 +37,7 @@ def test_oracle_100_percent_on_every_frame_set(built, tmp_path):
 @pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_tiny_vlm_and_geometry_on_built_benchmark(built, tiny_vlm_dir, tmp_path):
-    from dyn3d.bench.evaluate import evaluate
-    from dyn3d.models import load_model
+    from dyn3d.eval import evaluate, load_model
 
     n = len(load_questions(built / "questions.jsonl"))
     model = load_model(f"hf:{tiny_vlm_dir}", max_pixels=56 * 56, max_new_tokens=8, device="cpu")

@@ -11,8 +11,8 @@ from pathlib import Path
 import pytest
 from _eval_fixtures import cached_benchmark, synthetic_rows, write_rows
 
-from dyn3d.bench.evaluate import read_results
 from dyn3d.cli import main
+from dyn3d.eval import read_results
 
 REPO = Path(__file__).resolve().parents[1]
 TESTS = Path(__file__).resolve().parent
@@ -41,7 +41,7 @@ def test_eval_cli_option_shuffle(tmp_path_factory, tmp_path):
 
 
 def test_merge_results_cli(tmp_path, capsys):
-    from dyn3d.bench.evaluate import evaluate
+    from dyn3d.eval import evaluate
 
     data = write_rows(tmp_path / "d", synthetic_rows(30))
     for rank in range(2):

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 from _eval_fixtures import cached_benchmark
 
-from dyn3d.bench.evaluate import load_questions, read_results
+from dyn3d.eval import load_questions, read_results
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -6,19 +6,20 @@ from pathlib import Path
 import pytest
 from _eval_fixtures import cached_benchmark, synthetic_rows, write_rows
 
-from dyn3d.bench.evaluate import (
+from dyn3d.eval import (
     EvalConfig,
+    OracleBaseline,
+    PriorBaseline,
+    RandomBaseline,
     build_prompt,
     evaluate,
-    frame_paths,
     load_questions,
     merge_results,
     read_results,
-    select_rows,
-    shuffle_options,
 )
-from dyn3d.bench.report import markdown_tables, summarize
-from dyn3d.models.baselines import OracleBaseline, PriorBaseline, RandomBaseline
+from dyn3d.eval.prompt import frame_paths, shuffle_options
+from dyn3d.eval.questions import select_rows
+from dyn3d.eval.report import markdown_tables, summarize
 
 
 @pytest.fixture(scope="module")
@@ -295,7 +296,7 @@ def test_prior_baseline(tmp_path):
 
 
 def test_model_spec_strings(tmp_path):
-    from dyn3d.models.registry import load_model
+    from dyn3d.eval import load_model
 
     assert isinstance(load_model("random:5"), RandomBaseline) and load_model("random:5").seed == 5
     assert isinstance(load_model("oracle"), OracleBaseline)
@@ -305,7 +306,7 @@ def test_model_spec_strings(tmp_path):
         load_model("openai:http://127.0.0.1:1/v1")
     with pytest.raises(ValueError, match="needs"):
         load_model("hf")
-    m = load_model("py:dyn3d.models.baselines:RandomBaseline", seed=9)
+    m = load_model("py:dyn3d.eval.baselines:RandomBaseline", seed=9)
     assert m.seed == 9
 
 

@@ -6,8 +6,8 @@ import warnings
 import numpy as np
 import pytest
 
-from dyn3d.bench.evaluate import read_results
-from dyn3d.bench.vsi import (
+from dyn3d.eval import read_results
+from dyn3d.eval.vsi import (
     VSI_EXPECTED_COUNTS,
     evaluate_vsi,
     load_vsi,

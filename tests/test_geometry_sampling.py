@@ -9,17 +9,20 @@ from scipy.spatial.distance import pdist
 from scipy.spatial.transform import Rotation
 
 from dyn3d.geometry import (
+    BUILTIN_SAMPLERS,
     FlowSampler,
     FrameSampler,
     SE3FPSSampler,
     UniformSampler,
+    flow_candidates,
     flow_fps,
     opencv_to_opengl,
     pairwise_distance_percentile,
     se3_fps,
     uniform_frames,
 )
-from dyn3d.geometry import sampling as sampling_mod
+from dyn3d.geometry.sampling import percentile as percentile_mod
+from dyn3d.spec import FRAME_SETS
 
 # ------------------------------------------------------------------ the reference, from the formula
 
@@ -155,7 +158,7 @@ def test_torch_path_matches_numpy_path(monkeypatch):
     # the torch path (used on CUDA) run on CPU must select exactly what the numpy fast path selects
     cases = _cases()[:120] + _cases()[490:493]
     fast = [se3_fps(torch.tensor(M), k).tolist() for M, k, _ in cases]
-    monkeypatch.setattr(sampling_mod, "_CPU_NUMPY", False)
+    monkeypatch.setattr(percentile_mod, "_CPU_NUMPY", False)
     slow = [se3_fps(torch.tensor(M), k).tolist() for M, k, _ in cases]
     assert fast == slow
 
@@ -264,7 +267,7 @@ def test_bad_inputs(bad, k, match):
 @pytest.mark.parametrize("n", [2, 3, 17, 250])
 @pytest.mark.parametrize("q", [0.0, 37.5, 95.0, 100.0])
 def test_percentile_matches_numpy(n, q, numpy_path, monkeypatch):
-    monkeypatch.setattr(sampling_mod, "_CPU_NUMPY", numpy_path)
+    monkeypatch.setattr(percentile_mod, "_CPU_NUMPY", numpy_path)
     t = torch.tensor(np.random.default_rng(n).normal(size=(n, 3)))
     assert pairwise_distance_percentile(t, q) == np.percentile(pdist(t.numpy()), q)
 
@@ -272,8 +275,8 @@ def test_percentile_matches_numpy(n, q, numpy_path, monkeypatch):
 @pytest.mark.parametrize("numpy_path", [True, False])
 def test_percentile_blocked_and_refined_paths_are_exact(monkeypatch, numpy_path):
     # force many small blocks and a tiny collection cap so the histogram refinement runs
-    monkeypatch.setattr(sampling_mod, "_SELECT_CAP", 50)
-    monkeypatch.setattr(sampling_mod, "_CPU_NUMPY", numpy_path)
+    monkeypatch.setattr(percentile_mod, "_SELECT_CAP", 50)
+    monkeypatch.setattr(percentile_mod, "_CPU_NUMPY", numpy_path)
     rng = np.random.default_rng(9)
     for pts in (
         rng.normal(size=(300, 3)),
@@ -342,8 +345,9 @@ def test_flow_fps_video_file_and_candidates(tmp_path):
     wr.release()
     from_file = flow_fps(path, k=4).tolist()
     assert len(from_file) == 4 and from_file[0] == 0 and from_file[-1] == 29
-    assert sampling_mod._flow_candidates(200, 1, 96)[-1] == 199
-    assert len(sampling_mod._flow_candidates(200, 1, 96)) == 96
+    assert flow_candidates(200, 1, 96)[-1] == 199
+    assert len(flow_candidates(200, 1, 96)) == 96
+    assert flow_candidates(0) == [] and FlowSampler().candidates(200) == flow_candidates(200)
     assert flow_fps(video, k=1).tolist() == [0]
     assert flow_fps(video[:3], k=8).tolist() == [0, 1, 2]
     assert flow_fps([], k=8).tolist() == []
@@ -359,21 +363,38 @@ def test_flow_fps_video_file_and_candidates(tmp_path):
 def test_samplers_share_the_protocol():
     c2w = walk(90, 8)
     video = _moving_texture(90, [1] * 89)
-    for s in (SE3FPSSampler(), UniformSampler(), FlowSampler()):
-        assert isinstance(s, FrameSampler)
-        out = s(8, c2w=c2w, frames=video, num_frames=90)
-        assert out.dtype == torch.long and out[0] == 0 and out[-1] == 89
-    assert SE3FPSSampler()(8, c2w=c2w).tolist() == se3_fps(c2w).tolist()
-    assert UniformSampler()(8, c2w=c2w).tolist() == uniform_frames(90, 8).tolist()
+    assert tuple(BUILTIN_SAMPLERS) == FRAME_SETS
+    for name, s in BUILTIN_SAMPLERS.items():
+        assert isinstance(s, FrameSampler) and s.name == name
+        out = s(c2w, 8, frames=video)
+        assert isinstance(out, list) and all(type(i) is int for i in out)
+        assert out == sorted(set(out)) and out[0] == 0 and out[-1] == 89
+        assert set(out) <= set(s.candidates(90))
+    assert SE3FPSSampler()(c2w, 8) == se3_fps(c2w).tolist()
+    assert SE3FPSSampler(alpha=0.2)(c2w, 8) == se3_fps(c2w, 8, 0.2).tolist()
+    assert UniformSampler()(c2w, 8) == uniform_frames(90, 8).tolist()
+    assert FlowSampler()(c2w, 8, frames=video) == flow_fps(video, 8).tolist()
+    assert SE3FPSSampler().candidates(5) == UniformSampler().candidates(5) == [0, 1, 2, 3, 4]
     with pytest.raises(ValueError, match="poses"):
-        SE3FPSSampler()(8, num_frames=90)
+        SE3FPSSampler()(None, 8)
     with pytest.raises(ValueError, match="frames"):
-        FlowSampler()(8, c2w=c2w)
+        FlowSampler()(c2w, 8)
+
+
+def test_flow_fps_reads_a_frame_folder(tmp_path):
+    import cv2
+
+    video = _moving_texture(20, [2] * 19)
+    for i, f in enumerate(video):
+        cv2.imwrite(str(tmp_path / f"frame_{i:04d}.png"), f)  # lossless: the same pixels as in memory
+    assert flow_fps(tmp_path, k=5).tolist() == flow_fps(video, k=5).tolist()
+    with pytest.raises(ValueError, match="holds 20 frames"):
+        flow_fps(tmp_path, k=5, num_frames=30)
 
 
 @pytest.mark.parametrize("numpy_path", [True, False])
 def test_percentile_above_the_single_block_size(monkeypatch, numpy_path):
     # N = 2100: more than one default block on both paths (no N×N matrix is built)
-    monkeypatch.setattr(sampling_mod, "_CPU_NUMPY", numpy_path)
+    monkeypatch.setattr(percentile_mod, "_CPU_NUMPY", numpy_path)
     t = np.cumsum(np.random.default_rng(11).normal(size=(2100, 3)), 0)
     assert pairwise_distance_percentile(torch.tensor(t), 95.0) == np.percentile(pdist(t), 95.0)

@@ -355,7 +355,8 @@ def test_degenerate_captures():
 def test_plot_trajectories_png(tmp_path):
     from PIL import Image
 
-    from dyn3d.geometry import plot_trajectories, se3_fps
+    from dyn3d.geometry import se3_fps
+    from dyn3d.plots import plot_trajectories
 
     trajs = counterfactual_trajectories(room_walk(), SCENE_MIN, SCENE_MAX)
     keys = {k: se3_fps(v).tolist() for k, v in trajs.items()}

@@ -21,7 +21,7 @@ from dyn3d.bench.metadata import (
     run_lengths,
     save_metadata,
 )
-from dyn3d.bench.scannetpp import (
+from dyn3d.scenes.scannetpp import (
     CaptureIntrinsics,
     Scene,
     SceneObject,

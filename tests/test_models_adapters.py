@@ -1,4 +1,4 @@
-"""VLM adapters: hf (tiny offline Qwen-VL end to end), InternVL (mocked chat), OpenAI HTTP (stub)."""
+"""VLM adapters: HFPolicy (tiny offline Qwen-VL end to end), InternVL (mocked chat), OpenAI HTTP (stub)."""
 
 import base64
 import json
@@ -10,12 +10,11 @@ import numpy as np
 import pytest
 from _eval_fixtures import cached_benchmark
 
-from dyn3d.bench.evaluate import build_prompt, evaluate, read_results
+from dyn3d.eval import build_prompt, evaluate, load_model, read_results
 from dyn3d.models.base import VLM
-from dyn3d.models.hf import HFVLM, qwen_messages
 from dyn3d.models.internvl import InternVLChat, internvl_pixel_values, internvl_question
 from dyn3d.models.openai_compat import OpenAIChat
-from dyn3d.models.registry import load_model
+from dyn3d.models.policy import HFPolicy, chat_messages
 
 
 @pytest.fixture(scope="module")
@@ -27,7 +26,7 @@ def bench(tmp_path_factory):
 
 
 def test_qwen_message_layout_golden():
-    msgs = qwen_messages(3, "Q?\n\nPlease answer with the option letter.")
+    msgs = chat_messages("Q?\n\nPlease answer with the option letter.", 3)
     assert msgs == [{"role": "user", "content": [
         {"type": "image"}, {"type": "image"}, {"type": "image"},
         {"type": "text", "text": "Q?\n\nPlease answer with the option letter."},
@@ -37,7 +36,7 @@ def test_qwen_message_layout_golden():
 @pytest.mark.slow
 def test_hf_tiny_vlm_end_to_end(bench, tiny_vlm_dir, tmp_path):
     model = load_model(f"hf:{tiny_vlm_dir}", max_pixels=56 * 56, max_new_tokens=8, device="cpu")
-    assert isinstance(model, VLM)
+    assert isinstance(model, VLM) and isinstance(model, HFPolicy)
     text = model.prompt_text(2, "Q?")
     assert text.count("<|image_pad|>") == 2 and text.endswith("<|im_start|>assistant\n")
     assert text.index("<|image_pad|>") < text.index("Q?")  # images first, then the text
@@ -61,7 +60,7 @@ def test_hf_tiny_vlm_end_to_end(bench, tiny_vlm_dir, tmp_path):
 
 @pytest.mark.slow
 def test_hf_text_only_and_mixed_batches(tiny_vlm_dir, bench):
-    model = HFVLM(tiny_vlm_dir, max_pixels=56 * 56, max_new_tokens=4, device="cpu")
+    model = HFPolicy.from_pretrained(tiny_vlm_dir, max_pixels=56 * 56, max_new_tokens=4, device="cpu")
     frames = sorted((bench / "frames" / "scene0" / "video_rotation").glob("*.jpg"))[:2]
     out = model.generate([(frames, "A?"), ([], "B?"), (frames, "C?")])
     assert len(out) == 3 and all(isinstance(o, str) for o in out)
@@ -70,7 +69,7 @@ def test_hf_text_only_and_mixed_batches(tiny_vlm_dir, bench):
 
 @pytest.mark.slow
 def test_hf_every_tiny_family(tiny_vlm_any_dir, bench):
-    model = HFVLM(tiny_vlm_any_dir, max_pixels=64 * 64, max_new_tokens=3, device="cpu")
+    model = HFPolicy.from_pretrained(tiny_vlm_any_dir, max_pixels=64 * 64, max_new_tokens=3, device="cpu")
     frames = sorted((bench / "frames" / "scene0" / "video_translation").glob("*.jpg"))[:3]
     out = model.generate([(frames, "Q?"), (frames[:1], "R?")])
     assert len(out) == 2 and all(isinstance(o, str) for o in out)
@@ -87,8 +86,8 @@ def test_hf_peft_adapter_and_dtype(tiny_vlm_dir, bench, tmp_path):
     cfg = LoraConfig(r=2, lora_alpha=4, target_modules=["q_proj", "v_proj"], init_lora_weights=False)
     peft_model = get_peft_model(base, cfg)
     peft_model.save_pretrained(tmp_path / "adapter")
-    model = HFVLM(tiny_vlm_dir, adapter=tmp_path / "adapter", dtype="float64", max_pixels=56 * 56,
-                  max_new_tokens=6, device="cpu")
+    model = HFPolicy.from_pretrained(tiny_vlm_dir, adapter=tmp_path / "adapter", dtype="float64",
+                                     max_pixels=56 * 56, max_new_tokens=6, device="cpu")
     assert isinstance(model.model, PeftModel)
     assert next(model.model.parameters()).dtype == torch.float64
     s = evaluate(bench, model, tmp_path / "o", progress=False, plots=False, sample_size=2)

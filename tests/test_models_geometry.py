@@ -7,8 +7,8 @@ import pytest
 from _eval_fixtures import K, _poses, cached_benchmark, render
 from scipy.spatial.transform import Rotation
 
-from dyn3d.bench.evaluate import evaluate, read_results
-from dyn3d.models.visual_odometry import SECTORS_8, monocular_vo, relative_motion, sector_8
+from dyn3d.eval import evaluate, read_results
+from dyn3d.eval.baselines.visual_odometry import SECTORS_8, monocular_vo, relative_motion, sector_8
 
 
 @pytest.fixture(scope="module")
@@ -76,7 +76,7 @@ def test_geometry_baseline_answers_what_pixels_tell(bench, tmp_path):
 
 
 def _fake(pairs_valid, rotation_deg, translating=False):
-    from dyn3d.models.visual_odometry import PairMotion, VOResult
+    from dyn3d.eval.baselines.visual_odometry import PairMotion, VOResult
 
     pairs = [PairMotion(np.eye(3), np.zeros(3), translating, 0.0, 50, valid=v) for v in pairs_valid]
     valid = [p for p in pairs if p.valid]
@@ -98,8 +98,8 @@ B3_OPTIONS = ("less than 15 degrees", "15 degrees to under 360 degrees",
     ],
 )
 def test_rotation_amount_with_failed_pairs(valid, deg, expect):
+    from dyn3d.eval.baselines import GeometryBaseline
     from dyn3d.models.base import Query
-    from dyn3d.models.visual_odometry import GeometryBaseline
 
     g = GeometryBaseline()
     q = Query("q", (Path("a.jpg"), Path("b.jpg")), "", options=B3_OPTIONS, row={"type_id": "B3"})

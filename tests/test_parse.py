@@ -2,7 +2,7 @@
 
 import pytest
 
-from dyn3d.bench.parse import (
+from dyn3d.eval.parse import (
     map_free_form,
     normalize_free_form,
     option_letters,

@@ -113,15 +113,21 @@ def test_evidence_from_files(tmp_path, rows):
 
 
 def test_qc_is_a_separate_code_path():
-    # QC may share the spec's vocabulary (config thresholds, bin texts) but none of the generators'
-    # geometry helpers, and it never reads the metadata.
+    # QC may share the spec's vocabulary (dyn3d.spec constants, config thresholds, bin texts) but
+    # none of the generators' geometry helpers, and it never reads the metadata.
     import ast
     import inspect
 
     import dyn3d.bench.qc as qc
+    import dyn3d.spec as spec
 
     tree = ast.parse(inspect.getsource(qc))
     imported = {(n.module, a.name) for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) for a in n.names}
-    ours = {x for x in imported if x[0] and x[0].startswith("dyn3d")}
+    ours = {x for x in imported if x[0] and x[0].startswith("dyn3d") and x[0] != "dyn3d.spec"}
     assert ours == {("dyn3d.bench.questions.base", "GenerationConfig"), ("dyn3d.bench.questions.bins", "BINS")}
+    # only constants from the spec: its functions (bin_index, delta_d_bucket) would be shared code
+    from_spec = {name for mod, name in imported if mod == "dyn3d.spec"}
+    assert from_spec and not any(callable(getattr(spec, name)) for name in from_spec)
+    assert not any(isinstance(n, ast.Import) and any(a.name.startswith("dyn3d") for a in n.names)
+                   for n in ast.walk(tree))
     assert "metadata" not in {x[0].split(".")[-1] for x in ours}

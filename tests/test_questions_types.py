@@ -52,14 +52,6 @@ def test_row_schema(rows):
                                           "rotation_angle", "average_speed"}
 
 
-def test_bins_are_the_rewards():
-    from dyn3d.bench.questions import BINS
-    from dyn3d.rl.rewards import KINEMATIC_BINS
-
-    for name, b in BINS.items():
-        assert tuple(b.thresholds) == tuple(KINEMATIC_BINS[name])
-
-
 def test_b1_displacement(rows):
     (r,) = by_type(rows, "B1")
     assert r["answer_text"] == "1.5 m to under 3 m"  # ‖Δ‖ = 2.4 m

@@ -11,7 +11,7 @@ from _render_fixtures import single_thread
 from PIL import Image
 
 from dyn3d.cli import main
-from dyn3d.geometry.trajectory import save_camera_path
+from dyn3d.geometry import save_camera_path
 from dyn3d.render import GaussianScene
 from dyn3d.render.projection import quat_to_rotmat
 from dyn3d.render.video import frames_to_uint8

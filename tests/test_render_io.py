@@ -10,11 +10,11 @@ import pytest
 import torch
 from _render_fixtures import single_thread
 
+from dyn3d.io.ply import read_gaussian_ply
 from dyn3d.render import GaussianScene, rasterization, render_video
 from dyn3d.render.nerfstudio import SPLATFACTO_EVAL_GREY, load_config_yaml, read_splatfacto_settings
-from dyn3d.render.ply import read_gaussian_ply
 from dyn3d.render.projection import quat_to_rotmat
-from dyn3d.render.sh import SH_C0
+from dyn3d.spec import SH_C0
 
 _single_thread = pytest.fixture(autouse=True)(single_thread)
 

@@ -6,13 +6,20 @@ import numpy as np
 import pytest
 import torch
 from _render_fixtures import cameras, random_scene, single_thread
-from _render_oracle import render_reference
 
-from dyn3d.render import rasterization
+from dyn3d import spec
+from dyn3d.render import rasterization, sh
+from dyn3d.render.reference import C0, C1, C2, C3, render_reference
 
 W, H = 64, 48
 BG = [0.1, 0.2, 0.3]
 _single_thread = pytest.fixture(autouse=True)(single_thread)
+
+
+def test_reference_sh_constants_match_the_tables():
+    # the reference derives them from closed forms, so a typo in either table shows up here
+    assert (C0, C1) == (spec.SH_C0, sh.SH_C1) == (sh.SH_C0, sh.SH_C1)
+    assert C2 == sh.SH_C2 and C3 == sh.SH_C3
 
 
 def _oracle(scene, vms, Ks, stats=None, **kw):

@@ -199,8 +199,8 @@ def test_per_field_kinematic_metrics(tiny_vlm_dir, tmp_path):
 
 def test_hf_sampler_suppresses_image_tokens(tiny_vlm_dir):
     from dyn3d.models.loading import load_vlm
+    from dyn3d.models.policy import chat_messages as build_messages
     from dyn3d.rl.collate import collate_prompts, encode_prompt
-    from dyn3d.rl.data import build_messages
 
     model, processor = load_vlm(tiny_vlm_dir)
     image_id = model.config.image_token_id
@@ -229,6 +229,7 @@ def test_hf_sampler_suppresses_image_tokens(tiny_vlm_dir):
 def test_completion_logps_match_generate_scores(tiny_vlm_dir):
     """Training forward log-probs equal the sampler's (alignment of prompt/completion columns)."""
     from dyn3d.models.loading import load_vlm
+    from dyn3d.models.policy import chat_messages as build_messages
     from dyn3d.rl.collate import (
         collate_prompts,
         completion_logps,
@@ -236,7 +237,6 @@ def test_completion_logps_match_generate_scores(tiny_vlm_dir):
         pad_completions,
         training_inputs,
     )
-    from dyn3d.rl.data import build_messages
 
     model, processor = load_vlm(tiny_vlm_dir)
     rows = make_rows(2, images_per_prompt=0)  # 1 and 2 images: different prompt lengths

@@ -18,7 +18,7 @@ from _scenes_fixtures import (
     write_fixture,
 )
 
-from dyn3d.bench.scannetpp import (
+from dyn3d.scenes.scannetpp import (
     DEFAULT_BACKGROUND_LABELS,
     SceneFormatError,
     find_splatfacto_run,
@@ -64,7 +64,7 @@ def test_row_wise_axes_are_transposed(scene_dir):
 
 
 def test_skips_are_counted_logged_and_do_not_kill_the_scene(scene_dir, caplog):
-    with caplog.at_level(logging.WARNING, logger="dyn3d.bench.scannetpp"):
+    with caplog.at_level(logging.WARNING, logger="dyn3d.scenes.scannetpp"):
         scene = load_scene(scene_dir)
     assert dict(scene.skipped) == EXPECTED_SKIPS
     text = caplog.text
@@ -96,6 +96,19 @@ def test_bounds_and_lazy_mesh(scene_dir):
     np.testing.assert_allclose(scene.center, [2.0, 1.5, 1.25])
     assert scene._mesh is None
     assert len(scene.mesh.faces) == 12
+
+
+def test_mesh_bounds_read_ascii_through_trimesh_and_refuse_a_truncated_mesh(scene_dir):
+    import trimesh
+
+    mesh = scene_dir / "scans" / "mesh_aligned_0.05.ply"
+    # ascii is outside dyn3d.io.ply's reader (UnsupportedPlyError): trimesh reads it instead
+    mesh.write_bytes(trimesh.creation.box(bounds=MESH_BOUNDS).export(file_type="ply", encoding="ascii"))
+    np.testing.assert_allclose(load_scene(scene_dir).bounds, MESH_BOUNDS)
+    binary = trimesh.creation.box(bounds=MESH_BOUNDS).export(file_type="ply")
+    mesh.write_bytes(binary[: binary.index(b"end_header") + 11 + 20])  # 20 bytes of 8 vertices
+    with pytest.raises(SceneFormatError, match=r"mesh_aligned_0.05.ply: truncated"):
+        load_scene(scene_dir)
 
 
 def test_label_vocabulary_and_custom_background(scene_dir):

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 import torch
 
-from dyn3d.bench.scannetpp import DEFAULT_BACKGROUND_LABELS, load_scene
-from dyn3d.bench.synthetic import CATEGORIES, build_room, make_room
 from dyn3d.geometry import inverse
+from dyn3d.scenes import DEFAULT_BACKGROUND_LABELS, load_scene
+from dyn3d.scenes.synthetic import CATEGORIES, build_room, make_room
 
 SEED = 11
 
@@ -231,7 +231,7 @@ def test_counterfactual_trajectories_clear_the_furniture(tmp_path, seed):
 
 
 def test_registration_check_passes_and_catches_a_wrong_transform(scene):
-    from dyn3d.bench.scannetpp import REGISTRATION_TOLERANCE_M, registration_error
+    from dyn3d.scenes import REGISTRATION_TOLERANCE_M, registration_error
 
     gaussians = scene.load_gaussians()
     assert registration_error(scene, gaussians, num_surface_points=100_000) < 0.5 * REGISTRATION_TOLERANCE_M
@@ -241,14 +241,14 @@ def test_registration_check_passes_and_catches_a_wrong_transform(scene):
 
 
 def test_make_room_is_atomic_and_rejects_bad_arguments(tmp_path, monkeypatch):
-    import dyn3d.bench.synthetic as synthetic
+    import dyn3d.scenes.synthetic.writer as writer
 
     def boom(*args, **kwargs):
         raise RuntimeError("interrupted")
 
-    monkeypatch.setattr(synthetic, "_write_room", boom)
+    monkeypatch.setattr(writer, "_write_room", boom)
     with pytest.raises(RuntimeError, match="interrupted"):
-        synthetic.make_room(1, tmp_path)
+        make_room(1, tmp_path)
     assert list(tmp_path.iterdir()) == []  # nothing half-written is left behind
     monkeypatch.undo()
     with pytest.raises(ValueError, match="num_gaussians"):

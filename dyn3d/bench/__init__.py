@@ -1,14 +1,17 @@
-"""dyn3d.bench: scenes, per-video metadata, questions, the benchmark build and its evaluation.
+"""dyn3d.bench: per-video metadata, questions, QC, statistics, exports and the benchmark build.
+
+Layer L4 (``docs/architecture.md``): it reads scenes (:mod:`dyn3d.scenes`) and never imports
+models, evaluation or training. Evaluation lives in :mod:`dyn3d.eval`.
 
 The public names below are imported on first use, so that ``import dyn3d.bench`` stays cheap
 and a user who only reads ScanNet++ scenes never imports transformers or the rasterizer.
 
-* scenes -- :func:`load_scene`, :func:`load_scenes`, :func:`make_room` (embedded rooms)
+* scenes -- :func:`load_scene`, :func:`load_scenes`, :func:`make_room` (embedded rooms), re-exported
+  from :mod:`dyn3d.scenes`
 * metadata -- :func:`build_metadata`, :func:`save_metadata`, :func:`load_metadata`
 * questions -- :func:`generate_questions` (B1--B19), :func:`verify_questions` (independent QC)
-* pipeline -- :func:`build`, :func:`merge`, :class:`BuildConfig`, :func:`export_instruct`
-* evaluation -- :func:`evaluate`, :class:`EvalConfig`, :func:`merge_results`,
-  :func:`parse_answer`, :func:`build_prompt`, :func:`summarize`, :func:`evaluate_vsi`
+* pipeline -- :func:`build`, :func:`merge`, :class:`BuildConfig`, :func:`export_instruct`,
+  :func:`compute_stats`
 """
 
 from __future__ import annotations
@@ -16,24 +19,21 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-# ``build`` and ``evaluate`` are both submodules and functions; importing the functions here, at
-# package import, makes ``dyn3d.bench.build(...)`` the function however the submodule is imported
-# later (Python binds a submodule to its parent's attribute only when it is first loaded).
+# ``build`` is both a submodule and a function; importing the function here, at package import,
+# makes ``dyn3d.bench.build(...)`` the function however the submodule is imported later (Python
+# binds a submodule to its parent's attribute only when it is first loaded).
 from dyn3d.bench.build import BuildConfig as BuildConfig
 from dyn3d.bench.build import build as build
 from dyn3d.bench.build import merge as merge
-from dyn3d.bench.evaluate import EvalConfig as EvalConfig
-from dyn3d.bench.evaluate import evaluate as evaluate
-from dyn3d.bench.evaluate import merge_results as merge_results
 
 _EXPORTS: dict[str, str] = {
-    "Scene": "dyn3d.bench.scannetpp",
-    "SceneObject": "dyn3d.bench.scannetpp",
-    "SceneFormatError": "dyn3d.bench.scannetpp",
-    "DEFAULT_BACKGROUND_LABELS": "dyn3d.bench.scannetpp",
-    "load_scene": "dyn3d.bench.scannetpp",
-    "load_scenes": "dyn3d.bench.scannetpp",
-    "make_room": "dyn3d.bench.synthetic",
+    "Scene": "dyn3d.scenes",
+    "SceneObject": "dyn3d.scenes",
+    "SceneFormatError": "dyn3d.scenes",
+    "DEFAULT_BACKGROUND_LABELS": "dyn3d.scenes",
+    "load_scene": "dyn3d.scenes",
+    "load_scenes": "dyn3d.scenes",
+    "make_room": "dyn3d.scenes",
     "build_metadata": "dyn3d.bench.metadata",
     "save_metadata": "dyn3d.bench.metadata",
     "load_metadata": "dyn3d.bench.metadata",
@@ -44,13 +44,9 @@ _EXPORTS: dict[str, str] = {
     "QCError": "dyn3d.bench.qc",
     "export_instruct": "dyn3d.bench.export",
     "compute_stats": "dyn3d.bench.stats",
-    "build_prompt": "dyn3d.bench.evaluate",
-    "parse_answer": "dyn3d.bench.parse",
-    "summarize": "dyn3d.bench.report",
-    "evaluate_vsi": "dyn3d.bench.vsi",
 }
 
-__all__ = sorted([*_EXPORTS, "BuildConfig", "build", "merge", "EvalConfig", "evaluate", "merge_results"])
+__all__ = sorted([*_EXPORTS, "BuildConfig", "build", "merge"])
 
 
 def __getattr__(name: str) -> Any:

@@ -1,15 +1,20 @@
 """The benchmark build: counterfactual videos, frame sets, metadata, questions and QC, per scene.
 
-For every scene directory (ScanNet++ layout + splatfacto run, or an embedded room of
-:func:`dyn3d.bench.synthetic.make_room`):
+(About 600 lines: one scene's pipeline and the many-scene driver — resume, shards, merge — share
+the config and the output layout; the frame-set machinery is :mod:`dyn3d.bench.frame_sets`.)
 
-1. load it (:func:`dyn3d.bench.scannetpp.load_scene`) and its Gaussians;
+For every scene directory (ScanNet++ layout + splatfacto run, or an embedded room of
+:func:`dyn3d.scenes.make_room`):
+
+1. load it (:func:`dyn3d.scenes.load_scene`) and its Gaussians;
 2. make the five counterfactual trajectories (:func:`dyn3d.geometry.counterfactual_trajectories`):
    fast / smooth / slow on one path, rotation, translation;
-3. per video choose the frame sets — SE(3)-FPS keyframes (k = 8, the benchmark's frames), uniform
-   frames and the optical-flow proxy (rendered only at the candidate frames, in a low-resolution
-   pass) — and render **only** the union of the selected frames at full resolution, with the
-   expected depth of the SE(3)-FPS keyframes for the occlusion questions (B16);
+3. per video choose the frame sets, one per :class:`~dyn3d.geometry.FrameSampler` of
+   ``BuildConfig.frame_sets`` — by default SE(3)-FPS keyframes (k = 8, the benchmark's frames),
+   uniform frames and the optical-flow proxy; an image-based sampler reads frames rendered in a
+   low-resolution pass, only at its ``candidates(n)`` — and render **only** the union of the
+   selected frames at full resolution, with the expected depth of the SE(3)-FPS keyframes for the
+   occlusion questions (B16);
 4. write frames and poses in the authors' layout, the metadata (:func:`dyn3d.bench.metadata.build_metadata`),
    then the questions (:mod:`dyn3d.bench.questions`) and check every answer with the independent
    recomputation of :mod:`dyn3d.bench.qc` — a disagreement fails the scene with the question ids;
@@ -46,15 +51,29 @@ import os
 import shutil
 import time
 import traceback
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from dyn3d.bench.frame_sets import (
+    LowResFrames,
+    builtin_samplers,
+    checked_indices,
+    custom_samplers,
+    frame_set_mapping,
+    parse_frame_sets,
+    scene_samplers,
+)
 from dyn3d.bench.questions import GenerationConfig, generate_scene_questions
-from dyn3d.jsonl import read_jsonl
+from dyn3d.io.atomic import atomic_write_text
+from dyn3d.io.jsonl import read_jsonl
+from dyn3d.spec import FRAME_SETS, TRAJECTORY_NAMES
+
+if TYPE_CHECKING:  # geometry imports torch: the build imports it when it runs, not at import
+    from dyn3d.geometry import FrameSampler
 
 __all__ = [
     "EMBEDDED_FLOW_MAX_CANDIDATES",
@@ -69,6 +88,7 @@ __all__ = [
     "build_scene",
     "discover_scenes",
     "merge",
+    "parse_frame_sets",
     "parse_shard",
 ]
 
@@ -92,9 +112,7 @@ EMBEDDED_FLOW_MAX_SIDE = 112
 #: docs/benchmarks.md). The proxy's algorithm is otherwise unchanged.
 FLOW_MAX_CANDIDATES = 96
 EMBEDDED_FLOW_MAX_CANDIDATES = 32
-FRAME_SETS = ("se3fps", "uniform", "flow")
 _SYNTHETIC_MARKER = "synthetic_room.json"
-_STANDARD_TRAJECTORIES = ("fast", "smooth", "slow", "rotation", "translation")
 
 
 @dataclass(frozen=True)
@@ -106,13 +124,20 @@ class BuildConfig:
             :data:`EMBEDDED_RESOLUTION` (324×216, dyn3d's) for embedded rooms.
         fps: video frame rate (30).
         k: keyframes per frame set (8).
-        alpha: SE(3)-FPS translation weight (0.7).
-        frame_sets: which frame sets to make: "se3fps" (always), "uniform", "flow".
-        flow_max_side: long side of the low-resolution render for the flow proxy; None =
-            :data:`FLOW_MAX_SIDE` (224, the proxy's own resize limit, so the low-res pass loses
+        alpha: SE(3)-FPS translation weight (0.7), used by every
+            :class:`~dyn3d.geometry.SE3FPSSampler` frame set (and recorded in the metadata).
+        frame_sets: the frame sets to make, ``{name: sampler}`` with any
+            :class:`~dyn3d.geometry.FrameSampler`; default the built-in three
+            (:data:`dyn3d.geometry.BUILTIN_SAMPLERS`: "se3fps", "uniform", "flow"). "se3fps" is
+            required: its frames are the benchmark's keyframes. A sequence of built-in names is
+            accepted too. Names are folder names (letters, digits, ``_``, ``-``); the sets are kept
+            in the order of :data:`dyn3d.spec.FRAME_SETS`, then the user's names as given.
+        flow_max_side: long side of the low-resolution render that image-based samplers read; None =
+            :data:`FLOW_MAX_SIDE` (224, the flow proxy's own resize limit, so the low-res pass loses
             nothing) for real scenes and :data:`EMBEDDED_FLOW_MAX_SIDE` (112) for embedded rooms.
-        flow_max_candidates: candidate cap of the flow proxy; None = :data:`FLOW_MAX_CANDIDATES` (96,
-            the authors') for real scenes and :data:`EMBEDDED_FLOW_MAX_CANDIDATES` (32) for embedded rooms.
+        flow_max_candidates: candidate cap of every :class:`~dyn3d.geometry.FlowSampler` frame set;
+            None = :data:`FLOW_MAX_CANDIDATES` (96, the authors') for real scenes and
+            :data:`EMBEDDED_FLOW_MAX_CANDIDATES` (32) for embedded rooms.
         trajectories: names to build (the five of the paper); None = all returned.
         trajectory_kwargs: extra keyword arguments of
             :func:`~dyn3d.geometry.counterfactual_trajectories` (e.g. ``frames={"fast": 150, ...}``
@@ -126,7 +151,7 @@ class BuildConfig:
         questions: :class:`~dyn3d.bench.questions.GenerationConfig` (its seed is replaced by ``seed``).
         contact_sheets: write a PNG contact sheet per video.
         check_registration: fail a scene whose Gaussians do not sit on its mesh
-            (:func:`dyn3d.bench.scannetpp.registration_error` above
+            (:func:`dyn3d.scenes.registration_error` above
             ``REGISTRATION_TOLERANCE_M``; rasterizer.md §12.2, benchmark.md §11.2). Default on.
         device: torch device for rendering ("cpu").
     """
@@ -136,10 +161,10 @@ class BuildConfig:
     fps: float = 30.0
     k: int = 8
     alpha: float = 0.7
-    frame_sets: tuple[str, ...] = FRAME_SETS
+    frame_sets: Mapping[str, FrameSampler] = field(default_factory=lambda: builtin_samplers(FRAME_SETS))
     flow_max_side: int | None = None
     flow_max_candidates: int | None = None
-    trajectories: tuple[str, ...] | None = ("fast", "smooth", "slow", "rotation", "translation")
+    trajectories: tuple[str, ...] | None = TRAJECTORY_NAMES
     trajectory_kwargs: Mapping[str, Any] = field(default_factory=dict)
     rig_trajectories: int = 0
     rig_frames: int = 300
@@ -151,9 +176,7 @@ class BuildConfig:
     device: str = "cpu"
 
     def __post_init__(self) -> None:
-        bad = [s for s in self.frame_sets if s not in FRAME_SETS]
-        if bad or "se3fps" not in self.frame_sets:
-            raise ValueError(f"BuildConfig.frame_sets must contain 'se3fps' and only {FRAME_SETS}, got {self.frame_sets}")
+        object.__setattr__(self, "frame_sets", frame_set_mapping(self.frame_sets))
         if (self.width is None) != (self.height is None):
             raise ValueError("BuildConfig: give both width and height, or neither")
         if self.width is not None and (self.width < 8 or self.height < 8):  # type: ignore[operator]
@@ -182,6 +205,9 @@ class BuildConfig:
             "trajectory_kwargs": {k: repr(v) for k, v in sorted(self.trajectory_kwargs.items())},
             "seed": self.seed, "jpeg_quality": self.jpeg_quality, "questions": self.question_config().as_dict(),
         }
+        custom = custom_samplers(self.frame_sets)
+        if custom:  # only then: the built-in three leave the digest of earlier builds unchanged
+            d["frame_set_samplers"] = custom
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -244,13 +270,6 @@ def discover_scenes(paths: Iterable[str | Path]) -> list[Path]:
     return [found[k] for k in sorted(found)]
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
-
-
 def _jsonl(rows: Iterable[Mapping[str, Any]]) -> str:
     return "".join(json.dumps(r, ensure_ascii=False, allow_nan=False) + "\n" for r in rows)
 
@@ -273,47 +292,6 @@ def _link_or_copy(src: Path, dst: Path) -> None:
         os.link(src, dst)
     except OSError:
         shutil.copyfile(src, dst)
-
-
-class _LowResFrames:
-    """Lazy ``[N]`` sequence of BGR uint8 frames rendered on first access (flow-proxy candidates)."""
-
-    def __init__(self, render: Callable[[list[int]], np.ndarray], n: int) -> None:
-        self._render = render
-        self._n = n
-        self.rendered: dict[int, np.ndarray] = {}
-
-    def __len__(self) -> int:
-        return self._n
-
-    def prefetch(self, indices: Sequence[int]) -> None:
-        """Render ``indices`` in batches now (much faster than one call per frame)."""
-        todo = [int(i) for i in indices if 0 <= int(i) < self._n and int(i) not in self.rendered]
-        for s in range(0, len(todo), 8):
-            chunk = todo[s:s + 8]
-            for i, img in zip(chunk, self._render(chunk)):
-                self.rendered[i] = img[..., ::-1].copy()
-
-    def __getitem__(self, i: int) -> np.ndarray:
-        i = int(i)
-        if not 0 <= i < self._n:
-            raise IndexError(i)
-        if i not in self.rendered:
-            self.rendered[i] = self._render([i])[0][..., ::-1].copy()
-        return self.rendered[i]
-
-
-def _flow_candidate_guess(n: int, config: Any) -> list[int]:
-    """The flow proxy's candidate frames, to render them in batches before it asks for them.
-
-    Uses the sampler's own candidate rule when it is importable; otherwise nothing is prefetched and
-    the lazy sequence renders each frame when the sampler reads it (same result, slower).
-    """
-    try:
-        from dyn3d.geometry.sampling import _flow_candidates
-    except ImportError:  # pragma: no cover - depends on the geometry package's internals
-        return []
-    return list(_flow_candidates(n, config.stride, config.max_candidates)) if n > 0 else []
 
 
 # --------------------------------------------------------------------------------------------
@@ -346,6 +324,7 @@ def build_scene(
     out: str | Path,
     config: BuildConfig | None = None,
     *,
+    frame_sets: Mapping[str, FrameSampler] | None = None,
     trajectory_fn: Callable[[Any, BuildConfig], Mapping[str, Any]] | None = None,
     progress: bool = True,
 ) -> list[dict[str, Any]]:
@@ -355,6 +334,7 @@ def build_scene(
         scene_dir: a scene directory (ScanNet++ layout with a splatfacto run, or an embedded room).
         out: output root.
         config: :class:`BuildConfig`.
+        frame_sets: ``{name: sampler}``, replacing ``config.frame_sets`` (see :class:`BuildConfig`).
         trajectory_fn: ``fn(scene, config) -> {name: c2w [N, 4, 4]}``; default the paper's five
             counterfactual trajectories (:func:`dyn3d.geometry.counterfactual_trajectories`). Use it
             for custom or robot-rig trajectories.
@@ -368,10 +348,12 @@ def build_scene(
 
     from dyn3d.bench.metadata import build_metadata, metadata_path, save_metadata
     from dyn3d.bench.qc import VideoEvidence, check_questions
-    from dyn3d.bench.scannetpp import load_scene
-    from dyn3d.geometry import FlowFPSConfig, flow_fps, save_poses_json, se3_fps, uniform_frames
+    from dyn3d.geometry import save_poses_json
+    from dyn3d.scenes import load_scene
 
     cfg = config or BuildConfig()
+    if frame_sets is not None:
+        cfg = dataclasses.replace(cfg, frame_sets=frame_sets)
     out = Path(out)
     scene_dir = Path(scene_dir)
     scene = load_scene(scene_dir)
@@ -383,7 +365,7 @@ def build_scene(
     gaussians = scene.load_gaussians(device=cfg.device)
     reg_err = None
     if cfg.check_registration:
-        from dyn3d.bench.scannetpp import REGISTRATION_TOLERANCE_M, registration_error
+        from dyn3d.scenes import REGISTRATION_TOLERANCE_M, registration_error
 
         reg_err = registration_error(scene, gaussians)
         if not reg_err <= REGISTRATION_TOLERANCE_M:
@@ -392,6 +374,12 @@ def build_scene(
                 f"{REGISTRATION_TOLERANCE_M} m): wrong dataparser_transforms.json or axis convention?"
             )
     dtype = gaussians.means.dtype
+    samplers = scene_samplers(cfg.frame_sets, alpha=cfg.alpha, flow_max_candidates=cfg.flow_max_candidates or (
+        EMBEDDED_FLOW_MAX_CANDIDATES if embedded else FLOW_MAX_CANDIDATES))
+    side = cfg.flow_max_side or (EMBEDDED_FLOW_MAX_SIDE if embedded else FLOW_MAX_SIDE)
+    shrink = min(1.0, side / max(W, H))
+    wl, hl = max(8, round(W * shrink)), max(8, round(H * shrink))
+    Kl = np.asarray(scene.intrinsics.scaled(wl, hl).K, dtype=np.float64)
     trajs = dict((trajectory_fn or _default_trajectories)(scene, cfg))
     names = [n for n in (cfg.trajectories or tuple(trajs)) if n in trajs]
     names += [f"rig_{i}" for i in range(cfg.rig_trajectories) if f"rig_{i}" in trajs and f"rig_{i}" not in names]
@@ -412,7 +400,7 @@ def build_scene(
                     deps.append(col[..., 3].to(torch.float64).cpu().numpy())
         return np.concatenate(rgbs), (np.concatenate(deps) if depth else None)
 
-    metas, depth_by_video, frame_sets, sheets = [], {}, {}, {}
+    metas, depth_by_video, sets_by_video, sheets = [], {}, {}, {}
     clock: dict[str, float] = {"flow_proxy": 0.0, "render": 0.0, "write_frames": 0.0, "metadata": 0.0}
     counts = {"rendered_full": 0, "rendered_low_res": 0}
     tick = time.perf_counter()
@@ -426,21 +414,14 @@ def build_scene(
     for name in bar:
         c2w = trajs[name]
         n = len(c2w)
-        sets = {"se3fps": [int(i) for i in se3_fps(torch.as_tensor(c2w), k=cfg.k, alpha=cfg.alpha).tolist()]}
-        if "uniform" in cfg.frame_sets:
-            sets["uniform"] = [int(i) for i in uniform_frames(n, cfg.k).tolist()]
-        if "flow" in cfg.frame_sets:
-            side = cfg.flow_max_side or (EMBEDDED_FLOW_MAX_SIDE if embedded else FLOW_MAX_SIDE)
-            s = min(1.0, side / max(W, H))
-            wl, hl = max(8, round(W * s)), max(8, round(H * s))
-            Kl = np.asarray(scene.intrinsics.scaled(wl, hl).K, dtype=np.float64)
-            lazy = _LowResFrames(lambda idx, _c=c2w, _w=wl, _h=hl, _K=Kl: render(_c, idx, _w, _h, _K, False)[0], n)
-            fcfg = FlowFPSConfig(max_candidates=cfg.flow_max_candidates or (
-                EMBEDDED_FLOW_MAX_CANDIDATES if embedded else FLOW_MAX_CANDIDATES))
-            lazy.prefetch(_flow_candidate_guess(n, fcfg))
-            sets["flow"] = [int(i) for i in flow_fps(lazy, k=cfg.k, config=fcfg).tolist()]
-            counts["rendered_low_res"] += len(lazy.rendered)
-        frame_sets[name] = sets
+        poses = torch.as_tensor(c2w)
+        lazy = LowResFrames(lambda idx, _c=c2w: render(_c, idx, wl, hl, Kl, False)[0], n)
+        sets: dict[str, list[int]] = {}
+        for set_name, sampler in samplers.items():
+            lazy.expect(sampler.candidates(n))
+            sets[set_name] = checked_indices(sampler(poses, cfg.k, frames=lazy), n, set_name)
+        counts["rendered_low_res"] += len(lazy.rendered)
+        sets_by_video[name] = sets
         lap("flow_proxy")
         union = sorted(set().union(*sets.values()))
         rgb, dep = render(c2w, union, W, H, K, True)
@@ -463,7 +444,7 @@ def build_scene(
         depth_by_video[name] = depths
         sheets[name] = [(i, rgb[pos[i]]) for i in sets["se3fps"]]
         pose_rel = f"{sid}_hq/video_{name}.json"
-        ttype = name if name in _STANDARD_TRAJECTORIES else ("rig" if name.startswith("rig_") else name)
+        ttype = name if name in TRAJECTORY_NAMES else ("rig" if name.startswith("rig_") else name)
         save_poses_json(out / "videos" / pose_rel, c2w, fps=cfg.fps, width=W, height=H,
                         intrinsics={"fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2]},
                         trajectory_type=ttype, generator=gen)
@@ -482,7 +463,7 @@ def build_scene(
     for name in names:
         vrows = [r for r in rows if r["trajectory_name"] == name]
         for r in vrows:
-            r["frame_sets"] = {k: list(v) for k, v in frame_sets[name].items()}
+            r["frame_sets"] = {k: list(v) for k, v in sets_by_video[name].items()}
         ev = VideoEvidence.from_files(out / "videos" / f"{sid}_hq" / f"video_{name}.json", anno, depth_by_video[name])
         check_questions(vrows, ev, cfg.question_config())
     lap("questions_and_qc")
@@ -497,15 +478,15 @@ def build_scene(
     sdir = out / "scenes" / sid
     bench_rows = [r for r in rows if r["type_id"] != "AO"]
     extra_rows = [r for r in rows if r["type_id"] == "AO"]
-    _atomic_write(sdir / "questions.jsonl", _jsonl(bench_rows))
-    _atomic_write(sdir / "extra_questions.jsonl", _jsonl(extra_rows))
+    atomic_write_text(sdir / "questions.jsonl", _jsonl(bench_rows))
+    atomic_write_text(sdir / "extra_questions.jsonl", _jsonl(extra_rows))
     (sdir / "FAILED.json").unlink(missing_ok=True)
     done = {"scene_id": sid, "scene_dir": str(scene_dir), "config_sha256": cfg.digest(), "trajectories": names,
             "resolution": [W, H], "num_questions": len(bench_rows), "num_extra_questions": len(extra_rows),
-            "frame_sets": frame_sets, "rendered_frames": counts,
+            "frame_sets": sets_by_video, "rendered_frames": counts,
             "registration_error_m": None if reg_err is None else round(float(reg_err), 6),
             "timings_s": {k: round(v, 3) for k, v in clock.items()}}
-    _atomic_write(sdir / "DONE.json", json.dumps(done, indent=1) + "\n")
+    atomic_write_text(sdir / "DONE.json", json.dumps(done, indent=1) + "\n")
     return rows
 
 
@@ -535,6 +516,7 @@ def build(
     config: BuildConfig | None = None,
     *,
     shard: tuple[int, int] = (0, 1),
+    frame_sets: Mapping[str, FrameSampler] | None = None,
     trajectory_fn: Callable[[Any, BuildConfig], Mapping[str, Any]] | None = None,
     progress: bool = True,
     merge_outputs: bool | None = None,
@@ -546,6 +528,7 @@ def build(
         out: output root (layout in the module docstring).
         config: :class:`BuildConfig`.
         shard: ``(i, n)``: build only the scenes at positions ≡ i (mod n) of the sorted list.
+        frame_sets: ``{name: sampler}``, replacing ``config.frame_sets`` (see :class:`BuildConfig`).
         trajectory_fn: see :func:`build_scene`.
         progress: tqdm bars.
         merge_outputs: run :func:`merge` at the end; default only when ``n == 1``.
@@ -556,6 +539,8 @@ def build(
     from tqdm.auto import tqdm
 
     cfg = config or BuildConfig()
+    if frame_sets is not None:
+        cfg = dataclasses.replace(cfg, frame_sets=frame_sets)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -575,7 +560,7 @@ def build(
             msg = f"{type(exc).__name__}: {exc}"
             logger.error("scene %s failed: %s", sid, msg)
             report.failed[sid] = msg
-            _atomic_write(out / "scenes" / sid / "FAILED.json",
+            atomic_write_text(out / "scenes" / sid / "FAILED.json",
                           json.dumps({"scene_id": sid, "error": msg, "traceback": traceback.format_exc()}, indent=1))
             continue
         report.built.append(sid)
@@ -584,7 +569,7 @@ def build(
     if merge_outputs if merge_outputs is not None else n == 1:
         merge(out)
     name = "build_report.json" if n == 1 else f"build_report_{i}of{n}.json"
-    _atomic_write(out / name, json.dumps(report.as_dict(), indent=1) + "\n")
+    atomic_write_text(out / name, json.dumps(report.as_dict(), indent=1) + "\n")
     return report
 
 
@@ -613,8 +598,8 @@ def merge(out: str | Path) -> dict[str, Any]:
         dup = {x for x in ids if ids.count(x) > 1} if len(set(ids)) != len(ids) else set()
         if dup:
             raise ValueError(f"{out}: duplicate question ids across scenes: {sorted(dup)[:5]}")
-    _atomic_write(out / "questions.jsonl", _jsonl(rows))
-    _atomic_write(out / "extra_questions.jsonl", _jsonl(extra))
+    atomic_write_text(out / "questions.jsonl", _jsonl(rows))
+    atomic_write_text(out / "extra_questions.jsonl", _jsonl(extra))
     stats = compute_stats(rows, extra_rows=extra)
     write_stats(stats, out)
     return stats

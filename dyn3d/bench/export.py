@@ -24,6 +24,8 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from dyn3d.io.atomic import atomic_write_text
+
 __all__ = [
     "RL_PROMPT_VERSION",
     "export_instruct",
@@ -179,7 +181,7 @@ def export_instruct(
     Returns:
         ``{rl_rows, sft_rows, train_scenes, eval_scenes, dest}``.
     """
-    from dyn3d.jsonl import read_jsonl
+    from dyn3d.io.jsonl import read_jsonl
 
     out = Path(out)
     mode = path_mode or ("absolute" if absolute_paths else "relative")
@@ -198,7 +200,7 @@ def export_instruct(
         raise ValueError(f"{split_path}: split file not found")
     else:
         sp = make_split(scenes, eval_fraction, seed)
-        split_path.write_text(json.dumps(sp, indent=1) + "\n", encoding="utf-8")
+        atomic_write_text(split_path, json.dumps(sp, indent=1) + "\n")
     train, ev = set(map(str, sp["train"])), set(map(str, sp["eval"]))
     dest = Path(dest) if dest is not None else out / "instruct"
     dest.mkdir(parents=True, exist_ok=True)
@@ -214,7 +216,7 @@ def export_instruct(
     sft.sort(key=lambda x: x["id"])
 
     def dump(path: Path, items: list[dict[str, Any]]) -> None:
-        path.write_text("".join(json.dumps(x, ensure_ascii=False) + "\n" for x in items), encoding="utf-8")
+        atomic_write_text(path, "".join(json.dumps(x, ensure_ascii=False) + "\n" for x in items))
 
     dump(dest / "rl_train.jsonl", rl)
     dump(dest / "sft_train.jsonl", sft)

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -23,14 +22,20 @@ from typing import Any
 import numpy as np
 import torch
 
-from dyn3d.bench.scannetpp import Scene, SceneObject
+from dyn3d.io.atomic import atomic_write_text
+from dyn3d.scenes.scannetpp import Scene, SceneObject
+from dyn3d.spec import (
+    DEFAULT_FRAME_SET,
+    DIRECTIONS_4,
+    DIRECTIONS_8,
+    MOTION_TRUTH_DECIMALS,
+    TRAJECTORY_NAMES,
+    delta_d_bucket,  # re-exported: docs/scenes.md names it here
+)
 
 __all__ = [
-    "DELTA_D_BUCKETS",
-    "DELTA_D_EDGES",
     "METADATA_FIELDS",
     "SCHEMA_VERSION",
-    "TRAJECTORY_NAMES",
     "MetadataFormatError",
     "build_metadata",
     "delta_d",
@@ -45,13 +50,6 @@ __all__ = [
 #: Version of the metadata schema written by this module (an integer; bumped on any change that
 #: renames, removes or re-types a field; new optional fields do not bump it).
 SCHEMA_VERSION = 1
-#: The paper's five trajectory names (benchmark.md §3.2).
-TRAJECTORY_NAMES: tuple[str, ...] = ("fast", "smooth", "slow", "rotation", "translation")
-#: Δd buckets (m) and their log-scale edges = geometric means of neighbours (D6).
-DELTA_D_BUCKETS: tuple[float, ...] = (0.1, 0.5, 1.0, 2.0, 5.0)
-DELTA_D_EDGES: tuple[float, ...] = tuple(
-    math.sqrt(a * b) for a, b in zip(DELTA_D_BUCKETS[:-1], DELTA_D_BUCKETS[1:])
-)
 #: Required top-level fields (benchmark.md §3.2) plus the dyn3d additions written by
 #: :func:`build_metadata` (``schema_version``, ``camera_to_world``).
 METADATA_FIELDS: tuple[str, ...] = (
@@ -63,7 +61,8 @@ _CAMERA_MOTION_FIELDS = (
     "total_distance", "displacement_distance", "displacement_vector_world", "displacement_vector",
     "rotation_angle", "average_speed", "start_position", "end_position",
 )  # fmt: skip
-_DECIMALS = 6
+# every stored float, not only the motion statistics, carries the motion truth's precision
+_DECIMALS = MOTION_TRUTH_DECIMALS
 
 
 class MetadataFormatError(ValueError):
@@ -106,22 +105,6 @@ def delta_d(c2w: torch.Tensor | np.ndarray, keyframe_indices: Sequence[int]) -> 
         return 0.0
     t = torch.as_tensor(np.asarray(c2w), dtype=torch.float64)[idx, :3, 3]
     return float(torch.linalg.vector_norm(t[1:] - t[:-1], dim=-1).mean())
-
-
-def delta_d_bucket(value: float) -> float:
-    """Nearest Δd bucket in log scale; a value on an edge goes to the higher bucket (D6).
-
-    Example:
-        >>> [delta_d_bucket(v) for v in (0.0, 0.2236, 0.23, 0.7071068, 1.0, 3.2, 40.0)]
-        [0.1, 0.1, 0.5, 1.0, 1.0, 5.0, 5.0]
-    """
-    v = float(value)
-    if not math.isfinite(v) or v < 0:
-        raise ValueError(f"delta_d must be a finite non-negative number, got {value!r}")
-    for edge, bucket in zip(DELTA_D_EDGES, DELTA_D_BUCKETS):
-        if v < edge:
-            return bucket
-    return DELTA_D_BUCKETS[-1]
 
 
 # --------------------------------------------------------------------------------------------
@@ -201,7 +184,7 @@ def build_metadata(
     K: Any,
     keyframe_indices: Sequence[int],
     trajectory_type: str | None = None,
-    sampler: str = "se3fps",
+    sampler: str = DEFAULT_FRAME_SET,
     alpha: float | None = 0.7,
     poses_file: str | None = None,
     generator: Mapping[str, Any] | None = None,
@@ -238,8 +221,8 @@ def build_metadata(
 
     Example:
         >>> import numpy as np, torch
-        >>> from dyn3d.bench.scannetpp import Scene, CaptureIntrinsics
-        >>> from dyn3d.bench.scannetpp import obb_from_annotation, SceneObject
+        >>> from dyn3d.scenes.scannetpp import Scene, CaptureIntrinsics
+        >>> from dyn3d.scenes.scannetpp import obb_from_annotation, SceneObject
         >>> c, l, R, corners, lo, hi = obb_from_annotation({"centroid": [0.0, 3.0, 0.5],
         ...     "axesLengths": [1.0, 1.0, 1.0], "normalizedAxes": [1, 0, 0, 0, 1, 0, 0, 0, 1]})
         >>> scene = Scene("demo", Path("."), [SceneObject(7, "chair", c, l, R, corners, lo, hi)],
@@ -265,7 +248,6 @@ def build_metadata(
         validate_poses,
         world_to_camera,
     )
-    from dyn3d.geometry.camera import DIRECTIONS_4, DIRECTIONS_8
     from dyn3d.geometry.se3 import inverse
 
     if not isinstance(trajectory_name, str) or not trajectory_name.strip():
@@ -452,12 +434,8 @@ def save_metadata(path: str | Path, meta: Mapping[str, Any]) -> Path:
     """
     path = Path(path)
     validate_metadata(dict(meta), source=str(path))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    text = json.dumps(meta, indent=1, allow_nan=False) + "\n"
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
-    return path
+    # ASCII escapes (json.dumps' default), unlike io.json_text: files written before stay byte-equal
+    return atomic_write_text(path, json.dumps(meta, indent=1, allow_nan=False) + "\n")
 
 
 def load_metadata(path: str | Path) -> dict[str, Any]:

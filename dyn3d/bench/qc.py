@@ -10,7 +10,8 @@ closest-point distances, directions, counts and sizes, derives the expected answ
 question, and checks that the option under ``correct_answer`` carries it — plus the structural rules
 (four distinct options, the answer present exactly once, ``motion_truth`` and the Δd bucket
 consistent with the poses, the ambiguity margins). Shared with the generators are only the spec's
-vocabulary: the range thresholds and option texts of the binned types and the direction names.
+vocabulary: the constants of :mod:`dyn3d.spec` (bin thresholds, class edges, Δd buckets, letters,
+direction names), the option texts of the binned types and the generation margins.
 
 :func:`verify_questions` returns a :class:`QCReport`; :func:`check_questions` raises
 :class:`QCError` naming every failing question id, and marks passing rows
@@ -31,15 +32,31 @@ from scipy.spatial.transform import Rotation
 
 from dyn3d.bench.questions.base import GenerationConfig
 from dyn3d.bench.questions.bins import BINS
+from dyn3d.spec import (
+    ANSWER_LETTERS,
+    DELTA_D_BUCKETS,
+    DELTA_D_EDGES,
+    DIRECTIONS_4,
+    DIRECTIONS_8,
+    LOOP_MIN_LENGTH_M,
+    LOOP_RATIO,
+    MIN_ROTATION_DEG,
+    MIN_TRANSLATION_M,
+    MOTION_TRUTH_DECIMALS,
+    SECTOR_WIDTH_DEG,
+    STRAIGHT_RATIO,
+)
 
 __all__ = ["Box", "QCError", "QCReport", "VideoEvidence", "check_questions", "load_boxes", "verify_questions"]
 
-_SECTOR_NAMES = ("Front", "Front-Right", "Right", "Rear-Right", "Rear", "Rear-Left", "Left", "Front-Left")
-_SECTOR_EDGES = np.array([-157.5, -112.5, -67.5, -22.5, 22.5, 67.5, 112.5, 157.5])
-# names of the 9 intervals cut by _SECTOR_EDGES, from -180 upward
-_SECTOR_BY_INTERVAL = ("Rear", "Rear-Left", "Left", "Front-Left", "Front", "Front-Right", "Right", "Rear-Right", "Rear")
-_DD_EDGES = np.array([0.2236, 0.7071, 1.4142, 3.1623])
-_DD_VALUES = (0.1, 0.5, 1.0, 2.0, 5.0)
+# QC cuts sectors by searchsorted on explicit edges (-157.5, ..., 157.5), not by the generators'
+# floor formula, so a mistake in either shows up as a disagreement
+_SECTOR_EDGES = SECTOR_WIDTH_DEG * (np.arange(8, dtype=np.float64) - 3.5)
+# names of the 9 intervals cut by _SECTOR_EDGES, from -180 upward: Rear, Rear-Left, ..., Rear-Right, Rear
+_SECTOR_BY_INTERVAL = tuple(DIRECTIONS_8[(i + 4) % 8] for i in range(9))
+# quadrant names by DIRECTIONS_4 index: FR [0, 90), RR [90, 180], RL (-180, -90), FL [-90, 0)
+_FR, _RR, _RL, _FL = DIRECTIONS_4
+_DD_EDGES = np.asarray(DELTA_D_EDGES, dtype=np.float64)
 _TREND_OPTIONS = ("closer", "farther", "about the same", "first closer, then farther")
 
 
@@ -180,11 +197,12 @@ class VideoEvidence:
             rel = np.einsum("nji,njk->nik", self.c2w[:-1, :3, :3], self.c2w[1:, :3, :3])
             rot = float(np.degrees(Rotation.from_matrix(rel).magnitude()).sum())
         dur = len(self.c2w) / self.fps
+        n = MOTION_TRUTH_DECIMALS
         return {
-            "total_distance": round(L, 6),
-            "displacement_distance": round(float(np.linalg.norm(t[-1] - t[0])), 6),
-            "rotation_angle": round(rot, 6),
-            "average_speed": round(L / dur, 6),
+            "total_distance": round(L, n),
+            "displacement_distance": round(float(np.linalg.norm(t[-1] - t[0])), n),
+            "rotation_angle": round(rot, n),
+            "average_speed": round(L / dur, n),
         }
 
 
@@ -194,12 +212,12 @@ def _sector(phi: float) -> str:
 
 def _quadrant(phi: float) -> str:
     if phi < -90.0:
-        return "Rear-Left"
+        return _RL
     if phi < 0.0:
-        return "Front-Left"
+        return _FL
     if phi < 90.0:
-        return "Front-Right"
-    return "Rear-Right"
+        return _FR
+    return _RR
 
 
 def _edge_gap(phi: float, mode: str) -> float:
@@ -238,7 +256,7 @@ class QCReport:
 def _option_text(row: Mapping[str, Any]) -> tuple[list[str], str]:
     opts = list(row.get("options") or [])
     letters = [o[:1] for o in opts]
-    if letters != ["A", "B", "C", "D"] or any(o[1:3] != ". " for o in opts):
+    if letters != list(ANSWER_LETTERS) or any(o[1:3] != ". " for o in opts):
         raise AssertionError(f"options must be four lines 'A. …'..'D. …', got {opts!r}")
     texts = [o[3:] for o in opts]
     if len(set(texts)) != 4:
@@ -247,9 +265,9 @@ def _option_text(row: Mapping[str, Any]) -> tuple[list[str], str]:
     if q.split("\n")[-4:] != opts:
         raise AssertionError("question text does not end with the four option lines")
     letter = str(row.get("correct_answer", ""))
-    if letter not in "ABCD" or len(letter) != 1:
+    if letter not in ANSWER_LETTERS or len(letter) != 1:
         raise AssertionError(f"correct_answer {letter!r} is not a letter A-D")
-    return texts, texts["ABCD".index(letter)]
+    return texts, texts[ANSWER_LETTERS.index(letter)]
 
 
 def _expected(row: Mapping[str, Any], ev: VideoEvidence, kf: list[int], cfg: GenerationConfig, st: dict) -> str:
@@ -378,17 +396,17 @@ def _expected(row: Mapping[str, Any], ev: VideoEvidence, kf: list[int], cfg: Gen
             raise AssertionError(f"expected exactly one unoccluded object, got {unocc}")
         return ev.box(ids[unocc.index(True)]).label
     if t == "B17":
-        trans = st["total_distance"] >= 0.5
-        rot = st["rotation_angle"] >= 15.0
+        trans = st["total_distance"] >= MIN_TRANSLATION_M
+        rot = st["rotation_angle"] >= MIN_ROTATION_DEG
         return {(True, True): "translation plus rotation", (True, False): "pure translation",
                 (False, True): "pure rotation", (False, False): "nearly static"}[(trans, rot)]
     if t == "B18":
         L, D = st["total_distance"], st["displacement_distance"]
-        if L < 0.5:
+        if L < MIN_TRANSLATION_M:
             return "in place"
-        if D / L >= 0.9:
+        if D / L >= STRAIGHT_RATIO:
             return "straight"
-        if D / L < 0.25 and L >= 2.0:
+        if D / L < LOOP_RATIO and L >= LOOP_MIN_LENGTH_M:
             return "closed loop"
         return "curved"
     if t == "AO":
@@ -443,7 +461,7 @@ def verify_questions(
                     raise AssertionError(f"motion_truth.{k} = {mt[k]} but the poses give {v}")
             cen = evidence.c2w[kf, :3, 3]
             dd = float(np.linalg.norm(np.diff(cen, axis=0), axis=1).mean()) if len(kf) > 1 else 0.0
-            bucket = _DD_VALUES[int(np.searchsorted(_DD_EDGES, dd, side="right"))]
+            bucket = DELTA_D_BUCKETS[int(np.searchsorted(_DD_EDGES, dd, side="right"))]
             if row.get("delta_d_bucket") is not None and float(row["delta_d_bucket"]) != bucket:
                 raise AssertionError(f"delta_d_bucket {row['delta_d_bucket']} but the keyframes give {bucket} ({dd:.4f} m)")
         except (AssertionError, KeyError, TypeError, ValueError, IndexError) as exc:

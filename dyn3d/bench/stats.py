@@ -16,11 +16,12 @@ from typing import Any
 
 import numpy as np
 
+from dyn3d.io.atomic import atomic_write_text
+from dyn3d.spec import ANSWER_LETTERS, DELTA_D_BUCKETS, TRAJECTORY_NAMES
+
 __all__ = ["PAPER_STATS", "compute_stats", "contact_sheet", "review_sheets", "stats_markdown", "write_stats"]
 
-_BUCKETS = (0.1, 0.5, 1.0, 2.0, 5.0)
 _DIMS = ("kinematic", "spatial", "trajectory")
-_TRAJ = ("fast", "smooth", "slow", "rotation", "translation")
 
 #: The paper's statistics (benchmark.md §7) for side-by-side reporting.
 PAPER_STATS: dict[str, Any] = {
@@ -57,7 +58,7 @@ def compute_stats(rows: Sequence[Mapping[str, Any]], extra_rows: Sequence[Mappin
     by_dim = Counter(str(r["dimension"]) for r in rows)
     by_traj = Counter(str(r["trajectory_name"]) for r in rows)
     letters = Counter(str(r["correct_answer"]) for r in rows)
-    dd: dict[str, dict[str, int]] = {k: {f"{b:.1f}": 0 for b in _BUCKETS} for k in ("all", *_DIMS)}
+    dd: dict[str, dict[str, int]] = {k: {f"{b:.1f}": 0 for b in DELTA_D_BUCKETS} for k in ("all", *_DIMS)}
     for r in rows:
         key = f"{float(r['delta_d_bucket']):.1f}"
         dd["all"][key] = dd["all"].get(key, 0) + 1
@@ -72,12 +73,12 @@ def compute_stats(rows: Sequence[Mapping[str, Any]], extra_rows: Sequence[Mappin
         "by_dimension": {d: by_dim.get(d, 0) for d in _DIMS},
         "by_dimension_pct": {d: round(100.0 * by_dim.get(d, 0) / n, 1) if n else 0.0 for d in _DIMS},
         "by_type": {t: by_type[t] for t in sorted(by_type, key=_type_key)},
-        "by_trajectory": {t: by_traj[t] for t in sorted(by_traj, key=lambda x: (_TRAJ.index(x) if x in _TRAJ else 9, x))},
+        "by_trajectory": {t: by_traj[t] for t in sorted(by_traj, key=lambda x: (TRAJECTORY_NAMES.index(x) if x in TRAJECTORY_NAMES else 9, x))},
         "trajectory_max_min_ratio": round(max(per_traj) / min(per_traj), 3) if per_traj and min(per_traj) else None,
         "by_delta_d": dd,
         "traps": {"total": sum(traps.values()), "B4": traps.get("B4", 0), "B5": traps.get("B5", 0)},
-        "answer_letters": {x: letters.get(x, 0) for x in "ABCD"},
-        "answer_letters_pct": {x: round(100.0 * letters.get(x, 0) / n, 2) if n else 0.0 for x in "ABCD"},
+        "answer_letters": {x: letters.get(x, 0) for x in ANSWER_LETTERS},
+        "answer_letters_pct": {x: round(100.0 * letters.get(x, 0) / n, 2) if n else 0.0 for x in ANSWER_LETTERS},
         "extra": dict(sorted(Counter(str(r["type_id"]) for r in extra_rows).items())),
         "paper": PAPER_STATS,
     }
@@ -106,8 +107,8 @@ def stats_markdown(s: Mapping[str, Any]) -> str:
               "| subset | 0.1 m | 0.5 m | 1.0 m | 2.0 m | 5.0 m | total |", "|---|---|---|---|---|---|---|"]
     for key in ("all", *_DIMS):
         row = s["by_delta_d"][key]
-        vals = [row.get(f"{b:.1f}", 0) for b in _BUCKETS]
-        pv = [p["by_delta_d"][key][f"{b:.1f}"] for b in _BUCKETS]
+        vals = [row.get(f"{b:.1f}", 0) for b in DELTA_D_BUCKETS]
+        pv = [p["by_delta_d"][key][f"{b:.1f}"] for b in DELTA_D_BUCKETS]
         lines.append(f"| {key} | " + " | ".join(str(v) for v in vals) + f" | {sum(vals)} |")
         lines.append(f"| {key} (paper) | " + " | ".join(str(v) for v in pv) + f" | {sum(pv)} |")
     lines += ["", "## Per type", "", "| type | questions |", "|---|---|"]
@@ -115,7 +116,7 @@ def stats_markdown(s: Mapping[str, Any]) -> str:
     lines += ["", "## Per trajectory", "", "| trajectory | questions |", "|---|---|"]
     lines += [f"| {k} | {v} |" for k, v in s["by_trajectory"].items()]
     lines += ["", "## Answer letters", "", "| letter | questions | % |", "|---|---|---|"]
-    lines += [f"| {x} | {s['answer_letters'][x]} | {s['answer_letters_pct'][x]} |" for x in "ABCD"]
+    lines += [f"| {x} | {s['answer_letters'][x]} | {s['answer_letters_pct'][x]} |" for x in ANSWER_LETTERS]
     if s.get("extra"):
         lines += ["", "## Extra training types (not in the benchmark)", "", "| type | questions |", "|---|---|"]
         lines += [f"| {k} | {v} |" for k, v in s["extra"].items()]
@@ -123,12 +124,12 @@ def stats_markdown(s: Mapping[str, Any]) -> str:
 
 
 def write_stats(stats: Mapping[str, Any], out: str | Path) -> tuple[Path, Path]:
-    """Write ``stats.json`` and ``stats.md`` into ``out``."""
+    """Write ``stats.json`` and ``stats.md`` into ``out`` (each atomically)."""
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     pj, pm = out / "stats.json", out / "stats.md"
-    pj.write_text(json.dumps(stats, indent=1) + "\n", encoding="utf-8")
-    pm.write_text(stats_markdown(stats), encoding="utf-8")
+    # ASCII escapes and NaN allowed (json.dumps' defaults), unlike io.json_text: same bytes as before
+    atomic_write_text(pj, json.dumps(stats, indent=1) + "\n")
+    atomic_write_text(pm, stats_markdown(stats))
     return pj, pm
 
 
@@ -199,7 +200,7 @@ def review_sheets(
     from PIL import Image
 
     from dyn3d.bench.questions import seeded_rng
-    from dyn3d.jsonl import read_jsonl
+    from dyn3d.io.jsonl import read_jsonl
 
     out = Path(out)
     rows = read_jsonl(out / "questions.jsonl")

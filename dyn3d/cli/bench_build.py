@@ -4,6 +4,7 @@ Examples::
 
     dyn3d bench build --synthetic 3 --out bench_out            # embedded rooms, no download
     dyn3d bench build --scenes data/scannetpp/data --out OUT --shard 0/4
+    dyn3d bench build --synthetic 1 --out OUT --frame-sets se3fps --frame-sets mine=my_pkg.samplers:MySampler
     dyn3d bench merge --out OUT
     dyn3d bench export --out OUT --split split.json             # Dyn-3D-Instruct RL/SFT rows
     dyn3d bench review --out OUT                                # per-type review sheets (PNG)
@@ -47,8 +48,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--fps", type=float, default=30.0, help="video frame rate (30)")
     p.add_argument("--k", type=int, default=8, help="frames per frame set (8)")
     p.add_argument("--alpha", type=float, default=0.7, help="SE(3)-FPS translation weight (0.7)")
-    p.add_argument("--frame-sets", default="se3fps,uniform,flow",
-                   help="comma-separated frame sets: se3fps (always), uniform, flow")
+    p.add_argument("--frame-sets", action="append", default=None, metavar="SPEC",
+                   help="frame sets, comma-separated or repeated: a built-in name (se3fps, uniform, flow) or "
+                        "NAME=module:Class, an importable FrameSampler class made with no arguments; se3fps is required "
+                        "(default se3fps,uniform,flow)")
     p.add_argument("--trajectories", default="fast,smooth,slow,rotation,translation",
                    help="comma-separated trajectory names")
     p.add_argument("--rig", type=int, default=0, metavar="N",
@@ -84,12 +87,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run_build(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from dyn3d.bench.build import BuildConfig, build, parse_shard
+    from dyn3d.bench.build import BuildConfig, build, parse_frame_sets, parse_shard
+    from dyn3d.spec import FRAME_SETS
 
     shard = parse_shard(args.shard)
+    frame_sets = parse_frame_sets(args.frame_sets or [",".join(FRAME_SETS)])
     scenes = list(args.scenes)
     if args.synthetic:
-        from dyn3d.bench.synthetic import make_room
+        from dyn3d.scenes import make_room
 
         rooms = Path(args.out) / "rooms"
         for s in range(args.synthetic_seed, args.synthetic_seed + args.synthetic):
@@ -101,7 +106,7 @@ def run_build(args: argparse.Namespace) -> int:
         return 2
     cfg = BuildConfig(
         width=args.width, height=args.height, fps=args.fps, k=args.k, alpha=args.alpha,
-        frame_sets=tuple(s for s in args.frame_sets.split(",") if s),
+        frame_sets=frame_sets,
         trajectories=tuple(t for t in args.trajectories.split(",") if t), seed=args.seed, rig_trajectories=args.rig,
         contact_sheets=not args.no_contact_sheets, device=args.device,
     )

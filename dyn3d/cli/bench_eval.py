@@ -1,6 +1,6 @@
 """``dyn3d bench eval | merge-results | eval-vsi``: evaluate VLMs and baselines.
 
-Model SPEC strings (see :mod:`dyn3d.models.registry`): ``hf:PATH_OR_HUB_ID``,
+Model SPEC strings (see :mod:`dyn3d.eval.registry`): ``hf:PATH_OR_HUB_ID``,
 ``internvl:PATH``, ``openai:BASE_URL@MODEL``, ``random[:SEED]``, ``prior:TRAIN.jsonl``, ``oracle``,
 ``geometry``, ``py:module:factory``. Model options: ``--model-arg KEY=VALUE`` (repeatable), plus the
 shortcuts ``--dtype``, ``--device``, ``--adapter``, ``--max-pixels``, ``--max-new-tokens``.
@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import argparse
 from typing import Any
+
+from dyn3d.spec import DEFAULT_FRAME_SET, FRAME_SETS
 
 GROUP = "bench"
 
@@ -41,7 +43,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--data", required=True, help="benchmark directory (questions.jsonl, frames/, metadata/)")
     p.add_argument("--out", required=True, help="results directory")
     _model_args(p)
-    p.add_argument("--frames", choices=("se3fps", "uniform", "flow"), default="se3fps",
+    p.add_argument("--frames", choices=FRAME_SETS, default=DEFAULT_FRAME_SET,
                    help="frame set (default se3fps, D3; the ablation of Table 6 uses all three)")
     p.add_argument("--option-shuffle", type=int, default=0, metavar="N",
                    help="B17 protocol: ask each motion-type question N times with rotated options (paper: 4)")
@@ -71,7 +73,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _load(args: argparse.Namespace) -> Any:
-    from dyn3d.models.registry import coerce_value, load_model, parse_spec
+    from dyn3d.eval.registry import coerce_value, load_model, parse_spec
 
     kind, _ = parse_spec(args.model)
     opts: dict[str, Any] = {}
@@ -90,7 +92,7 @@ def _load(args: argparse.Namespace) -> Any:
 
 
 def run_eval(args: argparse.Namespace) -> int:
-    from dyn3d.bench.evaluate import EvalConfig, evaluate
+    from dyn3d.eval import EvalConfig, evaluate
 
     cfg = EvalConfig(
         frames=args.frames,
@@ -112,18 +114,17 @@ def run_merge(args: argparse.Namespace) -> int:
     import json
     from pathlib import Path
 
-    from dyn3d.bench.evaluate import merge_results
+    from dyn3d.eval.results import merge_results
 
     out = Path(args.out)
     if args.vsi:
-        from dyn3d.bench.vsi import RESULTS_NAME, summarize_vsi, vsi_markdown
+        from dyn3d.eval.vsi import RESULTS_NAME, summarize_vsi, write_vsi_reports
 
         rows = merge_results(out, RESULTS_NAME)
         summary = summarize_vsi(rows)
-        (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
-        (out / "tables.md").write_text(vsi_markdown(summary), encoding="utf-8")
+        write_vsi_reports(summary, out)
     else:
-        from dyn3d.bench.report import summarize, write_reports
+        from dyn3d.eval.report import summarize, write_reports
 
         rows = merge_results(out)
         old = out / "summary.json"
@@ -136,7 +137,7 @@ def run_merge(args: argparse.Namespace) -> int:
 
 
 def run_vsi(args: argparse.Namespace) -> int:
-    from dyn3d.bench.vsi import evaluate_vsi
+    from dyn3d.eval.vsi import evaluate_vsi
 
     summary = evaluate_vsi(
         args.data, _load(args), args.out, subset=args.subset, pruned_ids=args.pruned_ids,

@@ -32,7 +32,7 @@ def run(args: argparse.Namespace) -> int:
 
     import torch
 
-    from dyn3d.geometry.trajectory import load_camera_path
+    from dyn3d.geometry import load_camera_path
     from dyn3d.render import GaussianScene, render_video
 
     src = Path(args.scene)

@@ -35,8 +35,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run_make(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from dyn3d.bench.scannetpp import load_scene
-    from dyn3d.bench.synthetic import DEFAULT_NUM_GAUSSIANS, make_room
+    from dyn3d.scenes import DEFAULT_NUM_GAUSSIANS, load_scene, make_room
 
     n = DEFAULT_NUM_GAUSSIANS if args.num_gaussians is None else args.num_gaussians
     for seed in tqdm(args.seed, desc="rooms", unit="room", disable=len(args.seed) < 2):
@@ -45,14 +44,14 @@ def run_make(args: argparse.Namespace) -> int:
         labels = ", ".join(o.label for o in scene.objects)
         tqdm.write(f"{root}: {len(scene.objects)} objects ({labels}), {len(scene.capture_c2w)} capture poses")
         if args.preview:
-            from dyn3d.bench.scene_preview import save_scene_preview
+            from dyn3d.scenes import save_scene_preview
 
             tqdm.write(f"  preview: {save_scene_preview(scene, root / 'preview.png')}")
     return 0
 
 
 def run_inspect(args: argparse.Namespace) -> int:
-    from dyn3d.bench.scannetpp import load_scenes
+    from dyn3d.scenes import load_scenes
 
     scenes, failures = load_scenes(args.scene_dir)
     for scene in scenes:
@@ -69,7 +68,7 @@ def run_inspect(args: argparse.Namespace) -> int:
         if scene.skipped:
             print("  skipped: " + ", ".join(f"{k}={v}" for k, v in sorted(scene.skipped.items())))
         if args.preview and len(args.scene_dir) == 1:
-            from dyn3d.bench.scene_preview import save_scene_preview
+            from dyn3d.scenes import save_scene_preview
 
             print(f"  preview: {save_scene_preview(scene, args.preview)}")
     for d, msg in failures.items():

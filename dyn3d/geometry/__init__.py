@@ -29,7 +29,7 @@ from .kinematics import (
     trajectory_shape,
     trajectory_stats,
 )
-from .plot import plot_trajectories
+from .pose_files import load_camera_path, load_poses_json, save_camera_path, save_poses_json
 from .rig import (
     embodied_joint_trajectory,
     embodied_trajectory,
@@ -40,11 +40,13 @@ from .rig import (
     rig_urdf_path,
 )
 from .sampling import (
+    BUILTIN_SAMPLERS,
     FlowFPSConfig,
     FlowSampler,
     FrameSampler,
     SE3FPSSampler,
     UniformSampler,
+    flow_candidates,
     flow_fps,
     pairwise_distance_percentile,
     se3_fps,
@@ -75,12 +77,8 @@ from .trajectory import (
     heading_of,
     heading_rotation,
     kmeans,
-    load_camera_path,
-    load_poses_json,
     retime,
     rotation_in_place,
-    save_camera_path,
-    save_poses_json,
     smooth_path,
     translation,
 )
@@ -113,9 +111,11 @@ __all__ = [
     "UniformSampler",
     "FlowSampler",
     "FlowFPSConfig",
+    "BUILTIN_SAMPLERS",
     "se3_fps",
     "uniform_frames",
     "flow_fps",
+    "flow_candidates",
     "pairwise_distance_percentile",
     # trajectory
     "TRAJECTORY_FRAMES",
@@ -129,12 +129,11 @@ __all__ = [
     "kmeans",
     "chordal_mean",
     "counterfactual_trajectories",
+    # pose files (formats in dyn3d.io.poses)
     "save_camera_path",
     "load_camera_path",
     "save_poses_json",
     "load_poses_json",
-    # plot
-    "plot_trajectories",
     # rig
     "rig_trajectory",
     "rig_joint_names",

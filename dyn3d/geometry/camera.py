@@ -17,6 +17,9 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
+# The direction names are the questions' and the reward's too: one home in dyn3d.spec, re-exported.
+from dyn3d.spec import DIRECTIONS_4, DIRECTIONS_8
+
 __all__ = [
     "DIRECTIONS_8",
     "DIRECTIONS_4",
@@ -35,22 +38,6 @@ __all__ = [
     "centroid_distance",
     "pairwise_distances",
 ]
-
-#: The 8 egocentric sectors of D7, by index ``⌊(φ + 22.5)/45⌋ mod 8``.
-DIRECTIONS_8: tuple[str, ...] = (
-    "Front",
-    "Front-Right",
-    "Right",
-    "Rear-Right",
-    "Rear",
-    "Rear-Left",
-    "Left",
-    "Front-Left",
-)
-
-#: The 4 quadrants of D7 by index, clockwise from straight ahead like :data:`DIRECTIONS_8`:
-#: 0 Front-Right φ ∈ [0, 90), 1 Rear-Right [90, 180], 2 Rear-Left (−180, −90), 3 Front-Left [−90, 0).
-DIRECTIONS_4: tuple[str, ...] = ("Front-Right", "Rear-Right", "Rear-Left", "Front-Left")
 
 #: Corner sign pattern of :func:`box_corners`: corner ``c`` uses signs ``_CORNER_SIGNS[c]`` for the
 #: three box axes (axis 0 varies slowest, like ``itertools.product([-1, 1], repeat=3)``).

@@ -18,7 +18,18 @@ from typing import Literal
 import torch
 from torch import Tensor
 
-from .se3 import geodesic_angle, validate_poses
+# The classifier thresholds live in dyn3d.spec (QC and the reward use the same ones); they are
+# re-exported here because the classifiers' defaults are documented with these names.
+from dyn3d.spec import (
+    LOOP_MIN_LENGTH_M,
+    LOOP_RATIO,
+    MIN_ROTATION_DEG,
+    MIN_TRANSLATION_M,
+    MOTION_TRUTH_DECIMALS,
+    STRAIGHT_RATIO,
+)
+
+from .se3 import as_poses, geodesic_angle, validate_poses
 
 __all__ = [
     "TrajectoryStats",
@@ -32,18 +43,6 @@ __all__ = [
     "LOOP_MIN_LENGTH_M",
     "MOTION_TRUTH_DECIMALS",
 ]
-
-#: Translation is significant iff the path length is at least this (benchmark B17, metres).
-MIN_TRANSLATION_M = 0.5
-#: Rotation is significant iff the accumulated rotation is at least this (benchmark B17, degrees).
-MIN_ROTATION_DEG = 15.0
-#: A path is straight iff ``‖Δ‖ / L ≥ STRAIGHT_RATIO`` (benchmark B18).
-STRAIGHT_RATIO = 0.9
-#: A path is circular (closed loop) iff ``‖Δ‖ / L < LOOP_RATIO`` and ``L ≥ LOOP_MIN_LENGTH_M`` (B18).
-LOOP_RATIO = 0.25
-LOOP_MIN_LENGTH_M = 2.0
-#: Stored statistics are rounded to this many decimals before binning (geometry.md §6).
-MOTION_TRUTH_DECIMALS = 6
 
 
 def _r(x: float) -> float:
@@ -144,19 +143,6 @@ class TrajectoryStats:
         return out
 
 
-def _as_poses(c2w, name: str) -> Tensor:
-    if not isinstance(c2w, Tensor):
-        try:
-            c2w = torch.as_tensor(c2w, dtype=torch.float64)
-        except Exception as exc:  # noqa: BLE001 - re-raised as the documented error type
-            raise ValueError(f"{name}: cannot be read as a [..., N, 4, 4] array: {exc}") from exc
-    if c2w.ndim < 3 or c2w.shape[-2:] != (4, 4):
-        raise ValueError(f"{name}: expected shape [..., N, 4, 4], got {tuple(c2w.shape)}")
-    if not c2w.is_floating_point():
-        c2w = c2w.to(torch.float64)
-    return c2w
-
-
 def trajectory_stats(c2w: Tensor, fps: float = 30.0, *, validate: bool = True) -> TrajectoryStats:
     """Kinematic statistics of camera trajectories (computed in float64, without gradients).
 
@@ -181,7 +167,7 @@ def trajectory_stats(c2w: Tensor, fps: float = 30.0, *, validate: bool = True) -
         >>> round(st.rotation_angle.item(), 6), st.path_length.item()
         (360.0, 0.0)
     """
-    c2w = _as_poses(c2w, "c2w")
+    c2w = as_poses(c2w, "c2w")
     if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
         raise ValueError(f"fps must be a positive finite number, got {fps!r}")
     n = c2w.shape[-3]

@@ -1,5 +1,8 @@
 """Rigid poses: composition, inverse, log/exp, geodesic angles, axis conventions, validation.
 
+(A little over 500 lines: the pose maps and the one home of pose validation and coercion
+(:func:`validate_poses`, :func:`as_poses`) stay in one module.)
+
 Poses are ``[..., 4, 4]`` homogeneous matrices ``[[R, t], [0, 0, 0, 1]]``. Unless a function says
 otherwise they are **camera-to-world** in **OpenCV** camera axes (x right, y down, z forward): the
 columns of ``R`` are the camera axes in world coordinates and ``t`` is the camera centre.
@@ -14,6 +17,8 @@ The se(3) tangent is **translation first**: ``xi = [v_x, v_y, v_z, w_x, w_y, w_z
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 import numpy as np
 import torch
@@ -36,6 +41,9 @@ __all__ = [
     "opengl_to_opencv",
     "make_pose",
     "validate_poses",
+    "as_poses",
+    "as_array",
+    "pose_array",
 ]
 
 #: The axis flip F = diag(1, -1, -1, 1) between OpenCV (y down, z forward) and OpenGL / nerfstudio
@@ -437,31 +445,72 @@ def validate_poses(c2w: Tensor, *, atol: float = 1e-4, name: str = "poses") -> T
         raise ValueError(f"{_index_str(name, bad, batch)}: rotation has det <= 0 (a reflection, not a rotation)")
     return c2w
 
-    def first(mask: Tensor) -> int | None:
-        if bool(mask.any()):
-            return int(torch.nonzero(mask)[0, 0])
-        return None
 
-    bad = first(~torch.isfinite(flat).all(dim=(-1, -2)))
-    if bad is not None:
-        raise ValueError(f"{_index_str(name, bad, batch)}: pose contains NaN or Inf: {flat[bad].tolist()}")
-    eye4_row = torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=flat.dtype, device=flat.device)
-    row_err = (flat[:, 3, :] - eye4_row).abs().amax(-1)
-    bad = first(row_err > atol)
-    if bad is not None:
-        raise ValueError(
-            f"{_index_str(name, bad, batch)}: bottom row is {flat[bad, 3].tolist()}, expected [0, 0, 0, 1]"
-        )
-    R = flat[:, :3, :3]
-    eye3 = torch.eye(3, dtype=flat.dtype, device=flat.device)
-    orth_err = (R.transpose(-1, -2) @ R - eye3).abs().amax(dim=(-1, -2))
-    bad = first(orth_err > atol)
-    if bad is not None:
-        raise ValueError(
-            f"{_index_str(name, bad, batch)}: rotation is not orthonormal "
-            f"(max |RᵀR - I| = {orth_err[bad].item():.3g} > atol = {atol:g})"
-        )
-    bad = first(torch.linalg.det(R) <= 0)
-    if bad is not None:
-        raise ValueError(f"{_index_str(name, bad, batch)}: rotation has det <= 0 (a reflection, not a rotation)")
+def as_poses(c2w: Any, name: str = "c2w", *, batched: bool = True) -> Tensor:
+    """``c2w`` as a floating-point pose tensor: the shape check every pose-taking function runs first.
+
+    Arrays and nested lists become float64 tensors, integer tensors float64; float tensors pass
+    through unchanged (dtype and device kept). Only the shape is checked here; the values are
+    :func:`validate_poses`'s job.
+
+    Args:
+        c2w: poses ``[..., N, 4, 4]`` (``batched``) or exactly ``[N, 4, 4]``.
+        name: how the input is named in the error message.
+        batched: accept leading batch dimensions.
+
+    Raises:
+        ValueError: not numeric, or not of that shape.
+
+    Example:
+        >>> as_poses([[[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]]).dtype
+        torch.float64
+    """
+    shape_doc = "[..., N, 4, 4]" if batched else "[N, 4, 4]"
+    if not isinstance(c2w, Tensor):
+        try:
+            c2w = torch.as_tensor(np.asarray(c2w, dtype=np.float64))
+        except Exception as exc:  # noqa: BLE001 - re-raised as the documented error type
+            raise ValueError(f"{name}: cannot be read as a {shape_doc} array: {exc}") from exc
+    if (c2w.ndim < 3 if batched else c2w.ndim != 3) or c2w.shape[-2:] != (4, 4):
+        raise ValueError(f"{name}: expected shape {shape_doc}, got {tuple(c2w.shape)}")
+    if not c2w.is_floating_point():
+        c2w = c2w.to(torch.float64)
     return c2w
+
+
+def as_array(x: Any, name: str, shape_tail: tuple[int, ...]) -> np.ndarray:
+    """``x`` (tensor, array or nested list) as a finite float64 numpy array ``[..., *shape_tail]``.
+
+    Raises:
+        ValueError: not numeric, a wrong trailing shape, or NaN / Inf, naming ``name``.
+
+    Example:
+        >>> as_array([[0, 1, 2]], "points", (3,)).dtype
+        dtype('float64')
+    """
+    if isinstance(x, Tensor):
+        x = x.detach().cpu().numpy()
+    try:
+        a = np.asarray(x, dtype=np.float64)
+    except Exception as exc:  # noqa: BLE001
+        raise ValueError(f"{name}: not a numeric array: {exc}") from exc
+    if a.ndim < len(shape_tail) or tuple(a.shape[a.ndim - len(shape_tail) :]) != shape_tail:
+        raise ValueError(f"{name}: expected shape [..., {', '.join(map(str, shape_tail))}], got {a.shape}")
+    if not np.isfinite(a).all():
+        raise ValueError(f"{name}: contains NaN or Inf")
+    return a
+
+
+def pose_array(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """:func:`make_pose` in numpy: ``[N, 4, 4]`` float64 poses from ``R [N, 3, 3]`` and ``t [N, 3]``.
+
+    Example:
+        >>> pose_array(np.eye(3)[None], np.ones((1, 3)))[0, :, 3].tolist()
+        [1.0, 1.0, 1.0, 1.0]
+    """
+    n = R.shape[0]
+    M = np.zeros((n, 4, 4))
+    M[:, :3, :3] = R
+    M[:, :3, 3] = t
+    M[:, 3, 3] = 1.0
+    return M

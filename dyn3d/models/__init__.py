@@ -1,43 +1,35 @@
-"""dyn3d.models: VLM adapters and baselines shared by evaluation (:mod:`dyn3d.bench`) and training.
+"""dyn3d.models: the VLM contract and its adapters (layer L5, ``docs/architecture.md``).
 
-* :class:`VLM` — the protocol your model implements: ``generate(batch of (frames, prompt)) -> list[str]``.
-* :func:`load_model` — build a model from a SPEC string (``hf:PATH``, ``internvl:PATH``,
-  ``openai:URL@MODEL``, ``random[:SEED]``, ``prior:TRAIN.jsonl``, ``oracle``, ``geometry``,
-  ``py:module:factory``).
+* :class:`VLM` — the evaluation protocol: ``generate(batch of (frames, prompt)) -> list[str]``.
+* :class:`HFPolicy` — a transformers VLM that is both evaluated (``generate``) and trained
+  (``encode``): one message builder, one image loader (:func:`load_images`).
+* :class:`InternVLChat`, :class:`OpenAIChat` — evaluation-only adapters (remote-code InternVL, any
+  OpenAI-compatible server such as vLLM).
 * :func:`load_vlm`, :func:`build_tiny_vlm` — transformers loading and the offline tiny Qwen-VLs.
 
-Heavy dependencies (torch, transformers, OpenCV) are imported only when a model is built.
+Heavy dependencies (torch, transformers) are imported only when a model is built.
 """
 
 from dyn3d.models.base import VLM, Query, QueryModel, respond
-from dyn3d.models.baselines import OracleBaseline, PriorBaseline, RandomBaseline
-from dyn3d.models.hf import HFVLM, qwen_messages
+from dyn3d.models.images import load_images
 from dyn3d.models.internvl import InternVLChat, internvl_pixel_values, internvl_question
 from dyn3d.models.loading import load_vlm
 from dyn3d.models.openai_compat import OpenAIChat
-from dyn3d.models.registry import load_model, parse_spec
+from dyn3d.models.policy import HFPolicy, chat_messages
 from dyn3d.models.tiny import build_tiny_vlm
-from dyn3d.models.visual_odometry import GeometryBaseline, monocular_vo, relative_motion
 
 __all__ = [
     "VLM",
     "Query",
     "QueryModel",
     "respond",
-    "load_model",
-    "parse_spec",
-    "HFVLM",
-    "qwen_messages",
+    "HFPolicy",
+    "chat_messages",
+    "load_images",
     "InternVLChat",
     "internvl_question",
     "internvl_pixel_values",
     "OpenAIChat",
-    "RandomBaseline",
-    "PriorBaseline",
-    "OracleBaseline",
-    "GeometryBaseline",
-    "monocular_vo",
-    "relative_motion",
     "load_vlm",
     "build_tiny_vlm",
 ]

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
-__all__ = ["VLM", "QueryModel", "Query", "respond", "load_images", "stable_seed"]
+__all__ = ["VLM", "QueryModel", "Query", "respond", "stable_seed"]
 
 Frames = Sequence["str | Path"]
 
@@ -81,17 +81,6 @@ def respond(model: Any, queries: Sequence[Query]) -> list[str]:
             f"respond: {type(model).__name__} returned {len(out)} responses for {len(queries)} queries"
         )
     return ["" if r is None else str(r) for r in out]
-
-
-def load_images(frames: Frames) -> list[Any]:
-    """Open frame paths as RGB PIL images (in the given order)."""
-    from PIL import Image
-
-    out = []
-    for p in frames:
-        with Image.open(p) as im:
-            out.append(im.convert("RGB"))
-    return out
 
 
 def stable_seed(*parts: object) -> int:

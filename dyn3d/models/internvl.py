@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from dyn3d.models.base import load_images
+from dyn3d.models.images import load_images
 
 __all__ = ["InternVLChat", "internvl_question", "internvl_pixel_values", "IMAGENET_MEAN", "IMAGENET_STD"]
 

@@ -14,7 +14,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-__all__ = ["load_vlm", "video_free_processor_class", "rebuild_processor"]
+__all__ = ["load_vlm", "video_free_processor_class", "rebuild_processor", "set_max_pixels"]
 
 # model_type -> (transformers processor class name)
 _PROCESSORS: dict[str, str] = {
@@ -109,7 +109,8 @@ def _is_multimodal_processor(obj: Any) -> bool:
     return isinstance(obj, ProcessorMixin) and hasattr(obj, "image_processor")
 
 
-def _set_max_pixels(processor: Any, max_pixels: int) -> None:
+def set_max_pixels(processor: Any, max_pixels: int) -> None:
+    """Set the image processor's pixel budget (Qwen ``max_pixels``, or ``size.longest_edge``)."""
     ip = processor.image_processor
     if hasattr(ip, "max_pixels"):
         ip.max_pixels = int(max_pixels)
@@ -177,7 +178,7 @@ def load_vlm(
     if not _is_multimodal_processor(processor):
         processor = rebuild_processor(path, trust_remote_code=trust_remote_code)
     if max_pixels is not None:
-        _set_max_pixels(processor, max_pixels)
+        set_max_pixels(processor, max_pixels)
     for key, value in (image_processor_kwargs or {}).items():
         if not hasattr(processor.image_processor, key):
             raise ValueError(

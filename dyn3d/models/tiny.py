@@ -14,6 +14,8 @@ import json
 from pathlib import Path
 from typing import Any
 
+from dyn3d.spec import ANSWER_LETTERS, MOTION_FIELDS
+
 __all__ = ["TINY_ARCHS", "TINY_SPECIAL_TOKENS", "TINY_CHAT_TEMPLATE", "build_tiny_vlm"]
 
 TINY_ARCHS: tuple[str, ...] = ("qwen2_5_vl", "qwen2_vl", "qwen3_vl")
@@ -43,13 +45,7 @@ TINY_CHAT_TEMPLATE = (
     "{% if add_generation_prompt %}<|im_start|>assistant\n{% endif %}"
 )
 
-_FIELDS = (
-    "total_distance",
-    "displacement_distance",
-    "displacement_vector",
-    "rotation_angle",
-    "average_speed",
-)
+_FIELDS = MOTION_FIELDS
 
 
 def _training_corpus(seed: int) -> list[str]:
@@ -60,7 +56,7 @@ def _training_corpus(seed: int) -> list[str]:
     lines: list[str] = []
     for i in range(300):
         a, b, c = (round(rng.uniform(-5, 5), rng.randint(0, 3)) for _ in range(3))
-        letter = "ABCD"[i % 4]
+        letter = ANSWER_LETTERS[i % 4]
         truth = (
             f"truth: total_distance: {abs(a)} m; displacement_distance: {abs(b)} m; "
             f"displacement_vector: [{a}, {b}, {c}] m; rotation_angle: {abs(c) * 30} deg; "

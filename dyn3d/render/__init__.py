@@ -1,13 +1,18 @@
 """dyn3d.render: differentiable 3D Gaussian Splatting rasterizer in pure torch (CPU and CUDA).
 
 gsplat 1.5.3 semantics and argument names; exact front-to-back compositing (ALPHA_MAX 0.999 by
-default, 0.99 selectable); per-tile padded scan with a bounded memory budget; PLY and nerfstudio
-splatfacto scene IO; video rendering. See ``docs/rasterizer.md``.
+default, 0.99 selectable); per-tile padded scan with a bounded memory budget; nerfstudio splatfacto
+scene IO; video rendering. See ``docs/rasterizer.md``.
+
+Layer L2 (``docs/architecture.md``): imports :mod:`dyn3d.spec`, :mod:`dyn3d.io` and
+:mod:`dyn3d.geometry` only. The PLY format lives in :mod:`dyn3d.io.ply`; its reader and writer are
+re-exported here. :mod:`dyn3d.render.reference` is the float64 brute-force twin of
+:func:`rasterization` (not imported here), the exactness reference of the tests.
 """
 
+from dyn3d.io.ply import GaussianPly, read_gaussian_ply, write_gaussian_ply
 from dyn3d.render.binning import isect_offset_encode, isect_tiles, tile_grid
 from dyn3d.render.composite import composite_slice, rasterize_to_pixels
-from dyn3d.render.ply import GaussianPly, read_gaussian_ply, write_gaussian_ply
 from dyn3d.render.projection import (
     Projection,
     covars2d_to_conics,

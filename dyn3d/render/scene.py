@@ -11,6 +11,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from dyn3d.io.ply import GaussianPly, read_gaussian_ply, write_gaussian_ply
 from dyn3d.render.nerfstudio import (
     SPLATFACTO_EVAL_GREY,
     SplatfactoSettings,
@@ -19,7 +20,6 @@ from dyn3d.render.nerfstudio import (
     write_dataparser_transforms,
     write_splatfacto_config,
 )
-from dyn3d.render.ply import GaussianPly, read_gaussian_ply, write_gaussian_ply
 from dyn3d.render.rasterize import rasterization
 
 __all__ = ["GaussianScene", "similarity_scale"]
@@ -218,7 +218,7 @@ class GaussianScene(nn.Module):
         cls, path: str | os.PathLike, *, dc_is_logit: bool = False, dtype: torch.dtype = torch.float32,
         device: torch.device | str | None = None, **kwargs: Any,
     ) -> GaussianScene:
-        """Load a 3DGS PLY (see :mod:`dyn3d.render.ply`); ``kwargs`` go to the constructor."""
+        """Load a 3DGS PLY (see :mod:`dyn3d.io.ply`); ``kwargs`` go to the constructor."""
         ply = read_gaussian_ply(path, dc_is_logit=dc_is_logit)
 
         def t(a: np.ndarray) -> Tensor:

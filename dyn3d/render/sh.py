@@ -9,9 +9,10 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from dyn3d.spec import SH_C0
+
 __all__ = ["SH_C0", "num_sh_bases", "rgb_to_sh", "sh_bases", "sh_to_rgb", "spherical_harmonics"]
 
-SH_C0 = 0.28209479177387814
 SH_C1 = 0.4886025119029199
 SH_C2 = (1.0925484305920792, -1.0925484305920792, 0.31539156525252005, -1.0925484305920792,
          0.5462742152960396)  # fmt: skip

@@ -1,7 +1,18 @@
 """dyn3d.rl: Kinematic-GSPO rewards, the GSPO loss, and the RL / SFT trainers.
 
-Rewards and the loss need only torch; the trainers (accelerate, peft, transformers) are imported on
-first use, so ``from dyn3d.rl import KinematicReward`` stays light.
+Rewards, the loss and the configs need only torch; the trainers (accelerate, peft, transformers)
+are imported on first use, so ``from dyn3d.rl import KinematicReward`` stays light.
+
+* :mod:`~dyn3d.rl.parse`, :mod:`~dyn3d.rl.rewards` — response parsing and the reward terms;
+* :mod:`~dyn3d.rl.gspo` — group advantages and the GSPO / GSPO-token / GRPO loss;
+* :mod:`~dyn3d.rl.config` — :class:`TrainerConfig` and its :class:`GSPOConfig`, :class:`SFTConfig`;
+* :mod:`~dyn3d.rl.engine` — :class:`BaseTrainer`, the shared trainer engine, with
+  :mod:`~dyn3d.rl.lora`, :mod:`~dyn3d.rl.optim`, :mod:`~dyn3d.rl.checkpoint`,
+  :mod:`~dyn3d.rl.tracking` and :mod:`~dyn3d.rl.callbacks`;
+* :mod:`~dyn3d.rl.trainer` — :class:`KinematicGSPO` (its :mod:`~dyn3d.rl.rollout` and
+  :mod:`~dyn3d.rl.update` steps, :mod:`~dyn3d.rl.sampler`);
+* :mod:`~dyn3d.rl.sft` — :class:`AnswerOnlySFT` and :func:`merge_adapter`;
+* :mod:`~dyn3d.rl.data`, :mod:`~dyn3d.rl.collate` — training rows and batches.
 
 Example:
     >>> from dyn3d.rl import score_responses
@@ -14,7 +25,8 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-from dyn3d.rl.gspo import group_advantages, gspo_loss, k3_kl, masked_mean
+from dyn3d.rl.config import GSPOConfig, SFTConfig, TrainerConfig
+from dyn3d.rl.gspo import PolicyLoss, group_advantages, gspo_loss, k3_kl, masked_mean
 from dyn3d.rl.parse import (
     MOTION_FIELDS,
     SCALAR_FIELDS,
@@ -49,14 +61,15 @@ from dyn3d.rl.rewards import (
 
 # name -> module, imported lazily (they pull in transformers / accelerate / peft)
 _LAZY = {
-    "GSPOConfig": "dyn3d.rl.config",
+    "BaseTrainer": "dyn3d.rl.engine",
+    "TrainerCallback": "dyn3d.rl.callbacks",
+    "Rollout": "dyn3d.rl.rollout",
     "KinematicGSPO": "dyn3d.rl.trainer",
     "RLDataset": "dyn3d.rl.data",
     "SFTDataset": "dyn3d.rl.data",
     "Sampler": "dyn3d.rl.sampler",
     "RolloutRequest": "dyn3d.rl.sampler",
     "HFGenerateSampler": "dyn3d.rl.sampler",
-    "SFTConfig": "dyn3d.rl.sft",
     "AnswerOnlySFT": "dyn3d.rl.sft",
     "merge_adapter": "dyn3d.rl.sft",
 }
@@ -89,6 +102,10 @@ __all__ = [
     "load_truth",
     "score_responses",
     "as_trl_reward",
+    "TrainerConfig",
+    "GSPOConfig",
+    "SFTConfig",
+    "PolicyLoss",
     "group_advantages",
     "gspo_loss",
     "k3_kl",

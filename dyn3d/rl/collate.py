@@ -20,6 +20,8 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from dyn3d.models.policy import chat_text, processor_inputs
+
 __all__ = [
     "SEQUENCE_KEYS",
     "encode_prompt",
@@ -36,12 +38,20 @@ SEQUENCE_KEYS = ("input_ids", "attention_mask", "mm_token_type_ids", "token_type
 def encode_prompt(
     processor: Any, messages: list[dict[str, Any]], images: list[Any]
 ) -> dict[str, Tensor]:
-    """Chat-template and process one prompt; returns unbatched-by-padding tensors (batch dim 1)."""
-    text = processor.apply_chat_template(messages, add_generation_prompt=True, tokenize=False)
-    kwargs: dict[str, Any] = {"text": [text], "return_tensors": "pt", "padding": False}
-    if images:
-        kwargs["images"] = images
-    out = processor(**kwargs)
+    """Chat-template and process one prompt, as :meth:`dyn3d.models.policy.HFPolicy.encode` does.
+
+    Args:
+        processor: the policy's processor (``policy.processor``).
+        messages: from :meth:`~dyn3d.models.policy.HFPolicy.build_messages` (or
+            :func:`~dyn3d.models.policy.chat_messages`).
+        images: the prompt's RGB PIL images (:func:`dyn3d.models.images.load_images`).
+
+    Returns:
+        the processor's tensors with batch dim 1 (``input_ids`` [1, L], vision tensors one row per
+        patch or image), and ``"_text"``: the chat-templated prompt.
+    """
+    text = chat_text(processor, messages, add_generation_prompt=True)
+    out = processor_inputs(processor, [text], images)
     enc = {k: v for k, v in out.items() if isinstance(v, Tensor)}
     enc["_text"] = text  # type: ignore[assignment]
     return enc

@@ -1,21 +1,49 @@
-"""`GSPOConfig`: every knob of :class:`~dyn3d.rl.trainer.KinematicGSPO`, with the paper's defaults.
+"""Training configurations: the fields every trainer shares, and GSPO's and SFT's own.
 
-Defaults reproduce the Dyn-3D paper's Kinematic-GSPO run (``rl.md`` §5.2); where the paper is silent
-they follow the authors' released EasyR1 configuration. Load from YAML with
-:meth:`GSPOConfig.from_yaml`; unknown keys and bad values raise ``ValueError`` naming the field.
+:class:`TrainerConfig` holds what the trainer engine (:mod:`dyn3d.rl.engine`) reads: model and
+data paths, LoRA, optimiser and scheduler, checkpointing, logging and the seed.
+:class:`GSPOConfig` (Kinematic-GSPO, ``rl.md`` §5.2) and :class:`SFTConfig` (answer-only SFT,
+``rl.md`` §5.1) extend it. Every field documents itself in ``metadata["help"]`` (as TRL's configs
+do), naming the paper's default where the paper has one ([paper]; [code] = the authors' released
+EasyR1 / SFT scripts where the paper is silent). Choices are ``Literal`` types.
+
+Load from YAML with :meth:`TrainerConfig.from_yaml`; unknown keys and bad values raise
+``ValueError`` naming the field.
+
+Example:
+    >>> from dyn3d.rl.config import GSPOConfig, SFTConfig, field_help
+    >>> GSPOConfig().num_generations, SFTConfig().learning_rate
+    (4, 2e-05)
+    >>> field_help(GSPOConfig, "beta")
+    'weight of the k3 KL to the reference policy; 0 skips the reference forward (paper: 1e-2)'
 """
 
 from __future__ import annotations
 
 import dataclasses
+import types
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, TypeVar, Union, get_args, get_origin, get_type_hints
+
+from dyn3d.rl.gspo import (
+    AVERAGES,
+    LEVELS,
+    REWARD_SCALES,
+    ImportanceSamplingLevel,
+    LossAverage,
+    RewardScale,
+)
 
 __all__ = [
+    "TrainerConfig",
     "GSPOConfig",
+    "SFTConfig",
+    "DTypeName",
+    "SchedulerName",
     "LORA_TARGETS",
     "VISION_MODULES_REGEX",
+    "field_help",
     "load_yaml_config",
     "coerce_fields",
 ]
@@ -33,207 +61,137 @@ LORA_TARGETS: tuple[str, ...] = (
 #: Modules that never get an adapter (vision tower and projector of Qwen-VL and InternVL).
 VISION_MODULES_REGEX = r".*(visual|vision_tower|vision_model|mlp1|multi_modal_projector).*"
 
+#: Model dtypes a config may name (``"auto"`` keeps the checkpoint's).
+DTypeName = Literal["bfloat16", "float16", "float32", "float64", "auto"]
+#: Learning-rate schedules after the linear warm-up.
+SchedulerName = Literal["cosine", "linear", "constant"]
+DTYPES: tuple[str, ...] = get_args(DTypeName)
+SCHEDULERS: tuple[str, ...] = get_args(SchedulerName)
+
+C = TypeVar("C", bound="TrainerConfig")
+
+
+def _f(default: Any, help: str) -> Any:
+    """A dataclass field with a help text; list and dict defaults are copied per instance."""
+    if isinstance(default, list | dict):
+        return field(default_factory=lambda: type(default)(default), metadata={"help": help})
+    return field(default=default, metadata={"help": help})
+
+
+def field_help(cls: type, name: str) -> str:
+    """The ``metadata["help"]`` of field ``name`` of config class ``cls``."""
+    for f in dataclasses.fields(cls):
+        if f.name == name:
+            return str(f.metadata.get("help", ""))
+    raise KeyError(f"{cls.__name__} has no field {name!r}")
+
 
 @dataclass
-class GSPOConfig:
-    """Configuration of Kinematic-GSPO training.
+class TrainerConfig:
+    """The fields of every dyn3d trainer (see each field's ``metadata["help"]``).
 
-    Model and data
-        model_name_or_path: the merged SFT checkpoint RL starts from (local dir or hub id).
-        train_file: RL rows (``rl_train.jsonl``, benchmark.md §9.3). May be ``None`` when a dataset
-            object is passed to the trainer.
-        output_dir: checkpoints, logs and the final adapter go here.
-        project_root: replaces the ``__PROJECT_ROOT__`` placeholder in image paths (default: the
-            directory of ``train_file``); relative image paths are resolved against it too.
-        dtype: model dtype (``"bfloat16"`` as the authors; ``"float32"`` on CPU).
-        trust_remote_code: forwarded to transformers.
-        max_pixels: image pixel budget (authors' RL: 100,352 for Qwen; ``None`` keeps the processor's).
-        image_processor_kwargs: attributes set on the image processor (InternVL single tile:
-            ``{crop_to_patches: false}``).
-        system_prompt: optional system message (none in the authors' RL data).
-        max_prompt_length: prompts longer than this raise (prompts with images are never truncated).
-        max_images_per_prompt: rows with more images raise (authors: 8).
-
-    Rollout (paper: 12 prompts × G = 4, T = 1.0, top-p 0.95, no top-k, ≤ 192 tokens)
-        num_prompts_per_rollout: prompts per rollout over all processes (12).
-        num_generations: G responses per prompt (4).
-        temperature: 1.0.  top_p: 0.95.  top_k: ``None`` = no top-k.
-        max_new_tokens: 192.
-        suppress_multimodal_tokens: never sample image/video placeholders or vision-start (True).
-
-    Optimisation (paper: AdamW lr 1e-5, wd 1e-2, cosine, 150 warmup, 3,000 steps, grad clip 1.0)
-        learning_rate, weight_decay, adam_beta1 (0.9), adam_beta2 (0.999), adam_epsilon (1e-8).
-        lr_scheduler: ``"cosine"`` (or ``"constant"``, ``"linear"``), after ``warmup_steps`` (150).
-        max_steps: optimiser steps (3,000).
-        micro_batch_size: responses per forward/backward (1, as the authors).
-        max_grad_norm: 1.0.
-        mini_batches_per_rollout: optimiser steps per rollout and epoch (1, as the paper's run: the
-            step happens at θ = θ_old, so the ratio is exactly 1 and the ε clip is inert; > 1 makes
-            later mini-batches off-policy and old log-probs are recomputed once per rollout).
-        ppo_epochs: passes over each rollout (1).
-
-    Loss (D2)
-        importance_sampling_level: ``"sequence_token"`` (GSPO-token), ``"sequence"``, ``"token"``.
-        loss_avg_mode: ``"seq"`` (every response weighs the same) or ``"token"``.
-        epsilon_low, epsilon_high: 3e-4, 4e-4.
-        beta: k3 KL weight 1e-2 (0 skips the reference forward).
-        clip_ratio_dual: ``None`` (off) or a constant > 1 such as 3.0.
-        log_ratio_clamp: 20.0.   kl_clamp: 10.0.
-        advantage_eps: 1e-6.   scale_rewards: ``"group"``, ``"batch"`` or ``"none"``.
-
-    Reward (R = answer_weight·R_ans + format_weight·R_fmt + kinematic_weight·R_kin)
-        answer_weight: 1.0.  format_weight: γ = 0.1.  kinematic_weight: λ = 0.1 (0 = Base GSPO).
-        strict_format: the strict format variant (off, as in every shipped config).
-        field_weights: per-field kinematic weights (default 1 each).
-
-    LoRA (paper: r 32, α 64 on q, k, v, o, gate, up, down; vision tower frozen)
-        use_lora: True (False trains every language-model weight and keeps a frozen reference copy).
-        lora_r: 32.  lora_alpha: 64.  lora_dropout: 0.0 (PEFT default, as the authors' RL).
-        lora_target_modules: :data:`LORA_TARGETS`.
-        lora_exclude_regex: :data:`VISION_MODULES_REGEX`.
-        gradient_checkpointing: False (the authors use it on GPUs; trades compute for memory).
-
-    Bookkeeping
-        seed: 1 (the authors' shuffle seed); sampling uses ``seed + process index``.
-        save_steps: checkpoint every N optimiser steps (100), at the end of a rollout.
-        logging_steps: 1.   save_total_limit: keep the newest N checkpoints (``None`` = all).
-        resume_from: checkpoint directory, or ``"latest"`` for the newest in ``output_dir``.
-        log_with: trackers besides jsonl (``["tensorboard"]`` is used when installed).
-        progress_bar: tqdm on the main process.
+    Subclasses re-declare a field to change its default (GSPO and SFT differ in learning rate,
+    weight decay, LoRA dropout, pixel budget, seed and step counts, as in the paper).
     """
 
-    model_name_or_path: str = ""
-    train_file: str | None = None
-    output_dir: str = "outputs/gspo"
-    project_root: str | None = None
-    dtype: str = "bfloat16"
-    trust_remote_code: bool = False
-    max_pixels: int | None = 100_352
-    image_processor_kwargs: dict[str, Any] | None = None
-    system_prompt: str | None = None
-    max_prompt_length: int = 4096
-    max_images_per_prompt: int = 8
+    # ------------------------------------------------------------------ model and data
+    model_name_or_path: str = _f(
+        "", "the VLM to train: local directory or hub id (RL: the merged SFT checkpoint)"
+    )
+    train_file: str | None = _f(
+        None, "training rows (JSONL); may be None when a dataset object is given to the trainer"
+    )
+    output_dir: str = _f("outputs/run", "checkpoints, logs and the final adapter go here")
+    project_root: str | None = _f(
+        None,
+        "replaces __PROJECT_ROOT__ in image paths and resolves relative ones "
+        "(default: the folder of train_file)",
+    )
+    dtype: DTypeName = _f(
+        "bfloat16", "model dtype (paper: bfloat16; float32 on a CPU; auto = the checkpoint's)"
+    )
+    trust_remote_code: bool = _f(False, "forwarded to transformers (off: no code from the hub)")
+    max_pixels: int | None = _f(
+        100_352, "image pixel budget per frame; None keeps the processor's (RL [code]: 100,352)"
+    )
+    image_processor_kwargs: dict[str, Any] | None = _f(
+        None,
+        "attributes set on the image processor (InternVL single tile: {crop_to_patches: false})",
+    )
+    system_prompt: str | None = _f(None, "optional system message (none in the authors' data)")
 
-    num_prompts_per_rollout: int = 12
-    num_generations: int = 4
-    temperature: float = 1.0
-    top_p: float = 0.95
-    top_k: int | None = None
-    max_new_tokens: int = 192
-    suppress_multimodal_tokens: bool = True
+    # ------------------------------------------------------------------ optimiser, scheduler
+    learning_rate: float = _f(1e-5, "AdamW peak learning rate (paper RL: 1e-5)")
+    weight_decay: float = _f(1e-2, "AdamW weight decay (paper RL: 1e-2)")
+    adam_beta1: float = _f(0.9, "AdamW beta1 (paper: 0.9)")
+    adam_beta2: float = _f(0.999, "AdamW beta2 (paper: 0.999)")
+    adam_epsilon: float = _f(1e-8, "AdamW epsilon (paper: 1e-8)")
+    lr_scheduler: SchedulerName = _f(
+        "cosine", "schedule after the linear warm-up: cosine to 0 (paper), linear or constant"
+    )
+    max_steps: int | None = _f(3000, "optimiser steps (paper RL: 3,000)")
+    max_grad_norm: float | None = _f(1.0, "gradient-norm clip (paper: 1.0); None disables clipping")
 
-    learning_rate: float = 1e-5
-    weight_decay: float = 1e-2
-    adam_beta1: float = 0.9
-    adam_beta2: float = 0.999
-    adam_epsilon: float = 1e-8
-    lr_scheduler: str = "cosine"
-    warmup_steps: int = 150
-    max_steps: int = 3000
-    micro_batch_size: int = 1
-    max_grad_norm: float = 1.0
-    mini_batches_per_rollout: int = 1
-    ppo_epochs: int = 1
+    # ------------------------------------------------------------------ LoRA
+    use_lora: bool = _f(
+        True,
+        "train a LoRA adapter (paper); False trains every language-model weight (GSPO then keeps "
+        "a frozen copy as the reference)",
+    )
+    lora_r: int = _f(32, "LoRA rank (paper: 32)")
+    lora_alpha: int = _f(64, "LoRA alpha (paper: 64)")
+    lora_dropout: float = _f(0.0, "LoRA dropout (RL [code]: 0.0, the PEFT default)")
+    lora_target_modules: list[str] = _f(
+        list(LORA_TARGETS), "modules that get an adapter (paper: q, k, v, o, gate, up, down)"
+    )
+    lora_exclude_regex: str = _f(
+        VISION_MODULES_REGEX,
+        "modules that never get an adapter (paper: the vision tower is frozen)",
+    )
+    gradient_checkpointing: bool = _f(
+        False, "trade compute for memory (the authors use it on GPUs)"
+    )
 
-    importance_sampling_level: str = "sequence_token"
-    loss_avg_mode: str = "seq"
-    epsilon_low: float = 3e-4
-    epsilon_high: float = 4e-4
-    beta: float = 1e-2
-    clip_ratio_dual: float | None = None
-    log_ratio_clamp: float = 20.0
-    kl_clamp: float = 10.0
-    advantage_eps: float = 1e-6
-    scale_rewards: str = "group"
-
-    answer_weight: float = 1.0
-    format_weight: float = 0.1
-    kinematic_weight: float = 0.1
-    strict_format: bool = False
-    field_weights: dict[str, float] | None = None
-
-    use_lora: bool = True
-    lora_r: int = 32
-    lora_alpha: int = 64
-    lora_dropout: float = 0.0
-    lora_target_modules: list[str] = field(default_factory=lambda: list(LORA_TARGETS))
-    lora_exclude_regex: str = VISION_MODULES_REGEX
-    gradient_checkpointing: bool = False
-
-    seed: int = 1
-    save_steps: int = 100
-    logging_steps: int = 1
-    save_total_limit: int | None = None
-    resume_from: str | None = None
-    log_with: list[str] = field(default_factory=lambda: ["tensorboard"])
-    progress_bar: bool = True
+    # ------------------------------------------------------------------ bookkeeping
+    seed: int = _f(1, "seed of the LoRA initialisation and the data order (RL [code]: 1)")
+    save_steps: int = _f(100, "checkpoint every N optimiser steps")
+    logging_steps: int = _f(1, "log metrics every N optimiser steps")
+    save_total_limit: int | None = _f(None, "keep the newest N checkpoints (None: all)")
+    resume_from: str | None = _f(
+        None, "checkpoint directory to resume from, or 'latest' for the newest in output_dir"
+    )
+    log_with: list[str] = _f(
+        ["tensorboard"], "trackers besides logs/metrics.jsonl ('tensorboard' when installed)"
+    )
+    progress_bar: bool = _f(True, "tqdm progress bar on the main process")
 
     def __post_init__(self) -> None:
         self.validate()
 
+    def _bad(self, name: str, why: str) -> None:
+        raise ValueError(f"{type(self).__name__}.{name} = {getattr(self, name)!r}: {why}")
+
+    def _positive_ints(self, *names: str) -> None:
+        for name in names:
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                self._bad(name, "must be a positive integer")
+
     def validate(self) -> None:
         """Raise ``ValueError`` naming the first invalid field."""
-
-        def bad(name: str, why: str) -> None:
-            raise ValueError(f"GSPOConfig.{name} = {getattr(self, name)!r}: {why}")
-
-        for name in (
-            "num_prompts_per_rollout",
-            "max_new_tokens",
-            "max_steps",
-            "micro_batch_size",
-            "mini_batches_per_rollout",
-            "ppo_epochs",
-            "lora_r",
-            "save_steps",
-            "logging_steps",
-            "max_prompt_length",
-            "max_images_per_prompt",
-        ):
-            if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
-                bad(name, "must be a positive integer")
-        if not isinstance(self.num_generations, int) or self.num_generations < 2:
-            bad("num_generations", "must be an integer >= 2 (group advantages need a std)")
-        if self.warmup_steps < 0:
-            bad("warmup_steps", "must be >= 0")
-        if self.temperature <= 0:
-            bad("temperature", "must be > 0")
-        if not 0 < self.top_p <= 1:
-            bad("top_p", "must be in (0, 1]")
-        if self.top_k is not None and self.top_k < 0:
-            bad("top_k", "must be None or >= 0")
-        if self.importance_sampling_level not in ("sequence_token", "sequence", "token"):
-            bad("importance_sampling_level", "must be 'sequence_token', 'sequence' or 'token'")
-        if self.loss_avg_mode not in ("seq", "token"):
-            bad("loss_avg_mode", "must be 'seq' or 'token'")
-        if self.scale_rewards not in ("group", "batch", "none"):
-            bad("scale_rewards", "must be 'group', 'batch' or 'none'")
-        if self.lr_scheduler not in ("cosine", "linear", "constant"):
-            bad("lr_scheduler", "must be 'cosine', 'linear' or 'constant'")
-        if not 0 <= self.epsilon_low < 1:
-            bad("epsilon_low", "must be in [0, 1)")
-        if self.epsilon_high < 0:
-            bad("epsilon_high", "must be >= 0")
-        if self.beta < 0:
-            bad("beta", "must be >= 0")
-        if self.clip_ratio_dual is not None and self.clip_ratio_dual <= 1:
-            bad("clip_ratio_dual", "must be None or > 1")
+        self._positive_ints("lora_r", "save_steps", "logging_steps")
         if self.learning_rate <= 0:
-            bad("learning_rate", "must be > 0")
+            self._bad("learning_rate", "must be > 0")
+        if self.lr_scheduler not in SCHEDULERS:
+            self._bad("lr_scheduler", "must be 'cosine', 'linear' or 'constant'")
         if self.max_grad_norm is not None and self.max_grad_norm <= 0:
-            bad("max_grad_norm", "must be > 0 (or null to disable clipping)")
-        if self.dtype not in ("bfloat16", "float16", "float32", "float64", "auto"):
-            bad("dtype", "must be bfloat16, float16, float32, float64 or auto")
+            self._bad("max_grad_norm", "must be > 0 (or null to disable clipping)")
+        if self.dtype not in DTYPES:
+            self._bad("dtype", "must be bfloat16, float16, float32, float64 or auto")
         if not 0 <= self.lora_dropout < 1:
-            bad("lora_dropout", "must be in [0, 1)")
-        rollout = self.num_prompts_per_rollout * self.num_generations
-        if rollout % self.mini_batches_per_rollout:
-            bad(
-                "mini_batches_per_rollout",
-                f"must divide the rollout size {rollout} (num_prompts_per_rollout x num_generations)",
-            )
+            self._bad("lora_dropout", "must be in [0, 1)")
         if self.save_total_limit is not None and self.save_total_limit < 1:
-            bad("save_total_limit", "must be None or >= 1")
+            self._bad("save_total_limit", "must be None or >= 1")
 
     # ------------------------------------------------------------------ (de)serialisation
 
@@ -241,45 +199,236 @@ class GSPOConfig:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, values: dict[str, Any], *, source: str = "config") -> GSPOConfig:
+    def from_dict(cls: type[C], values: dict[str, Any], *, source: str = "config") -> C:
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(values) - known)
         if unknown:
-            raise ValueError(f"{source}: unknown GSPOConfig field(s) {unknown}")
+            raise ValueError(f"{source}: unknown {cls.__name__} field(s) {unknown}")
         values = coerce_fields(cls, values, source)
         try:
             return cls(**values)
-        except TypeError as err:
-            raise ValueError(f"{source}: {err}") from err
-        except ValueError as err:
+        except (TypeError, ValueError) as err:
             raise ValueError(f"{source}: {err}") from err
 
     @classmethod
-    def from_yaml(cls, path: str | Path, overrides: dict[str, Any] | None = None) -> GSPOConfig:
+    def from_yaml(cls: type[C], path: str | Path, overrides: dict[str, Any] | None = None) -> C:
         """Load from a YAML file (a mapping of field names; ``overrides`` win)."""
         values = load_yaml_config(path)
         values.update(overrides or {})
         return cls.from_dict(values, source=str(path))
 
 
+@dataclass
+class GSPOConfig(TrainerConfig):
+    """Configuration of Kinematic-GSPO training (:class:`~dyn3d.rl.trainer.KinematicGSPO`).
+
+    Defaults reproduce the paper's Kinematic-GSPO run (``rl.md`` §5.2); where the paper is silent
+    they follow the authors' released EasyR1 configuration. Rollout: 12 prompts × G = 4,
+    T = 1.0, top-p 0.95, no top-k, ≤ 192 tokens. Optimisation: AdamW lr 1e-5, wd 1e-2, cosine after
+    150 warm-up steps, 3,000 steps, clip 1.0. Loss: GSPO-token, ε 3e-4 / 4e-4, β 1e-2. Reward:
+    R_ans + 0.1·R_fmt + 0.1·R_kin. LoRA r 32, α 64 on q, k, v, o, gate, up, down; vision frozen.
+    """
+
+    output_dir: str = _f("outputs/gspo", "checkpoints, logs and the final adapter go here")
+    max_prompt_length: int = _f(
+        4096, "prompts longer than this raise (prompts with images are never truncated)"
+    )
+    max_images_per_prompt: int = _f(8, "rows with more images raise (authors: 8)")
+
+    # ------------------------------------------------------------------ rollout
+    num_prompts_per_rollout: int = _f(12, "prompts per rollout over all processes (paper: 12)")
+    num_generations: int = _f(4, "G responses per prompt (paper: 4)")
+    temperature: float = _f(1.0, "sampling temperature (paper: 1.0)")
+    top_p: float = _f(0.95, "nucleus sampling (paper: 0.95)")
+    top_k: int | None = _f(None, "top-k sampling; None = no top-k (paper)")
+    max_new_tokens: int = _f(192, "response length cap in tokens (paper: 192)")
+    suppress_multimodal_tokens: bool = _f(
+        True, "never sample image/video placeholders or vision start/end tokens"
+    )
+
+    # ------------------------------------------------------------------ optimisation
+    warmup_steps: int = _f(150, "linear warm-up steps (paper: 150)")
+    max_steps: int = _f(3000, "optimiser steps (paper: 3,000)")
+    micro_batch_size: int = _f(1, "responses per forward/backward (authors: 1)")
+    mini_batches_per_rollout: int = _f(
+        1,
+        "optimiser steps per rollout and epoch (paper: 1: the step happens at θ = θ_old, the "
+        "ratio is exactly 1 and the ε clip is inert; > 1 makes later mini-batches off-policy)",
+    )
+    ppo_epochs: int = _f(1, "passes over each rollout (paper: 1)")
+
+    # ------------------------------------------------------------------ loss (D2)
+    importance_sampling_level: ImportanceSamplingLevel = _f(
+        "sequence_token",
+        "importance ratio: sequence_token (GSPO-token, D2), sequence (the paper's equation) or "
+        "token (GRPO)",
+    )
+    loss_avg_mode: LossAverage = _f(
+        "seq", "seq: every response weighs the same (paper); token: every token"
+    )
+    epsilon_low: float = _f(3e-4, "lower clip range of the ratio (paper: 3e-4)")
+    epsilon_high: float = _f(4e-4, "upper clip range of the ratio (paper: 4e-4)")
+    beta: float = _f(
+        1e-2,
+        "weight of the k3 KL to the reference policy; 0 skips the reference forward (paper: 1e-2)",
+    )
+    clip_ratio_dual: float | None = _f(None, "dual-clip constant > 1 such as 3.0; None = off")
+    log_ratio_clamp: float = _f(20.0, "log-ratio clamp before exp ([code]: 20)")
+    kl_clamp: float = _f(10.0, "per-token k3 clamp ([code]: 10)")
+    advantage_eps: float = _f(1e-6, "added to the group std ([code]: 1e-6)")
+    scale_rewards: RewardScale = _f(
+        "group", "divide centred rewards by the group std (paper), the batch std, or none"
+    )
+
+    # ------------------------------------------------------------------ reward
+    answer_weight: float = _f(1.0, "weight of R_ans (paper: 1.0)")
+    format_weight: float = _f(0.1, "weight γ of R_fmt (paper: 0.1)")
+    kinematic_weight: float = _f(0.1, "weight λ of R_kin (paper: 0.1; 0 = Base GSPO)")
+    strict_format: bool = _f(False, "the strict format variant (off in every shipped config)")
+    field_weights: dict[str, float] | None = _f(
+        None, "per-field kinematic weights (default 1 each; <= 0 drops a field)"
+    )
+
+    # ------------------------------------------------------------------ LoRA, bookkeeping
+    lora_dropout: float = _f(0.0, "LoRA dropout (RL [code]: 0.0, the PEFT default)")
+    seed: int = _f(
+        1, "seed of the LoRA init and data order (RL [code]: 1); sampling uses seed + rank"
+    )
+    save_steps: int = _f(100, "checkpoint every N optimiser steps, at the end of a rollout")
+
+    def validate(self) -> None:
+        super().validate()
+        self._positive_ints(
+            "num_prompts_per_rollout",
+            "max_new_tokens",
+            "max_steps",
+            "micro_batch_size",
+            "mini_batches_per_rollout",
+            "ppo_epochs",
+            "max_prompt_length",
+            "max_images_per_prompt",
+        )
+        if not isinstance(self.num_generations, int) or self.num_generations < 2:
+            self._bad("num_generations", "must be an integer >= 2 (group advantages need a std)")
+        if self.warmup_steps < 0:
+            self._bad("warmup_steps", "must be >= 0")
+        if self.temperature <= 0:
+            self._bad("temperature", "must be > 0")
+        if not 0 < self.top_p <= 1:
+            self._bad("top_p", "must be in (0, 1]")
+        if self.top_k is not None and self.top_k < 0:
+            self._bad("top_k", "must be None or >= 0")
+        if self.importance_sampling_level not in LEVELS:
+            self._bad(
+                "importance_sampling_level", "must be 'sequence_token', 'sequence' or 'token'"
+            )
+        if self.loss_avg_mode not in AVERAGES:
+            self._bad("loss_avg_mode", "must be 'seq' or 'token'")
+        if self.scale_rewards not in REWARD_SCALES:
+            self._bad("scale_rewards", "must be 'group', 'batch' or 'none'")
+        if not 0 <= self.epsilon_low < 1:
+            self._bad("epsilon_low", "must be in [0, 1)")
+        if self.epsilon_high < 0:
+            self._bad("epsilon_high", "must be >= 0")
+        if self.beta < 0:
+            self._bad("beta", "must be >= 0")
+        if self.clip_ratio_dual is not None and self.clip_ratio_dual <= 1:
+            self._bad("clip_ratio_dual", "must be None or > 1")
+        rollout = self.num_prompts_per_rollout * self.num_generations
+        if rollout % self.mini_batches_per_rollout:
+            self._bad(
+                "mini_batches_per_rollout",
+                f"must divide the rollout size {rollout} (num_prompts_per_rollout x num_generations)",
+            )
+
+
+@dataclass
+class SFTConfig(TrainerConfig):
+    """Configuration of answer-only SFT (:class:`~dyn3d.rl.sft.AnswerOnlySFT`, ``rl.md`` §5.1).
+
+    Defaults: the paper (effective batch 16, lr 2e-5, 1 epoch) and the authors' scripts (wd 0.05,
+    cosine, 3 % warm-up, LoRA r 32 / α 64 / dropout 0.05, 5 % held out with seed 42).
+    """
+
+    model_name_or_path: str = _f(
+        "", "the base VLM: local directory or hub id (paper: Qwen3-VL-8B-Instruct, InternVL-3.5-8B)"
+    )
+    output_dir: str = _f("outputs/sft", "checkpoints, logs and the final adapter go here")
+    max_pixels: int | None = _f(
+        200_704, "image pixel budget per frame; None keeps the processor's (SFT [code]: 200,704)"
+    )
+    max_length: int = _f(4096, "prompt + answer tokens; longer samples raise")
+
+    learning_rate: float = _f(2e-5, "AdamW peak learning rate (paper SFT: 2e-5)")
+    weight_decay: float = _f(0.05, "AdamW weight decay (SFT [code]: 0.05)")
+    adam_beta2: float = _f(0.999, "AdamW beta2 (Qwen [code]: 0.999; InternVL [code]: 0.95)")
+    warmup_ratio: float = _f(0.03, "linear warm-up as a fraction of the steps (SFT [code]: 3 %)")
+    num_train_epochs: int = _f(1, "passes over the training rows (paper: 1)")
+    max_steps: int | None = _f(None, "optimiser steps; None = the epochs' steps")
+    per_device_batch_size: int = _f(1, "samples per forward/backward on each process ([code]: 1)")
+    gradient_accumulation_steps: int = _f(
+        8, "micro-batches per optimiser step (8 × 2 GPUs = the paper's batch 16)"
+    )
+
+    lora_dropout: float = _f(0.05, "LoRA dropout (SFT [code]: 0.05)")
+
+    eval_fraction: float = _f(
+        0.05, "fraction of rows held out for evaluation ([code]: 5 %); 0 = off"
+    )
+    eval_seed: int = _f(42, "seed of the held-out split ([code]: 42)")
+    eval_steps: int = _f(25, "evaluate every N optimiser steps")
+    save_steps: int = _f(25, "checkpoint every N optimiser steps")
+    logging_steps: int = _f(10, "log metrics every N optimiser steps (and at the last)")
+    seed: int = _f(42, "seed of the LoRA initialisation and the data order (SFT [code]: 42)")
+
+    def validate(self) -> None:
+        super().validate()
+        self._positive_ints(
+            "per_device_batch_size",
+            "gradient_accumulation_steps",
+            "num_train_epochs",
+            "eval_steps",
+            "max_length",
+        )
+        if self.max_steps is not None and self.max_steps < 1:
+            self._bad("max_steps", "must be None or >= 1")
+        if not 0 <= self.eval_fraction < 1:
+            self._bad("eval_fraction", "must be in [0, 1)")
+        if not 0 <= self.warmup_ratio < 1:
+            self._bad("warmup_ratio", "must be in [0, 1)")
+
+
+def _scalar_types(tp: Any) -> set[Any]:
+    """The plain types a (possibly optional) annotation admits; a ``Literal`` admits none."""
+    origin = get_origin(tp)
+    if origin is Literal:
+        return set()
+    if origin in (Union, types.UnionType):
+        return set().union(*(_scalar_types(a) for a in get_args(tp)))
+    return {tp}
+
+
 def coerce_fields(cls: type, values: dict[str, Any], source: str) -> dict[str, Any]:
     """Turn numeric strings into numbers for float/int fields.
 
     YAML 1.1 reads ``1e-5`` (no dot) as a string; accept it, and name the field when a value cannot
-    be read as the field's type.
+    be read as the field's type. String, ``Literal`` and container fields are left alone.
     """
-    types = {f.name: str(f.type) for f in dataclasses.fields(cls)}
+    hints = get_type_hints(cls)
     out = dict(values)
     for key, value in values.items():
-        t = types.get(key, "")
-        if not isinstance(value, str) or "str" in t:
+        if not isinstance(value, str) or key not in hints:
+            continue
+        kinds = _scalar_types(hints[key])
+        if str in kinds:
             continue
         try:
-            if "float" in t:
+            if float in kinds:
                 out[key] = float(value)
-            elif t.startswith("int"):
+            elif int in kinds:
                 out[key] = int(value)
         except ValueError as err:
+            t = next(f.type for f in dataclasses.fields(cls) if f.name == key)
             raise ValueError(f"{source}: field {key!r} = {value!r} is not a valid {t}") from err
     return out
 

@@ -1,41 +1,33 @@
-"""RL and SFT rows (benchmark.md §9.3, §9.4) as datasets, and chat messages with image slots.
+"""RL and SFT rows (benchmark.md §9.3, §9.4) as datasets.
 
 An RL row: ``prompt`` (user text with one ``<image>`` per frame), ``images`` (paths or PIL images),
 ``answer`` (the JSON string with ``ground_truth_answer`` and ``motion_truth``, or a bare letter),
 optional ``sample_id``. An SFT row: ``messages`` ([user, assistant]) and ``images``.
 
-Paths may contain the authors' ``__PROJECT_ROOT__`` placeholder; it is replaced by ``project_root``,
-and relative paths are resolved against it.
+Image paths are kept as stored; they may contain the authors' ``__PROJECT_ROOT__`` placeholder, which
+the one image loader (:func:`dyn3d.models.images.load_images`) replaces by the dataset's
+``project_root`` (relative paths are resolved against it). Messages come from the one builder,
+:meth:`dyn3d.models.policy.HFPolicy.build_messages`.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
-from dyn3d.jsonl import iter_jsonl
+from dyn3d.io.jsonl import iter_jsonl
+from dyn3d.models.policy import IMAGE_MARKER
 from dyn3d.rl.rewards import load_truth
 
-__all__ = [
-    "IMAGE_MARKER",
-    "PROJECT_ROOT_PLACEHOLDER",
-    "RLDataset",
-    "SFTDataset",
-    "read_jsonl",
-    "build_messages",
-    "load_images",
-]
-
-IMAGE_MARKER = "<image>"
-PROJECT_ROOT_PLACEHOLDER = "__PROJECT_ROOT__"
+__all__ = ["RLDataset", "SFTDataset", "read_jsonl"]
 
 
 def read_jsonl(path: str | Path) -> list[dict[str, Any]]:
     """Training rows of a JSONL file, each tagged with ``_source`` (``file:line``) for errors.
 
     Raises:
-        ValueError: as :func:`dyn3d.jsonl.iter_jsonl` (missing file, bad JSON, non-object line).
+        ValueError: as :func:`dyn3d.io.jsonl.iter_jsonl` (missing file, bad JSON, non-object line).
     """
     rows: list[dict[str, Any]] = []
     for lineno, row in iter_jsonl(path, what="training file"):
@@ -53,66 +45,6 @@ def _load_rows(
         root = Path(project_root) if project_root is not None else source.resolve().parent
         return read_jsonl(source), source, root
     return [dict(r) for r in rows], None, Path(project_root) if project_root is not None else None
-
-
-def build_messages(
-    user_text: str, num_images: int, *, system_prompt: str | None = None, where: str = "row"
-) -> list[dict[str, Any]]:
-    """Chat messages with the images placed where the ``<image>`` markers are.
-
-    Args:
-        user_text: text containing exactly ``num_images`` ``<image>`` markers.
-        num_images: number of images of the row.
-
-    Example:
-        >>> from dyn3d.rl.data import build_messages
-        >>> build_messages("<image><image>Which way?", 2)[0]["content"]
-        [{'type': 'image'}, {'type': 'image'}, {'type': 'text', 'text': 'Which way?'}]
-    """
-    pieces = user_text.split(IMAGE_MARKER)
-    if len(pieces) - 1 != num_images:
-        raise ValueError(
-            f"{where}: prompt has {len(pieces) - 1} '{IMAGE_MARKER}' markers but {num_images} images"
-        )
-    content: list[dict[str, Any]] = []
-    for i, piece in enumerate(pieces):
-        if i > 0:
-            content.append({"type": "image"})
-        if piece:
-            content.append({"type": "text", "text": piece})
-    messages: list[dict[str, Any]] = []
-    if system_prompt:
-        messages.append({"role": "system", "content": system_prompt})
-    messages.append({"role": "user", "content": content})
-    return messages
-
-
-def _resolve(path: str, root: Path | None) -> Path:
-    if root is not None:
-        path = path.replace(PROJECT_ROOT_PLACEHOLDER, str(root))
-    p = Path(path)
-    if not p.is_absolute() and root is not None:
-        p = root / p
-    return p
-
-
-def load_images(
-    images: Sequence[Any], root: Path | None = None, *, where: str = "row"
-) -> list[Any]:
-    """Open image paths as RGB PIL images (PIL images pass through); ValueError on a missing file."""
-    from PIL import Image
-
-    out = []
-    for item in images:
-        if isinstance(item, Image.Image):
-            out.append(item.convert("RGB"))
-            continue
-        p = _resolve(str(item), root)
-        if not p.is_file():
-            raise ValueError(f"{where}: image {p} does not exist")
-        with Image.open(p) as im:
-            out.append(im.convert("RGB"))
-    return out
 
 
 class RLDataset:
@@ -170,7 +102,11 @@ class RLDataset:
             raise ValueError(
                 f"{where}: prompt has {n_markers} '{IMAGE_MARKER}' markers but {len(images)} images"
             )
+        # Every other column of the row rides along, so a reward term sees the dataset's columns
+        # the way TRL passes them; the normalised fields below take precedence on a clash.
+        extra = {k: v for k, v in row.items() if isinstance(k, str)}
         return {
+            **extra,
             "prompt": prompt,
             "images": list(images),
             "answer": answer if answer is not None else gold,

@@ -7,13 +7,34 @@ Shapes: ``B`` responses, ``T`` completion positions; ``mask`` [B, T] marks valid
 
 from __future__ import annotations
 
+from typing import Literal, Protocol, get_args
+
 import torch
 from torch import Tensor
 
-__all__ = ["LEVELS", "AVERAGES", "group_advantages", "k3_kl", "masked_mean", "gspo_loss"]
+__all__ = [
+    "ImportanceSamplingLevel",
+    "LossAverage",
+    "RewardScale",
+    "LEVELS",
+    "AVERAGES",
+    "REWARD_SCALES",
+    "PolicyLoss",
+    "group_advantages",
+    "k3_kl",
+    "masked_mean",
+    "gspo_loss",
+]
 
-LEVELS = ("sequence_token", "sequence", "token")
-AVERAGES = ("seq", "token")
+#: Level of the importance ratio: GSPO-token (D2), the paper's sequence level, or GRPO's token level.
+ImportanceSamplingLevel = Literal["sequence_token", "sequence", "token"]
+#: How the per-token losses are averaged: every response weighs the same, or every token.
+LossAverage = Literal["seq", "token"]
+#: What divides the centred group rewards: the group's std, the batch's std, or nothing.
+RewardScale = Literal["group", "batch", "none"]
+LEVELS: tuple[str, ...] = get_args(ImportanceSamplingLevel)
+AVERAGES: tuple[str, ...] = get_args(LossAverage)
+REWARD_SCALES: tuple[str, ...] = get_args(RewardScale)
 
 
 def group_advantages(rewards: Tensor, G: int, eps: float = 1e-6, *, scale: str = "group") -> Tensor:
@@ -46,7 +67,7 @@ def group_advantages(rewards: Tensor, G: int, eps: float = 1e-6, *, scale: str =
         raise ValueError(f"group_advantages: G must be >= 2 (unbiased std), got {G}")
     if rewards.numel() % G != 0:
         raise ValueError(f"group_advantages: {rewards.numel()} rewards are not a multiple of G={G}")
-    if scale not in ("group", "batch", "none"):
+    if scale not in REWARD_SCALES:
         raise ValueError(
             f"group_advantages: scale must be 'group', 'batch' or 'none', got {scale!r}"
         )
@@ -83,6 +104,36 @@ def masked_mean(x: Tensor, mask: Tensor, dim: int | None = None) -> Tensor:
     if dim is None:
         return (x * m).sum() / m.sum().clamp_min(1.0)
     return (x * m).sum(dim) / m.sum(dim).clamp_min(1.0)
+
+
+class PolicyLoss(Protocol):
+    """What :class:`~dyn3d.rl.trainer.KinematicGSPO` accepts as ``loss=``: :func:`gspo_loss`'s signature.
+
+    The trainer calls it once per micro-batch with the keyword arguments below and backpropagates
+    the returned scalar. ``metrics`` (any names; 0-d tensors or floats) are averaged over the
+    micro-batches and processes and logged under their names.
+    """
+
+    def __call__(
+        self,
+        logps: Tensor,
+        old_logps: Tensor | None,
+        advantages: Tensor,
+        mask: Tensor,
+        *,
+        ref_logps: Tensor | None = None,
+        level: str = "sequence_token",
+        average: str = "seq",
+        eps_low: float = 3e-4,
+        eps_high: float = 4e-4,
+        beta: float = 0.01,
+        dual_clip: float | None = None,
+        entropy: Tensor | None = None,
+        log_ratio_clamp: float = 20.0,
+        kl_clamp: float = 10.0,
+        num_sequences: int | float | None = None,
+        num_tokens: int | float | None = None,
+    ) -> tuple[Tensor, dict[str, Tensor]]: ...
 
 
 def gspo_loss(

@@ -34,44 +34,24 @@ from typing import Any
 
 import torch
 
+from dyn3d.spec import ANSWER_LETTERS, FIELD_UNITS, MOTION_FIELDS, SCALAR_FIELDS, VECTOR_FIELD
+
 __all__ = [
     "MOTION_FIELDS",
     "SCALAR_FIELDS",
     "VECTOR_FIELD",
+    "FIELD_UNITS",
     "NUMBER_PATTERN",
     "ANSWER_LETTERS",
     "ParsedBatch",
     "ParsedResponse",
     "parse_response",
     "parse_one",
+    "as_parsed",
 ]
 
-#: The five motion fields in layout order.
-MOTION_FIELDS: tuple[str, ...] = (
-    "total_distance",
-    "displacement_distance",
-    "displacement_vector",
-    "rotation_angle",
-    "average_speed",
-)
-#: Scalar fields in the column order of :attr:`ParsedBatch.scalars`.
-SCALAR_FIELDS: tuple[str, ...] = (
-    "total_distance",
-    "displacement_distance",
-    "rotation_angle",
-    "average_speed",
-)
-VECTOR_FIELD = "displacement_vector"
-#: Units the layout asks for (checked only by the strict-format reward).
-FIELD_UNITS: dict[str, str] = {
-    "total_distance": "m",
-    "displacement_distance": "m",
-    "displacement_vector": "m",
-    "rotation_angle": "deg",
-    "average_speed": "m/s",
-}
+#: A number as the authors' reward code reads it (``.5`` and exponents are not numbers).
 NUMBER_PATTERN = r"[-+]?\d+(?:\.\d+)?"
-ANSWER_LETTERS = "ABCD"
 
 _I = re.IGNORECASE
 _REASONING_OPEN = re.compile(r"<\s*reasoning\s*>", _I)
@@ -301,3 +281,12 @@ def parse_response(texts: Sequence[Any] | str) -> ParsedBatch:
         vector=torch.tensor(vectors, dtype=torch.float64).reshape(b, 3),
         vector_present=torch.tensor(vpresent, dtype=torch.bool),
     )
+
+
+def as_parsed(texts: Any) -> ParsedBatch:
+    """``texts`` itself when it is already a :class:`ParsedBatch`, else :func:`parse_response` of it.
+
+    Lets every reward term take raw strings or a batch parsed once by
+    :class:`~dyn3d.rl.rewards.CompositeReward`.
+    """
+    return texts if isinstance(texts, ParsedBatch) else parse_response(texts)

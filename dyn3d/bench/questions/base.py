@@ -22,12 +22,18 @@ from typing import Any
 
 import numpy as np
 
+from dyn3d.spec import (
+    DEFAULT_FRAME_SET,
+    DIRECTIONS_4,
+    DIRECTIONS_8,
+    SCALAR_FIELDS,
+    SECTOR_WIDTH_DEG,
+)
+
 __all__ = [
     "BENCHMARK_TYPES",
     "DIMENSIONS",
     "EXTRA_TYPES",
-    "QUADRANTS",
-    "SECTORS_8",
     "TRAP_TYPES",
     "Draft",
     "GenerationConfig",
@@ -54,13 +60,6 @@ DIMENSIONS: dict[str, str] = {
     "AO": "spatial",
 }
 TRAP_TYPES: frozenset[str] = frozenset({"B4", "B5"})
-
-#: Egocentric sector names, index = floor((phi + 22.5) / 45) mod 8 (decision D7).
-SECTORS_8: tuple[str, ...] = (
-    "Front", "Front-Right", "Right", "Rear-Right", "Rear", "Rear-Left", "Left", "Front-Left",
-)
-#: Quadrant names (decision D7): FR [0, 90), RR [90, 180], RL (-180, -90), FL [-90, 0).
-QUADRANTS: tuple[str, ...] = ("Front-Right", "Rear-Right", "Rear-Left", "Front-Left")
 
 #: Per-video caps of the default configuration (about 19 benchmark questions per video, close to
 #: the paper's 16,063 / 835).
@@ -169,23 +168,24 @@ def direction_label(phi: float, mode: str) -> str:
         ('Front-Right', 'Front-Left', 'Rear-Right')
     """
     if mode == "8":
-        return SECTORS_8[int(math.floor((phi + 22.5) / 45.0)) % 8]
+        return DIRECTIONS_8[int(math.floor((phi + SECTOR_WIDTH_DEG / 2) / SECTOR_WIDTH_DEG)) % 8]
     if mode == "4":
+        # DIRECTIONS_4 order: FR [0, 90), RR [90, 180], RL (-180, -90), FL [-90, 0)
         if 0.0 <= phi < 90.0:
-            return "Front-Right"
+            return DIRECTIONS_4[0]
         if phi >= 90.0:
-            return "Rear-Right"
+            return DIRECTIONS_4[1]
         if phi < -90.0:
-            return "Rear-Left"
-        return "Front-Left"
+            return DIRECTIONS_4[2]
+        return DIRECTIONS_4[3]
     raise ValueError(f"direction mode must be '8' or '4', got {mode!r}")
 
 
 def direction_margin_deg(phi: float, mode: str) -> float:
     """Angular distance from ``phi`` to the nearest sector (``"8"``) or quadrant (``"4"``) edge."""
     if mode == "8":
-        r = (phi - 22.5) % 45.0
-        return min(r, 45.0 - r)
+        r = (phi - SECTOR_WIDTH_DEG / 2) % SECTOR_WIDTH_DEG
+        return min(r, SECTOR_WIDTH_DEG - r)
     r = phi % 90.0
     return min(r, 90.0 - r)
 
@@ -345,7 +345,7 @@ class VideoContext:
         self.fx, self.fy, self.cx, self.cy = (float(_req(intr, k, f"{w}: intrinsics")) for k in ("fx", "fy", "cx", "cy"))
         cm = _req(meta, "camera_motion", w)
         self.camera_motion = cm
-        for k in ("total_distance", "displacement_distance", "rotation_angle", "average_speed"):
+        for k in SCALAR_FIELDS:
             v = _req(cm, k, f"{w}: camera_motion")
             if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                 raise MetadataError(f"{w}: camera_motion.{k} must be a finite non-negative number, got {v!r}")
@@ -356,7 +356,7 @@ class VideoContext:
             raise MetadataError(f"{w}: keyframes.indices must be non-empty, ascending and unique, got {self.keyframes!r}")
         if self.keyframes[-1] >= self.num_frames or self.keyframes[0] < 0:
             raise MetadataError(f"{w}: keyframes.indices {self.keyframes!r} out of range for num_frames={self.num_frames}")
-        self.sampler = str(kf.get("sampler", "se3fps"))
+        self.sampler = str(kf.get("sampler", DEFAULT_FRAME_SET))
         self.delta_d_m = float(kf.get("delta_d_m", 0.0))
         self.delta_d_bucket = kf.get("delta_d_bucket")
         objs = _req(meta, "objects", w)
@@ -489,8 +489,8 @@ def direction_options(
         if direction_margin_deg(phi, mode) >= cfg.angle_margin_deg:
             correct = direction_label(phi, mode)
             if mode == "8":
-                others = pick_distinct(rng, [s for s in SECTORS_8 if s != correct], 3)
+                others = pick_distinct(rng, [s for s in DIRECTIONS_8 if s != correct], 3)
             else:
-                others = [q for q in QUADRANTS if q != correct]
+                others = [q for q in DIRECTIONS_4 if q != correct]
             return mode, correct, tuple(others)  # type: ignore[return-value]
     return None

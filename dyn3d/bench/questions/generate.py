@@ -41,12 +41,11 @@ from dyn3d.bench.questions.base import (
     VideoContext,
     seeded_rng,
 )
+from dyn3d.spec import ANSWER_LETTERS, delta_d_bucket
 
 __all__ = [
     "GENERATORS",
-    "LETTERS",
     "QUESTIONS_VERSION",
-    "delta_d_bucket_of",
     "generate_questions",
     "generate_scene_questions",
     "generate_video_drafts",
@@ -54,9 +53,6 @@ __all__ = [
 ]
 
 QUESTIONS_VERSION = "1.0"
-LETTERS = "ABCD"
-_DD_BUCKETS = (0.1, 0.5, 1.0, 2.0, 5.0)
-_DD_EDGES = (0.2236, 0.7071, 1.4142, 3.1623)
 _PERMS_3 = ((0, 1, 2), (0, 2, 1), (1, 0, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0))
 
 Generator = Callable[[VideoContext, GenerationConfig], list[Draft]]
@@ -85,16 +81,6 @@ GENERATORS: dict[str, Generator] = {
     "B19": kinematic.b19_path_length,
     "AO": appearance.ao_appearance_order,
 }
-
-
-def delta_d_bucket_of(delta_d_m: float) -> float:
-    """Δd bucket (decision D6): nearest of {0.1, 0.5, 1, 2, 5} m in log scale; an edge goes up.
-
-    Example:
-        >>> delta_d_bucket_of(0.7071), delta_d_bucket_of(0.05)
-        (1.0, 0.1)
-    """
-    return _DD_BUCKETS[sum(1 for e in _DD_EDGES if delta_d_m >= e)]
 
 
 def question_id(scene_id: str, trajectory_name: str, type_id: str, ordinal: int) -> str:
@@ -129,16 +115,16 @@ def _row(ctx: VideoContext, d: Draft, pos: int, cfg: GenerationConfig, digest: s
     perm = _PERMS_3[hashlib.sha256(key).digest()[0] % 6]
     others = [d.distractors[i] for i in perm]
     texts = others[:pos] + [d.correct] + others[pos:]
-    options = [f"{letter}. {t}" for letter, t in zip(LETTERS, texts)]
+    options = [f"{letter}. {t}" for letter, t in zip(ANSWER_LETTERS, texts, strict=True)]
     bucket = ctx.delta_d_bucket
-    bucket = delta_d_bucket_of(ctx.delta_d_m) if bucket is None else float(bucket)
+    bucket = delta_d_bucket(ctx.delta_d_m) if bucket is None else float(bucket)
     return {
         "id": question_id(ctx.scene_id, ctx.trajectory_name, d.type_id, d.ordinal),
         "scene_id": ctx.scene_id,
         "trajectory_name": ctx.trajectory_name,
         "type_name": d.type_id,
         "question": d.stem + "\n" + "\n".join(options),
-        "correct_answer": LETTERS[pos],
+        "correct_answer": ANSWER_LETTERS[pos],
         "type_id": d.type_id,
         "dimension": DIMENSIONS[d.type_id],
         "trajectory_type": ctx.trajectory_type,

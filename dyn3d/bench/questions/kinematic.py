@@ -9,7 +9,6 @@ video never gets the same displacement question twice.
 from __future__ import annotations
 
 from dyn3d.bench.questions.base import (
-    SECTORS_8,
     Draft,
     GenerationConfig,
     VideoContext,
@@ -20,6 +19,7 @@ from dyn3d.bench.questions.base import (
     pick_distinct,
 )
 from dyn3d.bench.questions.bins import BINS
+from dyn3d.spec import DIRECTIONS_8
 
 __all__ = [
     "b1_displacement",
@@ -103,7 +103,7 @@ def b2_motion_direction(ctx: VideoContext, cfg: GenerationConfig) -> list[Draft]
         return []
     correct = direction_label(phi, "8")
     rng = ctx.rng(cfg, "B2", 0)
-    others = pick_distinct(rng, [s for s in SECTORS_8 if s != correct], 3)
+    others = pick_distinct(rng, [s for s in DIRECTIONS_8 if s != correct], 3)
     stem = (
         "Relative to the direction the camera faces in the first frame, in which direction did the "
         "camera move overall between the first and the last frame?"

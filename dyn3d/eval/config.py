@@ -1,0 +1,99 @@
+"""The options of one Dyn-3D evaluation run and the protocol block a summary records.
+
+* :class:`EvalConfig` -- frame set, batching, row sample, option shuffle, sharding (defaults = D3);
+* :func:`protocol_info` -- the ``protocol`` block of ``summary.json``;
+* :func:`model_protocol` -- the decoding settings a model exposes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from dyn3d.eval.prompt import INSTRUCTION, build_prompt
+from dyn3d.spec import DEFAULT_FRAME_SET, FRAME_SETS
+
+__all__ = ["PROTOCOL_VERSION", "EvalConfig", "protocol_info", "model_protocol"]
+
+#: Stored in every result row and summary; bump it when a change alters what a row means.
+PROTOCOL_VERSION = "dyn3d-eval-1"
+
+
+@dataclass
+class EvalConfig:
+    """Options of one Dyn-3D evaluation run (defaults = the paper's protocol, D3).
+
+    Attributes:
+        frames: frame set fed to the model: ``"se3fps"`` (paper, D3), ``"uniform"`` or ``"flow"``
+            (the authors' README default; sampling ablation, Table 6).
+        batch_size: questions per model call; also the most a killed run can lose.
+        sample_size: evaluate ``random.Random(seed).sample(range(n), sample_size)`` rows (the
+            authors' 1,000-question sample uses 1000 and seed 42); ``None`` = the full set (D3).
+        seed: seed of the row sample.
+        sample_file: explicit list of ids to evaluate (one per line, or a JSON list).
+        option_shuffle: 0 = off; N > 0 = the B17 protocol: only ``shuffle_types`` rows, each asked
+            N times with the options cyclically rotated (evaluation.md §5; the paper uses 4).
+        shuffle_types: question types expanded by ``option_shuffle``.
+        rank, world_size: this process's shard; ``None`` = from ``RANK``/``WORLD_SIZE``.
+        questions_file: file name of the questions inside the data directory.
+        frames_root: frame directory; ``None`` = ``<data>/frames``.
+        metadata_root: per-video metadata; ``None`` = ``<data>/metadata``.
+        progress: show a tqdm bar with running accuracy.
+        merge: merge shards and write the summary at the end (rank 0).
+        plots: write PNG plots next to the summary.
+
+    Example:
+        >>> EvalConfig(frames="flow", batch_size=4).frames
+        'flow'
+    """
+
+    frames: str = DEFAULT_FRAME_SET
+    batch_size: int = 8
+    sample_size: int | None = None
+    seed: int = 42
+    sample_file: str | Path | None = None
+    option_shuffle: int = 0
+    shuffle_types: tuple[str, ...] = ("B17",)
+    rank: int | None = None
+    world_size: int | None = None
+    questions_file: str = "questions.jsonl"
+    frames_root: str | Path | None = None
+    metadata_root: str | Path | None = None
+    progress: bool = True
+    merge: bool = True
+    plots: bool = True
+
+    def __post_init__(self) -> None:
+        if self.frames not in FRAME_SETS:
+            raise ValueError(f"EvalConfig.frames must be one of {FRAME_SETS}, got {self.frames!r}")
+        if self.batch_size < 1:
+            raise ValueError(f"EvalConfig.batch_size must be >= 1, got {self.batch_size}")
+        if self.option_shuffle < 0:
+            raise ValueError(f"EvalConfig.option_shuffle must be >= 0, got {self.option_shuffle}")
+
+
+def protocol_info(cfg: EvalConfig, model_name: str, **extra: Any) -> dict[str, Any]:
+    """The protocol block stored in ``summary.json``."""
+    return {
+        "protocol_version": PROTOCOL_VERSION,
+        "model": model_name,
+        "frames": cfg.frames,
+        "sample_size": cfg.sample_size,
+        "seed": cfg.seed,
+        "option_shuffle": cfg.option_shuffle,
+        "instruction": INSTRUCTION,
+        "prompt_hash": hashlib.sha256(build_prompt("{question}").encode()).hexdigest()[:16],
+        **extra,
+    }
+
+
+def model_protocol(model: Any) -> dict[str, Any]:
+    """Decoding settings a model exposes (``max_new_tokens``, ``max_pixels``, ``dtype``, ``device``)."""
+    out = {}
+    for key in ("max_new_tokens", "max_pixels", "dtype", "device"):
+        val = getattr(model, key, None)
+        if val is not None:
+            out[key] = val if isinstance(val, int | float | str) else str(val)
+    return out

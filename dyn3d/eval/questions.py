@@ -1,0 +1,99 @@
+"""The question rows an evaluation asks: read and validate, select a sample, take a shard.
+
+* :func:`load_questions` -- ``questions.jsonl`` (benchmark.md §9.1), every row checked;
+* :func:`select_rows` -- the authors' row sample (``sample_size``/``seed``) or an id list;
+* :func:`shard_rows` -- ``rows[rank::world_size]``.
+"""
+
+from __future__ import annotations
+
+import json
+import random
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from dyn3d.io.jsonl import iter_jsonl
+from dyn3d.spec import ANSWER_LETTERS
+
+__all__ = ["REQUIRED_FIELDS", "load_questions", "select_rows", "shard_rows"]
+
+#: Fields every question row must carry (benchmark.md §9.1).
+REQUIRED_FIELDS = ("id", "scene_id", "trajectory_name", "type_name", "question", "correct_answer")
+
+
+def load_questions(path: str | Path) -> list[dict[str, Any]]:
+    """Read and validate a questions file (JSON Lines, benchmark.md §9.1).
+
+    Raises:
+        ValueError: missing file, a line that is not a JSON object, a missing required field
+            (``id``, ``scene_id``, ``trajectory_name``, ``type_name``, ``question``,
+            ``correct_answer``), a gold letter outside A–D, or a duplicate id — naming the file, line,
+            field and value.
+    """
+    path = Path(path)
+    rows: list[dict[str, Any]] = []
+    seen: dict[str, int] = {}
+    for n, row in iter_jsonl(path, what="questions file"):
+        for key in REQUIRED_FIELDS:
+            if key not in row or row[key] is None:
+                raise ValueError(f"{path}:{n}: missing field {key!r}")
+        gold = str(row["correct_answer"]).strip().upper()
+        if gold not in tuple(ANSWER_LETTERS):
+            raise ValueError(
+                f"{path}:{n}: field 'correct_answer' must be a letter A-D, got "
+                f"{row['correct_answer']!r}"
+            )
+        key = str(row["id"])
+        if key in seen:
+            raise ValueError(f"{path}:{n}: duplicate id {row['id']!r} (first on line {seen[key]})")
+        seen[key] = n
+        rows.append(row)
+    return rows
+
+
+def select_rows(
+    rows: Sequence[dict[str, Any]],
+    sample_size: int | None = None,
+    seed: int = 42,
+    sample_file: str | Path | None = None,
+) -> list[dict[str, Any]]:
+    """Row selection kept from the authors (evaluation.md §4.1).
+
+    ``sample_size`` N < len(rows) gives ``random.Random(seed).sample(range(len(rows)), N)`` in that
+    (random) order; ``sample_file`` lists ids (one per line or a JSON list).
+
+    Example:
+        >>> rows = [{"id": i} for i in range(10)]
+        >>> [r["id"] for r in select_rows(rows, 3, seed=42)]
+        [1, 0, 4]
+    """
+    rows = list(rows)
+    if sample_file is not None:
+        p = Path(sample_file)
+        if not p.is_file():
+            raise ValueError(f"sample file {p} does not exist")
+        text = p.read_text(encoding="utf-8").strip()
+        ids = [str(x) for x in json.loads(text)] if text.startswith("[") else text.split()
+        by_id = {str(r["id"]): r for r in rows}
+        missing = [i for i in ids if i not in by_id]
+        if missing:
+            raise ValueError(f"sample file {p}: ids not in the questions: {missing[:5]}")
+        return [by_id[i] for i in ids]
+    if sample_size is not None and sample_size < len(rows):
+        if sample_size < 0:
+            raise ValueError(f"sample_size must be >= 0, got {sample_size}")
+        return [rows[i] for i in random.Random(seed).sample(range(len(rows)), sample_size)]
+    return rows
+
+
+def shard_rows(rows: Sequence[Any], rank: int, world_size: int) -> list[Any]:
+    """``rows[rank::world_size]`` with argument checks.
+
+    Example:
+        >>> shard_rows(list(range(7)), 1, 3)
+        [1, 4]
+    """
+    if world_size < 1 or not 0 <= rank < world_size:
+        raise ValueError(f"shard_rows: need 0 <= rank < world_size, got rank={rank}, world={world_size}")
+    return list(rows[rank::world_size])

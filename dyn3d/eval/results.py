@@ -1,0 +1,189 @@
+"""The result log of an evaluation: one JSON line per question, resumable, mergeable over shards.
+
+* :func:`default_row` -- the result row of one Dyn-3D question (evaluation.md §4.1, D9);
+* :func:`read_results`, :func:`result_files`, :func:`done_ids` -- reading back, for resuming;
+* :func:`repair_tail` -- drop the partial last line a killed writer left;
+* :func:`merge_results` -- ``out/results.jsonl`` + ``out/shard_<i>/results.jsonl`` → one sorted file;
+* :func:`write_summary` -- ``summary.json`` and ``tables.md``, each written atomically.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from dyn3d.eval.config import PROTOCOL_VERSION
+from dyn3d.eval.parse import parse_answer
+from dyn3d.io.atomic import atomic_write_text, json_text
+from dyn3d.models.base import Query
+
+__all__ = [
+    "RESULTS_NAME",
+    "default_row",
+    "repair_tail",
+    "read_results",
+    "result_files",
+    "done_ids",
+    "merge_results",
+    "write_summary",
+]
+
+RESULTS_NAME = "results.jsonl"
+
+
+def _gold(q: Query) -> str:
+    return str(q.row.get("correct_answer", "")).strip().upper()
+
+
+def _text_of(q: Query, letter: str | None) -> str | None:
+    if letter is None:
+        return None
+    i = ord(letter) - ord("A")
+    return q.options[i] if 0 <= i < len(q.options) else None
+
+
+def default_row(q: Query, response: str, model_name: str, time_s: float) -> dict[str, Any]:
+    """The result row of one Dyn-3D question (evaluation.md §4.1; dyn3d's fields added, D9).
+
+    Example:
+        >>> q = Query("q1", (), "Which?", options=("1 m", "2 m"), row={"id": 1, "correct_answer": "B"})
+        >>> r = default_row(q, "<answer>B</answer>", "m", 0.5)
+        >>> r["predicted_answer"], r["is_correct"], r["predicted_text"], r["parse_rule"]
+        ('B', True, '2 m', 1)
+    """
+    parsed = parse_answer(response)
+    gold = _gold(q)
+    row = q.row
+    out = {
+        "id": row.get("id", q.id),
+        "type_name": row.get("type_name"),
+        "question": row.get("question"),
+        "correct_answer": gold,
+        "predicted_answer": parsed.letter,
+        "is_correct": parsed.letter is not None and parsed.letter == gold,
+        "raw_response": response,
+        "frame_paths": [str(p) for p in q.frames],
+        "scene_id": row.get("scene_id"),
+        "trajectory_name": row.get("trajectory_name"),
+        "type_id": row.get("type_id", row.get("type_name")),
+        "dimension": row.get("dimension"),
+        "delta_d_bucket": row.get("delta_d_bucket"),
+        "is_trap": row.get("is_trap", row.get("trap")),
+        "parse_rule": parsed.rule,
+        "answer_text": _text_of(q, gold if len(gold) == 1 else None),
+        "predicted_text": _text_of(q, parsed.letter),
+        "model": model_name,
+        "protocol_version": PROTOCOL_VERSION,
+        "time_s": round(time_s, 6),
+    }
+    for key in ("base_id", "shuffle_rotation"):
+        if key in row:
+            out[key] = row[key]
+    return out
+
+
+def repair_tail(path: str | Path) -> None:
+    """Drop a partial last line left by a killed writer, so appends stay valid JSON Lines."""
+    path = Path(path)
+    if not path.is_file() or path.stat().st_size == 0:
+        return
+    with path.open("rb+") as f:
+        f.seek(-1, os.SEEK_END)
+        if f.read(1) == b"\n":
+            return
+        f.seek(0)
+        data = f.read()
+        f.truncate(data.rfind(b"\n") + 1)
+
+
+def read_results(path: str | Path) -> list[dict[str, Any]]:
+    """Rows of a ``results.jsonl``; a partial last line (killed writer) is ignored."""
+    path = Path(path)
+    if not path.is_file():
+        return []
+    rows = []
+    with path.open(encoding="utf-8") as f:
+        lines = f.read().split("\n")
+    for n, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError as err:
+            if n == len(lines):  # unterminated last line: the batch in flight
+                break
+            raise ValueError(f"{path}:{n}: not valid JSON ({err.msg})") from err
+    return rows
+
+
+def result_files(out: str | Path, name: str = RESULTS_NAME) -> list[Path]:
+    """``out/<name>`` and every ``out/shard_<i>/<name>`` that exists."""
+    out = Path(out)
+    return [p for p in [out / name, *sorted(out.glob(f"shard_*/{name}"))] if p.is_file()]
+
+
+def done_ids(
+    out: str | Path, name: str = RESULTS_NAME, expect: dict[str, Any] | None = None
+) -> set[str]:
+    """Ids already answered in any result file under ``out`` (for resuming).
+
+    Args:
+        expect: fields every existing row must match (e.g. ``{"model": …, "frame_set": …}``), so that
+            a resumed run never mixes two models or two frame sets in one results folder.
+
+    Raises:
+        ValueError: an existing row disagrees with ``expect``.
+    """
+    ids = set()
+    for p in result_files(out, name):
+        for r in read_results(p):
+            for key, val in (expect or {}).items():
+                if key in r and r[key] != val:
+                    raise ValueError(
+                        f"{p} holds results with {key}={r[key]!r}, but this run has {key}={val!r}; "
+                        "use another output folder"
+                    )
+            ids.add(str(r["id"]))
+    return ids
+
+
+def merge_results(out: str | Path, name: str = RESULTS_NAME) -> list[dict[str, Any]]:
+    """Merge ``out/<name>`` and ``out/shard_<i>/<name>`` into ``out/<name>``.
+
+    De-duplicates by ``str(id)`` (a later shard wins, evaluation.md §4.1) and sorts by ``str(id)``.
+    The merged file is written atomically (:func:`dyn3d.io.atomic.atomic_write_text`).
+
+    Returns:
+        the merged rows.
+    """
+    out = Path(out)
+    files = [out / name] + sorted(
+        out.glob(f"shard_*/{name}"), key=lambda p: int(p.parent.name.split("_")[1] or 0)
+    )
+    merged: dict[str, dict[str, Any]] = {}
+    for p in files:
+        for r in read_results(p):
+            merged[str(r["id"])] = r
+    rows = [merged[k] for k in sorted(merged)]
+    atomic_write_text(out / name, "".join(json.dumps(r, ensure_ascii=False) + "\n" for r in rows))
+    return rows
+
+
+def write_summary(summary: Mapping[str, Any], out: str | Path, tables: str) -> list[Path]:
+    """Write ``out/summary.json`` (indent 2) and ``out/tables.md`` atomically; returns both paths.
+
+    Example:
+        >>> import tempfile
+        >>> paths = write_summary({"total": 0}, tempfile.mkdtemp(), "# empty\\n")
+        >>> [p.name for p in paths], paths[0].read_text()
+        (['summary.json', 'tables.md'], '{\\n  "total": 0\\n}\\n')
+    """
+    out = Path(out)
+    # allow_nan: a summary with a NaN protocol value is written as before rather than refused
+    return [
+        atomic_write_text(out / "summary.json", json_text(summary, indent=2, allow_nan=True)),
+        atomic_write_text(out / "tables.md", tables),
+    ]

@@ -1,0 +1,224 @@
+"""Dyn-3D evaluation: the resumable, sharded loop that asks a model every question.
+
+The pipeline of :func:`evaluate`:
+
+1. read ``<data>/questions.jsonl`` (benchmark.md §9.1) and validate every row
+   (:mod:`dyn3d.eval.questions`);
+2. select rows (``sample_size``/``seed`` or ``sample_file``), expand B17 rows into option-shuffled
+   variants when ``option_shuffle`` > 0 (evaluation.md §5), take this rank's shard
+   ``rows[rank::world_size]``;
+3. skip ids already present in any result file under ``out`` (resume, :mod:`dyn3d.eval.results`);
+4. for each batch: pose the :class:`~dyn3d.models.base.Query` objects (:mod:`dyn3d.eval.prompt`),
+   parse the responses (:func:`dyn3d.eval.parse.parse_answer`), append one JSON line per question
+   to ``results.jsonl`` and flush — a killed run loses at most the batch in flight;
+5. with several ranks: barrier, then rank 0 merges ``shard_<i>/results.jsonl`` (de-duplicated by id,
+   later shard wins, sorted by ``str(id)``) into ``out/results.jsonl``;
+6. write ``summary.json``, ``tables.md`` and the plots (:mod:`dyn3d.eval.report`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+from collections import Counter
+from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+from dyn3d.eval.config import EvalConfig, model_protocol, protocol_info
+from dyn3d.eval.prompt import make_queries, shuffle_options
+from dyn3d.eval.questions import load_questions, select_rows, shard_rows
+from dyn3d.eval.registry import load_model
+from dyn3d.eval.report import summarize, write_reports
+from dyn3d.eval.results import (
+    RESULTS_NAME,
+    default_row,
+    done_ids,
+    merge_results,
+    read_results,
+    repair_tail,
+    result_files,
+)
+from dyn3d.models.base import Query, respond
+
+__all__ = ["run_queries", "dist_env", "barrier", "evaluate"]
+
+
+def run_queries(
+    model: Any,
+    queries: Sequence[Query],
+    results_path: str | Path,
+    *,
+    model_name: str = "model",
+    batch_size: int = 8,
+    skip_ids: Iterable[str] = (),
+    make_row: Callable[[Query, str, str, float], dict[str, Any]] = default_row,
+    extra_fields: dict[str, Any] | None = None,
+    progress: bool = True,
+    desc: str = "eval",
+) -> list[dict[str, Any]]:
+    """Ask ``model`` every query not in ``skip_ids`` and append one result row per query.
+
+    Rows are written and flushed after each batch, so an interrupted run loses at most the batch in
+    flight; a partial last line from a killed writer is removed before appending.
+
+    Returns:
+        the rows written by this call.
+    """
+    path = Path(results_path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    repair_tail(path)
+    skip = {str(i) for i in skip_ids}
+    todo = [q for q in queries if q.id not in skip]
+    written: list[dict[str, Any]] = []
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(todo), desc=desc, unit="q", dynamic_ncols=True)
+    correct = parsed = 0
+    with path.open("a", encoding="utf-8") as f:
+        for start in range(0, len(todo), batch_size):
+            batch = todo[start : start + batch_size]
+            t0 = time.perf_counter()
+            responses = respond(model, batch)
+            dt = (time.perf_counter() - t0) / len(batch)
+            for q, resp in zip(batch, responses):
+                r = make_row(q, resp, model_name, dt)
+                if extra_fields:
+                    r.update(extra_fields)
+                correct += bool(r.get("is_correct"))
+                parsed += r.get("predicted_answer") is not None
+                f.write(json.dumps(r, ensure_ascii=False) + "\n")
+                written.append(r)
+            f.flush()
+            os.fsync(f.fileno())
+            if bar is not None:
+                bar.update(len(batch))
+                n = len(written)
+                bar.set_postfix(acc=f"{100 * correct / n:.1f}%", parsed=f"{100 * parsed / n:.0f}%")
+    if bar is not None:
+        bar.close()
+    return written
+
+
+def dist_env() -> tuple[int, int]:
+    """``(rank, world_size)`` from ``RANK``/``WORLD_SIZE`` (torchrun, accelerate); ``(0, 1)``."""
+    try:
+        return int(os.environ.get("RANK", 0)), int(os.environ.get("WORLD_SIZE", 1))
+    except ValueError as err:
+        raise ValueError(f"RANK/WORLD_SIZE must be integers: {err}") from err
+
+
+def barrier(world_size: int) -> bool:
+    """Synchronise the ranks through torch.distributed (gloo) if a rendezvous is configured."""
+    if world_size <= 1:
+        return True
+    if "MASTER_ADDR" not in os.environ:
+        return False
+    import torch.distributed as dist
+
+    if not dist.is_available():
+        return False
+    if dist.is_initialized():  # e.g. accelerate already set one up
+        dist.barrier()
+        return True
+    # One sync point is all the merge needs: create a gloo group, meet, and tear it down again.
+    dist.init_process_group("gloo")
+    try:
+        dist.barrier()
+    finally:
+        dist.destroy_process_group()
+    return True
+
+
+def evaluate(
+    data: str | Path,
+    model: Any,
+    out: str | Path,
+    config: EvalConfig | None = None,
+    *,
+    model_name: str | None = None,
+    **overrides: Any,
+) -> dict[str, Any]:
+    """Evaluate ``model`` on a built Dyn-3D benchmark.
+
+    Args:
+        data: benchmark directory (``questions.jsonl``, ``frames/``, ``metadata/``).
+        model: a :class:`~dyn3d.models.base.VLM` or :class:`~dyn3d.models.base.QueryModel`, or a
+            model spec string for :func:`dyn3d.eval.load_model` (``"random"``, ``"hf:PATH"``, …).
+        out: results directory (created). Holds ``results.jsonl``, ``summary.json``, ``tables.md``
+            and plots; shards write ``shard_<rank>/results.jsonl``.
+        config: :class:`~dyn3d.eval.config.EvalConfig`; keyword ``overrides`` replace its fields.
+        model_name: stored in every row; defaults to the spec string or the class name.
+
+    Returns:
+        the summary (merged over shards on rank 0; this shard's elsewhere).
+
+    Example:
+        >>> import json, tempfile
+        >>> from pathlib import Path
+        >>> d = Path(tempfile.mkdtemp())
+        >>> q = {"id": 1, "scene_id": "s", "trajectory_name": "fast", "type_name": "B1",
+        ...      "question": "How far?\\nA. 1 m\\nB. 2 m\\nC. 3 m\\nD. 4 m", "correct_answer": "B"}
+        >>> _ = (d / "questions.jsonl").write_text(json.dumps(q) + "\\n")
+        >>> evaluate(d, "oracle", d / "res", progress=False, plots=False)["accuracy"]
+        1.0
+    """
+    cfg = dataclasses.replace(config or EvalConfig(), **overrides)
+    data, out = Path(data), Path(out)
+    if isinstance(model, str):
+        model_name = model_name or model
+        model = load_model(model)
+    model_name = model_name or getattr(model, "name", type(model).__name__)
+    rank, world = dist_env()
+    rank = cfg.rank if cfg.rank is not None else rank
+    world = cfg.world_size if cfg.world_size is not None else world
+
+    rows = select_rows(load_questions(data / cfg.questions_file), cfg.sample_size, cfg.seed, cfg.sample_file)
+    if cfg.option_shuffle:
+        wanted = set(cfg.shuffle_types)
+        rows = [
+            v
+            for r in rows
+            if str(r.get("type_id") or r["type_name"]) in wanted
+            for v in shuffle_options(r, cfg.option_shuffle)
+        ]
+        if not rows:
+            raise ValueError(f"option_shuffle: no question of type {sorted(wanted)} in {data}")
+    mine = shard_rows(rows, rank, world)
+    out.mkdir(parents=True, exist_ok=True)
+    done = done_ids(out, expect={"model": model_name, "frame_set": cfg.frames})
+    results_path = out / (RESULTS_NAME if world == 1 else f"shard_{rank}/{RESULTS_NAME}")
+    frames_root = Path(cfg.frames_root) if cfg.frames_root else data / "frames"
+    meta_root = Path(cfg.metadata_root) if cfg.metadata_root else data / "metadata"
+    queries = make_queries([r for r in mine if str(r["id"]) not in done], frames_root, cfg.frames, meta_root)
+    run_queries(
+        model,
+        queries,
+        results_path,
+        model_name=model_name,
+        batch_size=cfg.batch_size,
+        extra_fields={"frame_set": cfg.frames},
+        progress=cfg.progress,
+        desc=f"eval[{rank}/{world}]" if world > 1 else "eval",
+    )
+
+    protocol = protocol_info(cfg, model_name, world_size=world, **model_protocol(model))
+    if world > 1:
+        if not (barrier(world) and cfg.merge):
+            return summarize(read_results(results_path), protocol=protocol)
+        if rank != 0:
+            return summarize(read_results(results_path), protocol=protocol)
+    all_rows = merge_results(out) if (world > 1 or len(result_files(out)) > 1) else read_results(results_path)
+    wanted_ids = {str(r["id"]) for r in rows}
+    all_rows = [r for r in all_rows if str(r["id"]) in wanted_ids]
+    protocol["frames_per_question"] = {
+        str(k): v for k, v in sorted(Counter(len(r.get("frame_paths") or []) for r in all_rows).items())
+    }
+    summary = summarize(all_rows, protocol=protocol, expected=len(rows))
+    if cfg.merge:
+        write_reports(summary, out, plots=cfg.plots)
+    return summary

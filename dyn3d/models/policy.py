@@ -1,0 +1,410 @@
+"""HFPolicy: one transformers VLM object that ``bench eval`` evaluates and the GSPO/SFT trainers train.
+
+Qwen2-VL, Qwen2.5-VL and Qwen3-VL (and every image-text-to-text checkpoint whose chat template takes
+the same content list) go through one message builder, :func:`chat_messages`, one image loader,
+:func:`dyn3d.models.images.load_images`, and one processor call, :func:`processor_inputs`:
+
+* evaluation (evaluation.md §2.1): one user turn whose content is one image entry per frame (in
+  order) followed by one text entry; ``apply_chat_template(add_generation_prompt=True)``; processor
+  ``max_pixels`` 200,704 (= 256·28²); greedy decoding, 256 new tokens; only the new tokens are
+  decoded, special tokens skipped;
+* training rows (benchmark.md §9.3, §9.4): the prompt text carries one ``<image>`` marker per image
+  and the images go where the markers are; an optional system message comes first.
+
+A prompt without markers is the evaluation layout, so ``"<image><image>Q?"`` and ``"Q?"`` with two
+frames give the same messages. Loading goes through :func:`dyn3d.models.loading.load_vlm`
+(AutoModelForImageTextToText + AutoProcessor, optional PEFT adapter).
+"""
+
+from __future__ import annotations
+
+import inspect
+import os
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from dyn3d.models.images import load_images
+
+__all__ = [
+    "HFPolicy",
+    "IMAGE_MARKER",
+    "EVAL_MAX_PIXELS",
+    "MESSAGE_BUILDERS",
+    "chat_messages",
+    "chat_text",
+    "processor_inputs",
+    "default_device",
+]
+
+IMAGE_MARKER = "<image>"
+EVAL_MAX_PIXELS = 200_704  # 256 * 28 * 28 (evaluation and SFT; RL rollouts use 100,352)
+
+Frames = Sequence[Any]  # paths or PIL images of one video, in temporal order
+Item = tuple[Any, ...]  # (frames, prompt) or (frames, prompt, response)
+
+
+def chat_messages(
+    prompt: str, num_images: int, *, system_prompt: str | None = None, where: str = "row"
+) -> list[dict[str, Any]]:
+    """The Qwen-VL chat messages of one prompt with ``num_images`` image slots.
+
+    With ``<image>`` markers in ``prompt`` the images go where the markers are (empty text pieces are
+    dropped); without, the ``num_images`` image entries come first, then the whole prompt as one
+    text entry (evaluation.md §2.1).
+
+    Args:
+        prompt: the user text.
+        num_images: number of images of the prompt.
+        system_prompt: optional system message (none in the paper's data).
+        where: prefix of the error message (for example the training row ``file:line``).
+
+    Raises:
+        ValueError: the prompt has markers, but not ``num_images`` of them.
+
+    Example:
+        >>> chat_messages("Q?", 2)
+        [{'role': 'user', 'content': [{'type': 'image'}, {'type': 'image'}, {'type': 'text', 'text': 'Q?'}]}]
+        >>> chat_messages("<image><image>Q?", 2) == chat_messages("Q?", 2)
+        True
+        >>> chat_messages("A<image>B", 1, system_prompt="S")[0]
+        {'role': 'system', 'content': 'S'}
+    """
+    content: list[dict[str, Any]] = []
+    if IMAGE_MARKER in prompt:
+        pieces = prompt.split(IMAGE_MARKER)
+        if len(pieces) - 1 != num_images:
+            raise ValueError(
+                f"{where}: prompt has {len(pieces) - 1} '{IMAGE_MARKER}' markers but {num_images} images"
+            )
+        for i, piece in enumerate(pieces):
+            if i > 0:
+                content.append({"type": "image"})
+            if piece:
+                content.append({"type": "text", "text": piece})
+    else:
+        content = [{"type": "image"} for _ in range(num_images)]
+        content.append({"type": "text", "text": prompt})
+    messages: list[dict[str, Any]] = []
+    if system_prompt:
+        messages.append({"role": "system", "content": system_prompt})
+    messages.append({"role": "user", "content": content})
+    return messages
+
+
+#: Message layout per ``HFPolicy(family=...)``: ``builder(prompt, num_images, *, system_prompt, where)``.
+MESSAGE_BUILDERS: dict[str, Callable[..., list[dict[str, Any]]]] = {"qwen": chat_messages}
+
+
+def chat_text(processor: Any, messages: list[dict[str, Any]], *, add_generation_prompt: bool = True) -> str:
+    """The chat-templated text of ``messages`` (what the tokenizer sees)."""
+    return processor.apply_chat_template(
+        messages, tokenize=False, add_generation_prompt=add_generation_prompt
+    )
+
+
+@contextmanager
+def _left_padding(processor: Any) -> Iterator[None]:
+    # Batched generation appends on the right, so rows are padded on the left. Set only for the
+    # call: the processor's own setting is what a checkpoint saves.
+    tok = getattr(processor, "tokenizer", processor)
+    old = getattr(tok, "padding_side", None)
+    # A fast tokenizer's padding call also switches its Rust backend's padding on, and a saved
+    # tokenizer.json records that; switch it back so a checkpoint saves what was loaded.
+    backend = getattr(tok, "_tokenizer", None)
+    backend_padding = getattr(backend, "padding", None) if backend is not None else None
+    tok.padding_side = "left"
+    try:
+        yield
+    finally:
+        if old is not None:
+            tok.padding_side = old
+        if backend is not None and backend_padding is None and hasattr(backend, "no_padding"):
+            backend.no_padding()
+
+
+def processor_inputs(processor: Any, texts: Sequence[str], images: Sequence[Any]) -> Any:
+    """Processor inputs of chat-templated ``texts``: a ``BatchFeature`` of tensors.
+
+    Args:
+        texts: N chat-templated texts (:func:`chat_text`).
+        images: all RGB PIL images of the N texts, flat, in text order (one per image slot).
+
+    Returns:
+        ``input_ids``/``attention_mask`` [N, L] left-padded to the longest text, plus the vision
+        tensors (``pixel_values`` [patches, D], ``image_grid_thw`` [num_images, 3], …).
+    """
+    kwargs: dict[str, Any] = {"text": list(texts), "return_tensors": "pt", "padding": True}
+    if len(images):
+        kwargs["images"] = list(images)
+    with _left_padding(processor):
+        return processor(**kwargs)
+
+
+def default_device() -> str:
+    """``cuda:$LOCAL_RANK`` when CUDA is present, else ``"cpu"`` (one GPU per rank)."""
+    import torch
+
+    if torch.cuda.is_available():
+        return f"cuda:{int(os.environ.get('LOCAL_RANK', 0))}"
+    return "cpu"
+
+
+def _model_device(model: Any) -> Any:
+    dev = getattr(model, "device", None)
+    if dev is None:
+        dev = next(model.parameters()).device
+    return dev
+
+
+class HFPolicy:
+    """A transformers VLM with its processor: evaluated through :meth:`generate`, trained through
+    :meth:`encode` (the same object, so evaluation after a training step sees the new weights).
+
+    Args:
+        model: an image-text-to-text model (a trainer may replace it by its PEFT-wrapped version).
+        processor: its multimodal processor.
+        family: message layout, a key of :data:`MESSAGE_BUILDERS` (``"qwen"``).
+        max_pixels: image processor pixel budget, set on ``processor``; ``None`` keeps the
+            processor's own.
+        max_new_tokens: generation budget (256, D3).
+        system_prompt: default system message of :meth:`build_messages` (none in the paper).
+        suppress_vision_tokens: forbid generating image/video/vision-start tokens (they carry no
+            text and would desynchronise the multimodal position ids of models run from random
+            init; real checkpoints never emit them).
+        device: the label reported as ``device`` while the model is there (default: the model's).
+        name: the model name evaluation records.
+
+    Example:
+        >>> import tempfile
+        >>> from dyn3d.models.tiny import build_tiny_vlm
+        >>> policy = HFPolicy.from_pretrained(build_tiny_vlm(tempfile.mkdtemp()), max_new_tokens=2)
+        >>> policy.build_messages(["f1.jpg", "f2.jpg"], "Q?")[0]["content"][1:]
+        [{'type': 'image'}, {'type': 'text', 'text': 'Q?'}]
+        >>> len(policy.generate([([], "Q?")]))
+        1
+    """
+
+    name = "hf"
+
+    def __init__(
+        self,
+        model: Any,
+        processor: Any,
+        *,
+        family: str = "qwen",
+        max_pixels: int | None = None,
+        max_new_tokens: int = 256,
+        system_prompt: str | None = None,
+        suppress_vision_tokens: bool = True,
+        device: Any = None,
+        name: str = "hf",
+    ) -> None:
+        if family not in MESSAGE_BUILDERS:
+            raise ValueError(
+                f"HFPolicy: family must be one of {sorted(MESSAGE_BUILDERS)}, got {family!r}"
+            )
+        if max_pixels is not None:
+            from dyn3d.models.loading import set_max_pixels
+
+            set_max_pixels(processor, max_pixels)
+        self.model, self.processor = model, processor
+        self.family = family
+        self.max_pixels = max_pixels
+        self.max_new_tokens = int(max_new_tokens)
+        self.system_prompt = system_prompt
+        self.suppress_vision_tokens = bool(suppress_vision_tokens)
+        self._device_label = None if device is None else str(device)
+        self.name = name
+
+    @classmethod
+    def from_pretrained(
+        cls,
+        name_or_path: str | Path,
+        *,
+        dtype: Any = None,
+        device: Any = None,
+        trust_remote_code: bool = False,
+        adapter: str | Path | None = None,
+        max_pixels: int | None = EVAL_MAX_PIXELS,
+        image_processor_kwargs: dict[str, Any] | None = None,
+        **kwargs: Any,
+    ) -> HFPolicy:
+        """Load model and processor with :func:`~dyn3d.models.loading.load_vlm`.
+
+        Args:
+            name_or_path: hub id or local directory of the (merged) checkpoint.
+            dtype: ``"bfloat16"`` (paper), ``"float32"``, a torch dtype, or ``None`` (checkpoint
+                default).
+            device: where to move the model; ``None`` leaves it on CPU (trainers move it, after
+                LoRA is added there); ``"auto"`` = :func:`default_device`.
+            trust_remote_code: forwarded to transformers.
+            adapter: optional PEFT adapter directory (e.g. the Kinematic-GSPO LoRA).
+            max_pixels: image processor pixel budget (200,704); ``None`` keeps the checkpoint's.
+            image_processor_kwargs: attributes set on the image processor (InternVL-HF: single tile).
+            **kwargs: :class:`HFPolicy` options (``max_new_tokens``, ``system_prompt``, …).
+        """
+        from dyn3d.models.loading import load_vlm
+
+        allowed = set(inspect.signature(cls.__init__).parameters) - {"self", "model", "processor"}
+        for key in kwargs:
+            if key not in allowed:  # fail before loading weights
+                raise TypeError(f"HFPolicy.from_pretrained() got an unexpected keyword argument {key!r}")
+        if device == "auto":
+            device = default_device()
+        model, processor = load_vlm(
+            name_or_path,
+            dtype=dtype,
+            device=device,
+            adapter_path=adapter,
+            max_pixels=max_pixels,
+            trust_remote_code=trust_remote_code,
+            image_processor_kwargs=image_processor_kwargs,
+        )
+        kwargs.setdefault("name", f"hf:{name_or_path}")
+        return cls(model, processor, max_pixels=max_pixels, device=device, **kwargs)
+
+    # ------------------------------------------------------------------ reported settings
+
+    @property
+    def tokenizer(self) -> Any:
+        return getattr(self.processor, "tokenizer", self.processor)
+
+    @property
+    def dtype(self) -> str:
+        return str(getattr(self.model, "dtype", None))
+
+    @property
+    def device(self) -> str:
+        """Where the model is (the ``device`` label it was loaded with while it is still there)."""
+        import torch
+
+        actual = torch.device(_model_device(self.model))
+        if self._device_label is not None:
+            want = torch.device(self._device_label)
+            if want.type == actual.type and want.index in (None, actual.index):
+                return self._device_label
+        return str(actual)
+
+    # ------------------------------------------------------------------ messages and inputs
+
+    def build_messages(
+        self,
+        frames: Frames | int,
+        prompt: str,
+        *,
+        system_prompt: str | None = None,
+        where: str = "row",
+    ) -> list[dict[str, Any]]:
+        """Chat messages of one question: ``frames`` (or their count) and the user ``prompt``.
+
+        ``system_prompt`` defaults to the policy's; see :func:`chat_messages` for the layout.
+        """
+        n = frames if isinstance(frames, int) else len(frames)
+        builder = MESSAGE_BUILDERS[self.family]
+        system = system_prompt if system_prompt is not None else self.system_prompt
+        return builder(prompt, n, system_prompt=system, where=where)
+
+    def prompt_text(
+        self,
+        frames: Frames | int,
+        prompt: str,
+        *,
+        response: str | None = None,
+        add_generation_prompt: bool = True,
+        system_prompt: str | None = None,
+        where: str = "row",
+    ) -> str:
+        """The chat-templated text of one question; with ``response``, the whole exchange (the
+        assistant turn as the template renders it, no generation prompt)."""
+        messages = self.build_messages(frames, prompt, system_prompt=system_prompt, where=where)
+        if response is not None:
+            messages.append({"role": "assistant", "content": [{"type": "text", "text": response}]})
+            add_generation_prompt = False
+        return chat_text(self.processor, messages, add_generation_prompt=add_generation_prompt)
+
+    def encode(
+        self,
+        items: Sequence[Item],
+        *,
+        add_generation_prompt: bool = True,
+        system_prompt: str | None = None,
+        where: str | None = None,
+    ) -> Any:
+        """Processor inputs of a batch of ``(frames, prompt)`` or ``(frames, prompt, response)`` items.
+
+        Frames are paths or PIL images (read with :func:`~dyn3d.models.images.load_images`);
+        ``where`` prefixes error messages (missing image, marker count).
+
+        Returns:
+            a ``BatchFeature``: ``input_ids``/``attention_mask`` [N, L] left-padded, and the vision
+            tensors of all images in item order (:func:`processor_inputs`).
+        """
+        texts: list[str] = []
+        images: list[Any] = []
+        for frames, prompt, *rest in items:
+            imgs = load_images(frames, where=where)
+            texts.append(
+                self.prompt_text(
+                    imgs,
+                    prompt,
+                    response=rest[0] if rest else None,
+                    add_generation_prompt=add_generation_prompt,
+                    system_prompt=system_prompt,
+                    where=where or "row",
+                )
+            )
+            images.extend(imgs)
+        return processor_inputs(self.processor, texts, images)
+
+    # ------------------------------------------------------------------ evaluation half (VLM)
+
+    def _suppress_ids(self) -> list[int] | None:
+        if not self.suppress_vision_tokens:
+            return None
+        cfg = getattr(self.model, "config", None)
+        keys = ("image_token_id", "video_token_id", "vision_start_token_id")
+        ids = [getattr(cfg, k, None) for k in keys]
+        return [int(i) for i in ids if i is not None] or None
+
+    def _run(self, items: Sequence[tuple[Frames, str]], gen: dict[str, Any]) -> list[str]:
+        import torch
+
+        inputs = self.encode(items)
+        dev = _model_device(self.model)
+        inputs = {k: (v.to(dev) if hasattr(v, "to") else v) for k, v in inputs.items()}
+        kwargs: dict[str, Any] = {
+            "max_new_tokens": self.max_new_tokens,
+            "do_sample": False,
+            "pad_token_id": self.tokenizer.pad_token_id,
+        }
+        suppress = self._suppress_ids()
+        if suppress:
+            kwargs["suppress_tokens"] = suppress
+        kwargs.update(gen)
+        training = bool(getattr(self.model, "training", False))
+        self.model.eval()  # a trainer may hand the model over in train mode (dropout)
+        try:
+            with torch.no_grad():
+                out = self.model.generate(**inputs, **kwargs)
+        finally:
+            if training:
+                self.model.train()
+        new = out[:, inputs["input_ids"].shape[1] :]
+        return list(self.tokenizer.batch_decode(new, skip_special_tokens=True))
+
+    def generate(self, queries: Sequence[tuple[Frames, str]], **gen: Any) -> list[str]:
+        """Greedy responses to ``(frames, prompt)`` pairs (the :class:`~dyn3d.models.base.VLM`
+        protocol), batched; items without frames go in their own (text-only) batch.
+
+        ``gen`` overrides the generation settings (``max_new_tokens``, ``do_sample``, …).
+        """
+        out: list[str | None] = [None] * len(queries)
+        with_frames = [i for i, (f, _) in enumerate(queries) if len(f)]
+        without = [i for i, (f, _) in enumerate(queries) if not len(f)]
+        for group in (with_frames, without):
+            if group:
+                for i, r in zip(group, self._run([queries[i] for i in group], gen), strict=True):
+                    out[i] = r
+        return [r or "" for r in out]

@@ -1,0 +1,492 @@
+"""The trainer engine: what Kinematic-GSPO and answer-only SFT share (``rl.md`` §3–§5).
+
+:class:`BaseTrainer` owns the runtime and the bookkeeping; a trainer subclass says only what one
+optimiser step is:
+
+* **runtime**: ``accelerate`` (DDP, FSDP or DeepSpeed come from the user's accelerate config;
+  CPU-only multi-process launches use gloo), seeds, the world-size checks;
+* **policy**: a :class:`dyn3d.models.HFPolicy` (``policy=``, or ``model=`` + ``processor=``, or
+  loaded from ``config.model_name_or_path``) whose ``.model`` becomes the trained (PEFT) model;
+* **LoRA** on the language model (vision tower frozen), or full fine-tuning;
+* **optimiser and scheduler**: AdamW and a warm-up + cosine/linear/constant ``LambdaLR`` by default,
+  or the user's ``optimizers=(optimizer, scheduler)``;
+* **checkpoints** (:mod:`dyn3d.rl.checkpoint`): staged and renamed into place whole, sharded
+  optimiser states per rank, ``save_total_limit``, bit-exact resume refused on another world size;
+* **logging**: ``logs/metrics.jsonl`` (and TensorBoard when installed), tqdm, ``history``;
+* **callbacks** (:mod:`dyn3d.rl.callbacks`): ``on_step``, ``on_rollout``, ``on_save``.
+
+Subclass contract: set ``tracker_project`` and ``progress_desc``; implement
+:meth:`BaseTrainer._load_dataset` and :meth:`BaseTrainer._training_steps` (a generator yielding the
+metrics of each optimiser step it takes, already passed to :meth:`BaseTrainer._record`); optionally
+override the other ``_``-hooks (world-size checks, extra setup, warm-up, accumulation steps).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import Any, ClassVar
+
+import torch
+from torch import Tensor
+
+from dyn3d.rl.callbacks import call_callbacks
+from dyn3d.rl.checkpoint import (
+    TRAINER_STATE,
+    checkpoint_dir,
+    commit_checkpoint,
+    find_latest_checkpoint,
+    read_trainer_state,
+    rng_state,
+    rotate_checkpoints,
+    set_rng_state,
+    staging_dir,
+    write_trainer_state,
+)
+from dyn3d.rl.config import TrainerConfig
+from dyn3d.rl.lora import attach_adapter
+from dyn3d.rl.optim import Optimizers, build_optimizer, build_scheduler, check_optimizers
+
+__all__ = ["BaseTrainer", "init_distributed", "load_policy", "shuffled_positions"]
+
+
+def init_distributed() -> None:
+    """Initialise ``torch.distributed`` with gloo for CPU-only multi-process launches (torchrun)."""
+    import torch.distributed as dist
+
+    if (
+        int(os.environ.get("WORLD_SIZE", "1")) > 1
+        and dist.is_available()
+        and not dist.is_initialized()
+        and not torch.cuda.is_available()
+    ):
+        dist.init_process_group(backend="gloo")
+
+
+def load_policy(
+    config: TrainerConfig,
+    policy: Any = None,
+    model: Any = None,
+    processor: Any = None,
+    *,
+    owner: str = "trainer",
+) -> Any:
+    """The policy a trainer trains: ``policy`` itself, ``model`` + ``processor`` wrapped in an
+    :class:`~dyn3d.models.policy.HFPolicy`, or one loaded from ``config.model_name_or_path``
+    (dtype, ``max_pixels``, ``image_processor_kwargs``, ``trust_remote_code`` from the config).
+
+    Any object with ``.model`` and ``.processor`` attributes serves as ``policy``.
+    """
+    from dyn3d.models.policy import HFPolicy
+
+    if policy is not None:
+        if model is not None or processor is not None:
+            raise ValueError(f"{owner}: pass either policy= or model= and processor=, not both")
+        for attr in ("model", "processor"):
+            if not hasattr(policy, attr):
+                raise ValueError(f"{owner}: policy has no .{attr} (expected an HFPolicy)")
+        return policy
+    if model is not None:
+        if processor is None:
+            raise ValueError(f"{owner}: a processor is required when a model is given")
+        return HFPolicy(model, processor, system_prompt=config.system_prompt)
+    if not config.model_name_or_path:
+        raise ValueError(
+            f"{type(config).__name__}.model_name_or_path is empty and no model was given"
+        )
+    return HFPolicy.from_pretrained(
+        config.model_name_or_path,
+        dtype=None if config.dtype == "auto" else config.dtype,
+        max_pixels=config.max_pixels,
+        trust_remote_code=config.trust_remote_code,
+        image_processor_kwargs=config.image_processor_kwargs,
+        system_prompt=config.system_prompt,
+    )
+
+
+def shuffled_positions(n: int, seed: int, start: int, count: int) -> list[int]:
+    """Indices ``0..n-1`` for global data positions ``[start, start + count)``: a fresh seeded
+    permutation per pass over the data (``seed·1,000,003 + pass``), so a position alone fixes the
+    sample and a checkpointed position resumes the same order.
+
+    Example:
+        >>> a = shuffled_positions(4, 1, 0, 8)
+        >>> sorted(a[:4]) == sorted(a[4:]) == [0, 1, 2, 3], a[5:7] == shuffled_positions(4, 1, 5, 2)
+        (True, True)
+    """
+    out: list[int] = []
+    perms: dict[int, list[int]] = {}
+    for pos in range(start, start + count):
+        epoch, k = divmod(pos, n)
+        if epoch not in perms:
+            g = torch.Generator().manual_seed(seed * 1_000_003 + epoch)
+            perms[epoch] = torch.randperm(n, generator=g).tolist()
+        out.append(perms[epoch][k])
+    return out
+
+
+class BaseTrainer:
+    """Shared runtime, policy, LoRA, optimiser, checkpoints, logging and callbacks of dyn3d trainers.
+
+    Args:
+        config: a :class:`~dyn3d.rl.config.TrainerConfig` subclass.
+        policy: an :class:`~dyn3d.models.policy.HFPolicy` (or any object with ``.model`` and
+            ``.processor``); its ``.model`` is replaced by the trained (PEFT) model, so evaluating
+            the same object after training sees the new weights; a given policy keeps its own
+            processor settings (the config's ``max_pixels`` and ``image_processor_kwargs`` apply
+            only when the trainer loads the model). Default: ``model`` + ``processor``, else loaded
+            from ``config.model_name_or_path``.
+        model, processor: a transformers VLM (optionally already a ``PeftModel``, used as is) and
+            its processor, instead of ``policy``.
+        train_dataset: the subclass's dataset (default: built from ``config.train_file``).
+        optimizers: ``(optimizer, scheduler)``; each ``None`` (AdamW from the config; linear
+            warm-up then ``config.lr_scheduler``), an instance, or a factory (``params ->
+            optimizer``, ``optimizer -> scheduler``); see :mod:`dyn3d.rl.optim`.
+        callbacks: objects with optional ``on_step``, ``on_rollout``, ``on_save`` (see
+            :mod:`dyn3d.rl.callbacks`).
+        accelerator: an ``accelerate.Accelerator`` (default: built here, with the jsonl tracker).
+
+    After :meth:`train`, ``history`` holds one metrics dict per optimiser step.
+    """
+
+    #: accelerate tracker project name
+    tracker_project: ClassVar[str] = "dyn3d"
+    #: tqdm description
+    progress_desc: ClassVar[str] = "training"
+    #: reseed with ``seed + process index`` after setup (independent sampling streams per rank)
+    seed_per_process: ClassVar[bool] = False
+    #: log the last step even when it is not a multiple of ``logging_steps``
+    log_last_step: ClassVar[bool] = False
+
+    def __init__(
+        self,
+        config: TrainerConfig,
+        *,
+        policy: Any = None,
+        model: Any = None,
+        processor: Any = None,
+        train_dataset: Any = None,
+        optimizers: Optimizers | None = None,
+        callbacks: Sequence[Any] | None = None,
+        accelerator: Any = None,
+    ) -> None:
+        from accelerate.utils import set_seed
+
+        config.validate()
+        self.config = cfg = config
+        self.callbacks = list(callbacks or ())
+        init_distributed()
+        self.output_dir = Path(cfg.output_dir)
+        self.resume_dir = self._resolve_resume(cfg.resume_from)
+        resume_step = 0
+        if self.resume_dir is not None:
+            resume_step = int(read_trainer_state(self.resume_dir)["step"])
+        self.accelerator = acc = (
+            accelerator if accelerator is not None else self._build_accelerator(resume_step)
+        )
+        self.world = acc.num_processes
+        self.rank = acc.process_index
+        self._check_world_size()
+
+        # identical LoRA initialisation on every rank
+        set_seed(cfg.seed)
+        self.policy = load_policy(cfg, policy, model, processor, owner=type(self).__name__)
+        self.processor = self.policy.processor
+        self.tokenizer = getattr(self.processor, "tokenizer", self.processor)
+        self.pad_token_id = self.tokenizer.pad_token_id
+        if self.pad_token_id is None:
+            self.pad_token_id = self.tokenizer.eos_token_id
+        model, self._is_peft = attach_adapter(self.policy.model, cfg)
+        self.policy.model = model
+
+        self.dataset = self._load_dataset(train_dataset)
+        self.image_root = getattr(self.dataset, "project_root", None)
+        self._setup(model)
+        self.max_steps = self._total_steps()
+
+        owner = type(self).__name__
+        optimizer, scheduler = check_optimizers(optimizers, owner)
+        optimizer = build_optimizer(model, cfg, optimizer, owner)
+        acc.gradient_accumulation_steps = self._accumulation_steps()
+        self.model, self.optimizer = acc.prepare(model, optimizer)
+        self.policy.model = self._unwrapped
+        self._after_prepare()
+        # stepped by hand once per optimiser step (accelerate's wrapper would step it once per
+        # process)
+        self.scheduler = build_scheduler(
+            getattr(self.optimizer, "optimizer", self.optimizer),
+            scheduler,
+            cfg.lr_scheduler,
+            self._warmup_steps(),
+            self.max_steps,
+            owner,
+        )
+
+        self.step = 0
+        self.data_position = 0
+        self.history: list[dict[str, float]] = []
+        if self.seed_per_process:
+            set_seed(cfg.seed, device_specific=True)
+        if self.resume_dir is not None:
+            self._load_checkpoint(self.resume_dir)
+        if acc.is_main_process:
+            self.output_dir.mkdir(parents=True, exist_ok=True)
+        acc.init_trackers(self.tracker_project, config=_flat_config(cfg.to_dict()))
+
+    # ------------------------------------------------------------------ subclass hooks
+
+    def _load_dataset(self, train_dataset: Any) -> Any:
+        """The training dataset (``train_dataset`` or one read from ``config.train_file``)."""
+        raise NotImplementedError
+
+    def _training_steps(self) -> Iterator[dict[str, float]]:
+        """Take the next optimiser step(s); yield each step's metrics after :meth:`_record`.
+
+        A checkpoint may be written after the generator is exhausted (GSPO: one rollout; SFT: one
+        step), never inside it.
+        """
+        raise NotImplementedError
+
+    def _check_world_size(self) -> None:
+        """Raise ``ValueError`` when the config cannot be split over ``self.world`` processes."""
+
+    def _setup(self, model: Any) -> None:
+        """Extra setup after the adapter and the dataset, before the optimiser is built."""
+
+    def _after_prepare(self) -> None:
+        """Extra setup after ``accelerator.prepare`` (the model is on its device)."""
+
+    def _total_steps(self) -> int:
+        return int(self.config.max_steps)  # type: ignore[arg-type]
+
+    def _warmup_steps(self) -> int:
+        return 0
+
+    def _accumulation_steps(self) -> int:
+        """Micro-batches per optimiser step on each process (accelerate's accumulation)."""
+        return 1
+
+    def _progress_postfix(self, metrics: Mapping[str, float]) -> dict[str, str]:
+        return {"loss": f"{metrics['loss']:.4f}"}
+
+    def _reset_logs(self, resume_step: int) -> None:
+        """Main process, before the trackers open: drop log lines written after ``resume_step``."""
+
+    # ------------------------------------------------------------------ setup
+
+    @property
+    def _unwrapped(self) -> Any:
+        return self.accelerator.unwrap_model(self.model)
+
+    def _resolve_resume(self, resume_from: str | None) -> Path | None:
+        if not resume_from:
+            return None
+        if resume_from == "latest":
+            return find_latest_checkpoint(self.config.output_dir)
+        p = Path(resume_from)
+        if not (p / TRAINER_STATE).is_file():
+            raise ValueError(
+                f"{type(self.config).__name__}.resume_from = {resume_from!r}: no "
+                f"{TRAINER_STATE} in that directory"
+            )
+        return p
+
+    def _build_accelerator(self, resume_step: int) -> Any:
+        from accelerate import Accelerator, PartialState
+
+        from dyn3d.rl.tracking import JsonlTracker
+
+        trackers: list[Any] = []
+        if "tensorboard" in self.config.log_with and _has_tensorboard():
+            trackers.append("tensorboard")
+        # the jsonl tracker touches files, so only the main process may build it
+        state = PartialState(cpu=not torch.cuda.is_available())
+        if state.is_main_process:
+            self._reset_logs(resume_step)
+            trackers.append(
+                JsonlTracker(self.output_dir / "logs" / "metrics.jsonl", resume_step=resume_step)
+            )
+        return Accelerator(
+            cpu=not torch.cuda.is_available(),
+            log_with=trackers or None,
+            project_dir=str(self.output_dir),
+        )
+
+    # ------------------------------------------------------------------ training loop
+
+    def _record(self, metrics: dict[str, float]) -> None:
+        """Append ``metrics`` of step ``self.step`` to ``history`` and log them when due."""
+        self.history.append(metrics)
+        if self.step % self.config.logging_steps == 0 or (
+            self.log_last_step and self.step == self.max_steps
+        ):
+            self.accelerator.log(metrics, step=self.step)
+
+    def train(
+        self, on_step: Callable[[int, dict[str, float]], Any] | None = None
+    ) -> dict[str, Any]:
+        """Run until ``max_steps`` optimiser steps; returns ``{"step", "metrics"}`` (last step's).
+
+        ``on_step(step, metrics)`` is called after every optimiser step, after the callbacks'
+        ``on_step``; either returning ``False`` stops training (GSPO finishes the rollout's
+        steps first) and writes a checkpoint.
+        """
+        from tqdm.auto import tqdm
+
+        cfg, acc = self.config, self.accelerator
+        bar = tqdm(
+            total=self.max_steps,
+            initial=self.step,
+            desc=self.progress_desc,
+            disable=not (cfg.progress_bar and acc.is_local_main_process),
+            dynamic_ncols=True,
+        )
+        last: dict[str, float] = {}
+        last_saved = self.step
+        stop = False
+        while self.step < self.max_steps and not stop:
+            for metrics in self._training_steps():
+                last = metrics
+                bar.update(1)
+                bar.set_postfix(**self._progress_postfix(metrics))
+                if not call_callbacks(self.callbacks, "on_step", self, self.step, metrics):
+                    stop = True
+                if on_step is not None and on_step(self.step, metrics) is False:
+                    stop = True
+            if (
+                self.step // cfg.save_steps > last_saved // cfg.save_steps
+                or self.step >= self.max_steps
+                or stop
+            ):
+                self.save_checkpoint()
+                last_saved = self.step
+        bar.close()
+        self.save_adapter(self.output_dir / "adapter")
+        if acc.is_main_process:
+            from dyn3d.rl.tracking import plot_metrics
+
+            metrics_file = self.output_dir / "logs" / "metrics.jsonl"
+            if metrics_file.is_file():
+                plot_metrics(metrics_file, self.output_dir / "logs" / "metrics.png")
+        acc.end_training()
+        return {"step": self.step, "metrics": last}
+
+    # ------------------------------------------------------------------ checkpoints
+
+    def save_adapter(self, path: str | Path) -> None:
+        """Save the trained adapter (PEFT layout, safetensors) — or the full model without LoRA."""
+        acc = self.accelerator
+        state = acc.get_state_dict(self.model)
+        if acc.is_main_process:
+            unwrapped = self._unwrapped
+            if self._is_peft:
+                # frozen embedding / lm_head weights stay out of the adapter file
+                unwrapped.save_pretrained(
+                    str(path),
+                    state_dict=state,
+                    safe_serialization=True,
+                    save_embedding_layers=False,
+                )
+            else:
+                unwrapped.save_pretrained(str(path), state_dict=state, safe_serialization=True)
+                self.processor.save_pretrained(str(path))
+        acc.wait_for_everyone()
+
+    @property
+    def _sharded_optimizer(self) -> bool:
+        return str(self.accelerator.distributed_type).split(".")[-1] in ("FSDP", "DEEPSPEED")
+
+    def _optimizer_file(self, ckpt: Path) -> Path:
+        if self._sharded_optimizer:
+            # each rank holds its own shard of the optimizer state
+            return ckpt / f"optimizer_{self.rank}.pt"
+        return ckpt / "optimizer.pt"
+
+    def _trainer_state(self) -> dict[str, Any]:
+        return {
+            "step": self.step,
+            "data_position": self.data_position,
+            "world_size": self.world,
+            "config": self.config.to_dict(),
+        }
+
+    def save_checkpoint(self) -> Path:
+        """Write ``output_dir/checkpoint-<step>`` (staged, then renamed whole); returns its path."""
+        acc = self.accelerator
+        final = checkpoint_dir(self.output_dir, self.step)
+        staging = staging_dir(self.output_dir, self.step)
+        if acc.is_main_process:
+            if staging.exists():  # left by a run that crashed while saving
+                shutil.rmtree(staging)
+            staging.mkdir(parents=True)
+        acc.wait_for_everyone()
+        self.save_adapter(staging / "adapter")
+        if self._sharded_optimizer:
+            torch.save(self.optimizer.state_dict(), self._optimizer_file(staging))
+        if acc.is_main_process:
+            if not self._sharded_optimizer:
+                torch.save(self.optimizer.state_dict(), self._optimizer_file(staging))
+            torch.save(self.scheduler.state_dict(), staging / "scheduler.pt")
+            write_trainer_state(staging, self._trainer_state())
+        torch.save(rng_state(), staging / f"rng_state_{self.rank}.pt")
+        acc.wait_for_everyone()
+        if acc.is_main_process:
+            commit_checkpoint(staging, final)
+            rotate_checkpoints(self.output_dir, self.config.save_total_limit, keep=final)
+        acc.wait_for_everyone()
+        call_callbacks(self.callbacks, "on_save", self, final)
+        return final
+
+    def _load_checkpoint(self, ckpt: Path) -> None:
+        from safetensors.torch import load_file
+
+        state = read_trainer_state(ckpt)
+        if int(state.get("world_size", self.world)) != self.world:
+            raise ValueError(
+                f"{ckpt}: written by {state.get('world_size')} processes, resuming with {self.world} "
+                "would change the data split and sampling streams"
+            )
+        unwrapped = self._unwrapped
+        if self._is_peft:
+            from peft import set_peft_model_state_dict
+
+            weights = load_file(str(ckpt / "adapter" / "adapter_model.safetensors"))
+            res = set_peft_model_state_dict(unwrapped, weights)
+            if getattr(res, "unexpected_keys", None):
+                raise ValueError(f"{ckpt}: adapter has unexpected keys {res.unexpected_keys[:5]}")
+        else:
+            sd: dict[str, Tensor] = {}
+            for f in sorted((ckpt / "adapter").glob("*.safetensors")):
+                sd.update(load_file(str(f)))
+            unwrapped.load_state_dict(sd, strict=False)
+        self.optimizer.load_state_dict(
+            torch.load(self._optimizer_file(ckpt), map_location="cpu", weights_only=True)
+        )
+        self.scheduler.load_state_dict(
+            torch.load(ckpt / "scheduler.pt", map_location="cpu", weights_only=True)
+        )
+        rng_file = ckpt / f"rng_state_{self.rank}.pt"
+        if rng_file.is_file():
+            set_rng_state(torch.load(rng_file, map_location="cpu", weights_only=True))
+        self.step = int(state["step"])
+        self.data_position = int(state["data_position"])
+
+
+def _has_tensorboard() -> bool:
+    import importlib.util
+
+    return (
+        importlib.util.find_spec("tensorboard") is not None
+        or importlib.util.find_spec("tensorboardX") is not None
+    )
+
+
+def _flat_config(d: Mapping[str, Any]) -> dict[str, Any]:
+    import json
+
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        out[k] = v if isinstance(v, int | float | str | bool) or v is None else json.dumps(v)
+    return out

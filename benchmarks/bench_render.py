@@ -12,6 +12,10 @@ Usage (results are appended to a JSON-lines file; finished entries are skipped o
     python benchmarks/bench_render.py --sizes 10000 100000 1000000 --resolutions 256x256 448x300
     python benchmarks/bench_render.py --garden             # ../shared/data/test_garden.npz camera 0
     python benchmarks/bench_render.py --compile            # dyn3d compositor under torch.compile
+    python benchmarks/bench_render.py --device cuda --impls dyn3d gsplat-cuda   # on a GPU
+
+``gsplat-cuda`` is gsplat 1.5.3's own ``rasterization`` with its CUDA kernels (JIT-built on first
+use, so it needs gsplat installed, nvcc and ninja); ``peer`` and ``dyn3d-t8`` are CPU-only.
 
 Scene recipe (spec §13.3): seed 0; x, y ~ U(−1.2, 1.2), z ~ U(2, 5); quats randn; scales
 exp(U(−4.5, −2.8)); opacity sigmoid(randn); SH degree 3, coefficients randn·0.3 with bands 1-3
@@ -32,7 +36,10 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-GARDEN = REPO.parent / "shared" / "data" / "test_garden.npz"
+# ../shared/data beside the checkout (this machine) or shared/ inside it (a copied working tree)
+GARDEN = next((p for p in (REPO.parent / "shared" / "data" / "test_garden.npz",
+                           REPO / "shared" / "data" / "test_garden.npz") if p.is_file()),
+              REPO.parent / "shared" / "data" / "test_garden.npz")
 
 
 # --------------------------------------------------------------------------- scenes
@@ -133,6 +140,16 @@ def peer_render(s: dict, gs):
     return img[None], alpha_img[None, ..., None], m
 
 
+def gsplat_cuda_render(s: dict):
+    """gsplat 1.5.3's CUDA ``rasterization`` with its defaults (packed=True)."""
+    import gsplat
+
+    img, alpha, meta = gsplat.rasterization(
+        s["means"], s["quats"], s["scales"], s["opacities"], s["colors"], s["viewmats"], s["Ks"],
+        s["width"], s["height"], sh_degree=s["sh_degree"])
+    return img, alpha, int(meta["isect_ids"].numel())
+
+
 def ours_render(s: dict, tile_size: int = 16):
     from dyn3d.render import rasterization
 
@@ -148,6 +165,15 @@ def worker(args: argparse.Namespace) -> None:
 
     torch.set_num_threads(args.threads)
     s = make_garden() if args.scene == "garden" else make_scene(args.n, args.width, args.height)
+    cuda = args.device.startswith("cuda")
+    if cuda:
+        s = {k: v.to(args.device) if isinstance(v, torch.Tensor) else v for k, v in s.items()}
+        torch.cuda.reset_peak_memory_stats()
+
+    def sync() -> None:
+        if cuda:  # CUDA kernels run asynchronously: time only finished work
+            torch.cuda.synchronize()
+
     gs = _load_gsplat() if args.impl == "peer" else None
     if args.impl != "peer" and args.compile:
         import dyn3d.render.composite as comp
@@ -162,15 +188,20 @@ def worker(args: argparse.Namespace) -> None:
         if grad:
             for k in keys:
                 s[k] = s[k].detach().requires_grad_(True)
+        sync()
         t0, c0 = time.perf_counter(), time.process_time()
         with torch.inference_mode(not grad):
             if args.impl == "peer":
                 img, alpha, m = peer_render(s, gs)
+            elif args.impl == "gsplat-cuda":
+                img, alpha, m = gsplat_cuda_render(s)
             else:
                 img, alpha, m = ours_render(s, tile_size=8 if args.impl == "dyn3d-t8" else 16)
+            sync()
             t1 = time.perf_counter()
             if grad:
                 (img.sum() + alpha.sum()).backward()
+                sync()
         if rep == 0:
             cold_s = time.perf_counter() - t0
             del img, alpha
@@ -187,39 +218,56 @@ def worker(args: argparse.Namespace) -> None:
         best_s=min(times), median_s=sorted(times)[len(times) // 2], fwd_part_s=min(fwd_times),
         best_cpu_s=min(cpu_times), cold_s=cold_s, load_avg=os.getloadavg()[0],
         ns_per_pair=min(times) / max(1, m * p) * 1e9, peak_rss_mb=peak, render_peak_mb=peak - rss0,
-        repeats=args.repeats)))
+        repeats=args.repeats, device=args.device,
+        gpu_name=torch.cuda.get_device_name() if cuda else None,
+        cuda_peak_mb=torch.cuda.max_memory_allocated() / 2**20 if cuda else None)))
 
 
 # --------------------------------------------------------------------------- report
 def table(path: Path) -> str:
     """Markdown table of a results file: dyn3d variants beside the peer of the same configuration."""
     rows = [json.loads(ln) for ln in path.read_text().splitlines() if ln.strip()]
-    peer = {(r["scene"], r["n"], r["width"], r["height"], r["mode"], r["threads"]): r
-            for r in rows if r["impl"] == "peer"}
-    out = ["| scene | N | image | mode | impl | threads | wall ms | cpu ms | ns/pair | intersections "
-           "| peak RSS MB (+render) | vs peer (wall) | load |",
-           "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    rows.sort(key=lambda r: (r["scene"], r["width"] * r["height"], r["n"], r["mode"], r["threads"], r["impl"]))
+    def key(r: dict) -> tuple:
+        return (r["scene"], r["n"], r["width"], r["height"], r["mode"], r["threads"], r.get("device", "cpu"))
+
+    # the reference of a row: the CPU peer on a CPU, gsplat's CUDA kernels on a GPU
+    peer = {key(r): r for r in rows if r["impl"] in ("peer", "gsplat-cuda")}
+    out = ["| scene | N | image | mode | impl | device | threads | wall ms | cpu ms | ns/pair | intersections "
+           "| peak RSS MB (+render) | CUDA peak MB | vs peer (wall) | load |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    rows.sort(key=lambda r: (r.get("device", "cpu"), r["scene"], r["width"] * r["height"], r["n"], r["mode"],
+                             r["threads"], r["impl"]))
     for r in rows:
         pix = 64 if r["impl"] == "dyn3d-t8" else 256  # pixels per tile (older files stored 256)
         r["ns_per_pair"] = r["best_s"] / max(1, r["n_isects"] * pix) * 1e9
-        p = peer.get((r["scene"], r["n"], r["width"], r["height"], r["mode"], r["threads"]))
-        ratio = f"{p['best_s'] / r['best_s']:.1f}x" if p and r["impl"] != "peer" else ""
+        p = peer.get(key(r))
+        ratio = f"{p['best_s'] / r['best_s']:.2f}x" if p and r["impl"] not in ("peer", "gsplat-cuda") else ""
         impl = r["impl"] + (" +compile" if r.get("compile") else "")
-        out.append(f"| {r['scene']} | {r['n']:,} | {r['width']}x{r['height']} | {r['mode']} | {impl} | "
-                   f"{r['threads']} | {r['best_s'] * 1e3:.0f} | {r.get('best_cpu_s', float('nan')) * 1e3:.0f} | "
+        dev = r.get("gpu_name") or r.get("device", "cpu")
+        cuda_mb = f"{r['cuda_peak_mb']:.0f}" if r.get("cuda_peak_mb") is not None else ""
+        out.append(f"| {r['scene']} | {r['n']:,} | {r['width']}x{r['height']} | {r['mode']} | {impl} | {dev} | "
+                   f"{r['threads']} | {r['best_s'] * 1e3:.1f} | {r.get('best_cpu_s', float('nan')) * 1e3:.0f} | "
                    f"{r['ns_per_pair']:.1f} | {r['n_isects']:,} | {r['peak_rss_mb']:.0f} "
-                   f"(+{r['render_peak_mb']:.0f}) | {ratio} | {r.get('load_avg', float('nan')):.1f} |")
+                   f"(+{r['render_peak_mb']:.0f}) | {cuda_mb} | {ratio} | {r.get('load_avg', float('nan')):.1f} |")
     return "\n".join(out)
 
 
 # --------------------------------------------------------------------------- driver
+def _runs_on(impl: str, device: str) -> bool:
+    """peer and dyn3d-t8 are CPU configurations; gsplat-cuda needs a CUDA device."""
+    if device.startswith("cuda"):
+        return impl in ("dyn3d", "gsplat-cuda")
+    return impl != "gsplat-cuda"
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[10_000, 100_000])
     ap.add_argument("--resolutions", nargs="+", default=["256x256"])
     ap.add_argument("--modes", nargs="+", default=["fwd", "fwdbwd"], choices=["fwd", "fwdbwd"])
-    ap.add_argument("--impls", nargs="+", default=["dyn3d", "dyn3d-t8", "peer"], choices=["dyn3d", "dyn3d-t8", "peer"])
+    ap.add_argument("--impls", nargs="+", default=["dyn3d", "dyn3d-t8", "peer"],
+                    choices=["dyn3d", "dyn3d-t8", "peer", "gsplat-cuda"])
+    ap.add_argument("--device", default="cpu", help="torch device of the renders (cpu, cuda, cuda:1)")
     ap.add_argument("--garden", action="store_true", help="only the garden scene (camera 0)")
     ap.add_argument("--peer-max-n", type=int, default=100_000,
                     help="skip the peer above this many Gaussians (its memory grows with pairs)")
@@ -252,7 +300,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.garden:
         for mode in args.modes:
             for impl in args.impls:
-                if impl == "peer" and mode == "fwdbwd":
+                if impl == "peer" and mode == "fwdbwd" or not _runs_on(impl, args.device):
                     continue
                 jobs.append(dict(impl=impl, scene="garden", n=0, width=0, height=0, mode=mode))
     else:
@@ -262,7 +310,7 @@ def main(argv: list[str] | None = None) -> int:
                 for mode in args.modes:
                     for impl in args.impls:
                         lim = args.peer_fwdbwd_max_n if mode == "fwdbwd" else args.peer_max_n
-                        if impl == "peer" and n > lim:
+                        if impl == "peer" and n > lim or not _runs_on(impl, args.device):
                             continue
                         jobs.append(dict(impl=impl, scene="random", n=n, width=w, height=h, mode=mode))
     args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -271,15 +319,17 @@ def main(argv: list[str] | None = None) -> int:
         for line in args.out.read_text().splitlines():
             r = json.loads(line)
             done.add((r["impl"], r["scene"], r.get("req_n", r["n"]), r.get("req_w", r["width"]),
-                      r.get("req_h", r["height"]), r["mode"], r["threads"], r["compile"]))
+                      r.get("req_h", r["height"]), r["mode"], r["threads"], r["compile"],
+                      r.get("device", "cpu")))
     for job in tqdm(jobs, desc="bench_render", unit="config"):
         key = (job["impl"], job["scene"], job["n"], job["width"], job["height"], job["mode"],
-                      args.threads, bool(args.compile) and job["impl"] != "peer")
+                      args.threads, bool(args.compile) and job["impl"] != "peer", args.device)
         if key in done:
             continue
         cmd = [sys.executable, __file__, "--worker", "--impl", job["impl"], "--scene", job["scene"],
                "--n", str(job["n"]), "--width", str(job["width"]), "--height", str(job["height"]),
-               "--mode", job["mode"], "--repeats", str(args.repeats), "--threads", str(args.threads)]
+               "--mode", job["mode"], "--repeats", str(args.repeats), "--threads", str(args.threads),
+               "--device", args.device]
         if args.compile and job["impl"] != "peer":
             cmd.append("--compile")
         env = {**os.environ, "OMP_NUM_THREADS": str(args.threads)}

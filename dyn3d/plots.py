@@ -26,7 +26,7 @@ import numpy as np
 from dyn3d.io.atomic import atomic_write_bytes
 from dyn3d.spec import DELTA_D_BUCKETS, TRAJECTORY_NAMES
 
-__all__ = ["plot_trajectories", "plot_room_map", "plot_reward_curve", "plot_bars", "plot_pilot"]
+__all__ = ["plot_trajectories", "plot_room_map", "plot_reward_curve", "plot_reward_curves", "plot_bars", "plot_pilot"]
 
 
 def _pyplot() -> Any:
@@ -208,16 +208,58 @@ def plot_reward_curve(metrics_jsonl: str | Path, path: str | Path, title: str = 
     steps = [r.get("step", i + 1) for i, r in enumerate(rows)]
     fig, ax = plt.subplots(figsize=(6, 3.6), dpi=110)
     ax.plot(steps, [r["reward"] for r in rows], marker="o", lw=2, label="reward R")
-    for key, name in (("rewards/answer/mean", "R_ans"), ("rewards/format/mean", "R_fmt"),
-                      ("rewards/kinematic/mean", "R_kin")):
+    for (key, name), (ls, mk) in zip((("rewards/answer/mean", "R_ans"), ("rewards/format/mean", "R_fmt"),
+                                      ("rewards/kinematic/mean", "R_kin")), _STYLES[1:]):
         ys = [r.get(key) for r in rows]
         if any(y is not None for y in ys):
-            ax.plot(steps, [float("nan") if y is None else y for y in ys], marker=".", lw=1, label=name)
+            ax.plot(steps, [float("nan") if y is None else y for y in ys], linestyle=ls, marker=mk, markersize=4,
+                    lw=1, label=name)
+    _integer_steps(ax)
     ax.set_xlabel("optimiser step")
     ax.set_ylabel("mean over the rollout")
     ax.set_title(title, fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
+    fig.tight_layout()
+    return _save_png(fig, path)
+
+
+def _integer_steps(ax: Any) -> None:
+    """Integer ticks on the step axis (a 4-step run would otherwise show 1.5, 2.5, ...)."""
+    from matplotlib.ticker import MaxNLocator
+
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+
+
+#: Line styles and markers cycled by :func:`plot_reward_curves`, so curves stay apart in grey print.
+_STYLES: tuple[tuple[str, str], ...] = (("-", "o"), ("--", "s"), (":", "^"), ("-.", "D"), ("-", "v"), ("--", "x"))
+
+
+def plot_reward_curves(series: Mapping[str, tuple[Sequence[int], Sequence[float]]], path: str | Path, *,
+                       title: str = "GSPO reward") -> Path:
+    """Several reward curves in one PNG: ``{label: (steps, rewards)}``, one line style and marker each,
+    integer steps, a legend.
+
+    Example:
+        >>> import tempfile, os
+        >>> p = plot_reward_curves({"a": ([1, 2], [0.0, 0.5]), "b": ([1, 2], [0.1, 0.2])},
+        ...                        os.path.join(tempfile.mkdtemp(), "r.png"))
+        >>> p.read_bytes()[1:4] == b"PNG"
+        True
+    """
+    if not series:
+        raise ValueError(f"plot_reward_curves: no series for {path}")
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 3.8), dpi=110)
+    for i, (label, (steps, ys)) in enumerate(series.items()):
+        ls, mk = _STYLES[i % len(_STYLES)]
+        ax.plot(list(steps), list(ys), linestyle=ls, marker=mk, markersize=3, lw=1.4, label=label)
+    _integer_steps(ax)
+    ax.set_xlabel("optimiser step")
+    ax.set_ylabel("mean reward R over the rollout")
+    ax.set_title(title, fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
     fig.tight_layout()
     return _save_png(fig, path)
 

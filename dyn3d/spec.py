@@ -38,6 +38,7 @@ __all__ = [
     "NEAR_ZERO_RADIUS",
     "MIN_TRANSLATION_M",
     "MIN_ROTATION_DEG",
+    "ROTATION_BIN_MARGIN_DEG",
     "STRAIGHT_RATIO",
     "LOOP_RATIO",
     "LOOP_MIN_LENGTH_M",
@@ -49,12 +50,18 @@ __all__ = [
     "DIRECTIONS_8",
     "DIRECTIONS_4",
     "SECTOR_WIDTH_DEG",
+    "DIRECTIONS_3",
+    "DIRECTIONS_2",
+    "DIRECTION_3WAY_BACK_DEG",
+    "ROUTE_TURNS",
+    "ROUTE_TURN_EDGES_DEG",
     "TRAJECTORY_NAMES",
     "NONLINEAR_TRAJECTORIES",
     "FRAME_SETS",
     "DEFAULT_FRAME_SET",
     "NUM_KEYFRAMES",
     "SH_C0",
+    "BACKGROUND_ALPHA",
     "bin_index",
     "delta_d_bucket",
 ]
@@ -95,6 +102,10 @@ TOTAL_DISTANCE_BINS: tuple[float, ...] = (0.5, 4.0, 9.0)
 DISPLACEMENT_DISTANCE_BINS: tuple[float, ...] = (0.5, 1.5, 3.0)
 #: degrees
 ROTATION_ANGLE_BINS: tuple[float, ...] = (15.0, 360.0, 600.0)
+#: The in-place rotation video's accumulated rotation stays at least this far from every
+#: ROTATION_ANGLE_BINS edge (degrees), so its B3 answer and reward bin never sit on an edge: with N
+#: steps of 360°/N it is 360° − 360°/N (357° at the paper's 120 frames, 3° below the 360° edge).
+ROTATION_BIN_MARGIN_DEG = 1.0
 #: metres per second
 AVERAGE_SPEED_BINS: tuple[float, ...] = (0.15, 0.4, 0.8)
 #: magnitude bins of the displacement vector (= the displacement-distance bins), metres
@@ -158,6 +169,17 @@ DIRECTIONS_8: tuple[str, ...] = (
 DIRECTIONS_4: tuple[str, ...] = ("Front-Right", "Rear-Right", "Rear-Left", "Front-Left")
 #: Width of one of the 8 sectors, degrees.
 SECTOR_WIDTH_DEG = 45.0
+#: Object-relative direction answers of the Dyn-3D-Instruct SFT tasks (VSI-Bench's relative-direction
+#: difficulty levels), azimuth φ in the floor frame "standing at A facing B" (0° = ahead, +90° = right):
+#: 3-way: back for |φ| ≥ ``DIRECTION_3WAY_BACK_DEG``, else left (φ < 0) / right (φ > 0);
+#: 2-way: left (φ < 0) / right (φ > 0).
+DIRECTIONS_3: tuple[str, ...] = ("left", "right", "back")
+DIRECTIONS_2: tuple[str, ...] = ("left", "right")
+DIRECTION_3WAY_BACK_DEG = 135.0
+#: Route-turn answers: the turn at the waypoint toward the goal, by the turn angle φ
+#: (straight |φ| < first edge, left / right up to the second edge, back beyond it).
+ROUTE_TURNS: tuple[str, ...] = ("go straight", "turn left", "turn right", "turn back")
+ROUTE_TURN_EDGES_DEG: tuple[float, float] = (45.0, 135.0)
 
 # ------------------------------------------------------------------------------ videos, frames
 #: The paper's five counterfactual trajectories (benchmark.md §3.2) [paper].
@@ -174,6 +196,8 @@ NUM_KEYFRAMES = 8
 # ------------------------------------------------------------------------------ formats
 #: Degree-0 real spherical-harmonics basis constant, 1 / (2√π): the 3DGS PLY colour encoding.
 SH_C0 = 0.28209479177387814
+#: A rendered frame whose alpha stays below this at every pixel shows only background (build QC).
+BACKGROUND_ALPHA = 1e-3
 
 
 def bin_index(value: float, thresholds: Sequence[float]) -> int:

@@ -17,7 +17,9 @@ def tiny_config(**kw) -> BuildConfig:
 
 
 def short_trajectories(scene, cfg) -> dict[str, np.ndarray]:
-    """A 20-frame straight walk between two capture poses and a 16-frame 360° spin at the room centre.
+    """A 20-frame straight walk between two capture poses and a 16-frame spin at the room centre
+    (16 steps of 22.5°, as :func:`dyn3d.geometry.rotation_in_place` spaces them: the last view is
+    not the first, and QC rejects a spin that repeats it).
 
     Used instead of :func:`dyn3d.geometry.counterfactual_trajectories` so that the build tests do not
     depend on the full-length (150–900 frame) trajectories.
@@ -32,7 +34,7 @@ def short_trajectories(scene, cfg) -> dict[str, np.ndarray]:
     centre[2] = 1.3
     rot = np.tile(np.eye(4), (m, 1, 1))
     for i in range(m):
-        psi = 2 * np.pi * i / (m - 1)
+        psi = 2 * np.pi * i / m
         rot[i, :3, 0] = (np.sin(psi), -np.cos(psi), 0.0)
         rot[i, :3, 1] = (0.0, 0.0, -1.0)
         rot[i, :3, 2] = (np.cos(psi), np.sin(psi), 0.0)

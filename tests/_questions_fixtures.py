@@ -161,10 +161,11 @@ def make_meta(trajectory_name: str = "smooth") -> dict:
 
 
 def rotation_poses(n: int = 41) -> np.ndarray:
-    """A camera spinning 360° in place about world +z at (0, 0, 1)."""
+    """A camera spinning in place about world +z at (0, 0, 1): n steps of 360°/n, as
+    :func:`dyn3d.geometry.rotation_in_place` (accumulated 360°·(n−1)/n; the last view is not the first)."""
     c2w = np.tile(np.eye(4), (n, 1, 1))
     for i in range(n):
-        psi = 2 * np.pi * i / (n - 1)
+        psi = 2 * np.pi * i / n
         c2w[i, :3, 0] = (np.sin(psi), -np.cos(psi), 0.0)
         c2w[i, :3, 1] = (0.0, 0.0, -1.0)
         c2w[i, :3, 2] = (np.cos(psi), np.sin(psi), 0.0)
@@ -172,13 +173,16 @@ def rotation_poses(n: int = 41) -> np.ndarray:
     return c2w
 
 
-def make_rotation_meta() -> dict:
-    """A 360° in-place spin (41 frames, 10 fps) with no objects: for B3, B4, B17, B18."""
+def make_rotation_meta(rotation_angle: float = 360.0) -> dict:
+    """A 360° in-place spin (41 frames, 10 fps) with no objects: for B3, B4, B17, B18.
+
+    ``rotation_angle`` 360.0 (the default) probes the bin-edge rule; QC against
+    :func:`rotation_poses` needs their own angle, ``round(360 * 40 / 41, 6)``."""
     m = copy.deepcopy(make_meta("rotation"))
     m["objects"] = []
     m["inter_object_distances"] = {"object_ids": [], "centroid_m": []}
     m["camera_motion"].update(total_distance=0.0, displacement_distance=0.0, displacement_vector_world=[0.0] * 3,
-                              displacement_vector=[0.0] * 3, rotation_angle=360.0, average_speed=0.0,
+                              displacement_vector=[0.0] * 3, rotation_angle=rotation_angle, average_speed=0.0,
                               end_position=[0.0, 0.0, 1.0])
     m["keyframes"].update(delta_d_m=0.0, delta_d_bucket=0.1)
     return m

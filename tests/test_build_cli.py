@@ -18,7 +18,7 @@ def test_cli_build_merge_export(tmp_path, capsys):
     out = tmp_path / "out"
     args = ["bench", "build", "--synthetic", "1", "--out", str(out), "--width", "48", "--height", "32",
             "--frame-sets", "se3fps", "--trajectories", "rotation,translation", "--rig", "1",
-            "--no-contact-sheets", "--no-progress"]
+            "--no-contact-sheets", "--no-progress", "--profile", "all"]  # every trap (paper: B5 on 1 in 8)
     assert main(args) == 0
     assert "built 1" in capsys.readouterr().out
     rows = read_jsonl(out / "questions.jsonl")

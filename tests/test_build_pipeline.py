@@ -70,7 +70,7 @@ def test_review_sheets(built, tmp_path):
     from dyn3d.bench.stats import review_sheets
 
     paths = review_sheets(built, per_type=2, dest=tmp_path)
-    types = {r["type_id"] for r in read_jsonl(built / "questions.jsonl")} | {"AO"}
+    types = {r["type_id"] for f in ("questions.jsonl", "extra_questions.jsonl") for r in read_jsonl(built / f)}
     assert {p.stem for p in paths} == types and all(p.stat().st_size > 0 for p in paths)
 
 
@@ -108,7 +108,7 @@ def test_export_instruct(built, tmp_path):
     res = export_instruct(built, split=split, dest=tmp_path / "instruct")
     rl = read_jsonl(tmp_path / "instruct" / "rl_train.jsonl")
     sft = read_jsonl(tmp_path / "instruct" / "sft_train.jsonl")
-    assert res["train_scenes"] == ["synth_00000"] and len(rl) == res["rl_rows"] > 0 and len(sft) == len(rl)
+    assert res["train_scenes"] == ["synth_00000"] and len(rl) == res["rl_rows"] > 0 and 0 < len(sft) <= len(rl)
     assert all(r["sample_id"].startswith("synth_00000:") for r in rl)  # no evaluation scene leaks in
     assert any(r["task_type"] == "AO" for r in rl)
     for r in rl:
@@ -122,6 +122,8 @@ def test_export_instruct(built, tmp_path):
     for r in sft:
         assert r["messages"][0]["content"].count("<image>") == len(r["images"])
         assert r["messages"][1]["content"] in ("A", "B", "C", "D")
+        assert r["task_type"] in ("nearest_object", "direction_4way", "direction_3way", "direction_2way",
+                                  "appearance_order", "route_turn")  # the paper's SFT mix
     ev = read_jsonl(built / "questions_eval.jsonl")
     assert ev and {r["scene_id"] for r in ev} == {"synth_00001"}
     # the RL engineer's loader reads the rows

@@ -22,14 +22,37 @@ ROOT = Path(__file__).resolve().parents[1]
 @pytest.mark.slow
 @pytest.mark.timeout(1800)
 def test_quick_demo_report_has_every_table_and_picture(quick_demo):  # noqa: F811
+    from dyn3d.demo import BASELINE_NOTES, DEMO_MODELS
+
     report = quick_demo / "report.md"
     text = report.read_text(encoding="utf-8")
     assert text.startswith("# dyn3d demo report")
     assert "**Setting: tiny offline model on embedded synthetic rooms.**" in text
     for title in ("### Benchmark statistics", "### Questions per Δd bucket", "### Questions per type",
                   "### Questions per trajectory", "### Comparison table: the Dyn-3D row",
-                  "### Main results on the held-out room", "### Accuracy by Δd bucket", "### Questions per Δd cell"):
+                  "### Held-out accuracy by frames", "### Held-out accuracy per dimension and frames",
+                  "### Kinematic Collapse probe", "### Main results on the held-out room",
+                  "### Accuracy by Δd bucket", "### Questions per Δd cell",
+                  "### What each baseline can and cannot know", "### What the numbers show"):
         assert title in text, title
+    # every baseline is explained, type-prior is marked as reading metadata in the tables
+    for name in BASELINE_NOTES:
+        assert f"* `{name}` " in text, name
+    frames = text.split("### Held-out accuracy by frames")[1].split("\n### ")[0]
+    assert "| type-prior [uses metadata (type_id)] | generate |" in frames
+    body = [ln for ln in frames.splitlines() if ln.startswith("| ") and not ln.startswith("| model")]
+    assert len(body) == len(DEMO_MODELS)
+    # every accuracy cell carries its n and a CI; no column is empty in every row
+    for ln in body:
+        cells = [c.strip() for c in ln.strip("|").split("|")]
+        for c in cells[2:5]:
+            assert re.fullmatch(r"\d+\.\d \(n = \d+\) \[\d+, \d+\]", c), (ln, c)
+    for table in text.split("\n### ")[1:]:
+        rows = [[c.strip() for c in ln.strip("|").split("|")] for ln in table.splitlines()
+                if ln.startswith("| ") and not set(ln) <= set("|- ")]
+        if len(rows) > 1:
+            for j in range(len(rows[0])):
+                assert any(r[j] not in ("", "–") for r in rows[1:]), (table.splitlines()[0], rows[0][j])
     # no paper number is printed as if measured
     assert "The paper's numbers" not in text and "16063" not in text
     # every picture link resolves: top-down map, five contact sheets, reward curve
@@ -44,14 +67,18 @@ def test_quick_demo_report_has_every_table_and_picture(quick_demo):  # noqa: F81
 @pytest.mark.slow
 @pytest.mark.timeout(1800)
 def test_quick_demo_numbers_are_consistent(quick_demo):  # noqa: F811
-    res = quick_demo / "results"
-    labels = ["random", "prior", "geometry", "oracle", "tiny", "tiny + Kinematic-GSPO"]
+    from dyn3d.demo import DEMO_MODELS, TRAINED_LABELS
+
     eval_ids = {json.loads(line)["id"] for line in (quick_demo / "bench" / "questions_eval.jsonl").open()}
     assert eval_ids
-    for label in labels:
-        s = json.loads((res / ex.evaluation._slug(label) / "summary.json").read_text())
-        assert s["total"] == len(eval_ids) and s["missing"] == 0, label
-    oracle = json.loads((res / "oracle" / "summary.json").read_text())
+    for mode in ("results", "results_swapped", "results_blank"):
+        for label in DEMO_MODELS:
+            s = json.loads((quick_demo / mode / ex.evaluation._slug(label) / "summary.json").read_text())
+            assert s["total"] == len(eval_ids) and s["missing"] == 0, (mode, label)
+            assert s["protocol"]["frames_mode"] == {"results": "real"}.get(mode, mode[8:]), (mode, label)
+            want = "likelihood" if label in TRAINED_LABELS else "generate"
+            assert s["protocol"]["protocol"] == want, (mode, label)
+    oracle = json.loads((quick_demo / "results" / "oracle" / "summary.json").read_text())
     assert oracle["accuracy"] == 1.0 and oracle["parse_rate"] == 1.0
     # the main table in the report carries the measured oracle row
     assert "| oracle | " in (quick_demo / "report.md").read_text() and "| 100.00 |" in (quick_demo / "report.md").read_text()
@@ -60,14 +87,22 @@ def test_quick_demo_numbers_are_consistent(quick_demo):  # noqa: F811
     assert set(split["train"]).isdisjoint(split["eval"])
     rows = [json.loads(line) for line in (quick_demo / "bench" / "questions_eval.jsonl").open()]
     assert {r["scene_id"] for r in rows} <= set(split["eval"])
+    # the training rows come from the training room(s) only
+    train_rows = [json.loads(line) for line in (quick_demo / "train" / "rows" / "sft.jsonl").open()]
+    assert train_rows and all(r["images"][0].split("/")[1] in split["train"] for r in train_rows)
     # five trajectories per room, SE(3)-FPS keyframes (k = 8) on every question
     qs = [json.loads(line) for line in (quick_demo / "bench" / "questions.jsonl").open()]
     assert {r["trajectory_name"] for r in qs} == {"fast", "smooth", "slow", "rotation", "translation"}
     assert all(len(r["frame_sets"]["se3fps"]) == 8 for r in qs)
-    # the training ran its steps and logged the reward
+    # GSPO ran its steps from the SFT warm start (a full model, no adapter) and logged the reward
     metrics = [json.loads(line) for line in (quick_demo / "train" / "kinematic_gspo" / "logs" / "metrics.jsonl").open()]
-    assert [m["step"] for m in metrics if "reward" in m] == [1, 2]
-    assert (quick_demo / "train" / "kinematic_gspo" / "adapter" / "adapter_model.safetensors").is_file()
+    assert [m["step"] for m in metrics if "reward" in m] == [1, 2, 3, 4]
+    cfg = json.loads((quick_demo / "train" / "kinematic_gspo" / "logs" / "config.json").read_text())
+    assert cfg["model_name_or_path"] == str(quick_demo / "train" / "sft" / "adapter") and cfg["use_lora"] is False
+    assert (quick_demo / "train" / "kinematic_gspo" / "adapter" / "config.json").is_file()
+    assert (quick_demo / "train" / "sft" / "adapter" / "config.json").is_file()
+    sft_metrics = [json.loads(line) for line in (quick_demo / "train" / "sft" / "logs" / "metrics.jsonl").open()]
+    assert len([m for m in sft_metrics if "loss" in m]) == 40
 
 
 @pytest.mark.slow
@@ -75,7 +110,7 @@ def test_quick_demo_numbers_are_consistent(quick_demo):  # noqa: F811
 def test_rerun_resumes_without_redoing_work(quick_demo):  # noqa: F811
     from dyn3d.demo import run_demo
 
-    watched = [quick_demo / "results" / "tiny" / "results.jsonl",
+    watched = [quick_demo / "results" / ex.evaluation._slug("tiny + SFT + Kinematic-GSPO") / "results.jsonl",
                quick_demo / "train" / "kinematic_gspo" / "logs" / "metrics.jsonl",
                quick_demo / "bench" / "questions.jsonl"]
     before = {p: p.read_bytes() for p in watched}
@@ -111,7 +146,7 @@ def test_cli_demo_help_and_bad_steps(tmp_path, capsys):
     assert e.value.code == 0
     assert "--quick" in capsys.readouterr().out
     with pytest.raises(ValueError, match="train_steps must be >= 1"):
-        main(["demo", "--out", str(tmp_path / "d"), "--steps", "0"])
+        main(["demo", "--out", str(tmp_path / "d"), "--steps", "0", "--debug"])  # --debug re-raises
     with pytest.raises(ValueError, match="num_rooms must be >= 2"):
         ex.prepare_embedded_benchmark(tmp_path / "w", num_rooms=1)
 

@@ -21,7 +21,7 @@ TESTS = Path(__file__).resolve().parent
 def test_eval_cli_oracle(tmp_path_factory, tmp_path, capsys):
     bench = cached_benchmark(tmp_path_factory)
     rc = main(["bench", "eval", "--data", str(bench), "--out", str(tmp_path / "o"), "--model", "oracle",
-               "--no-progress", "--frames", "flow"])
+               "--no-progress", "--frame-set", "flow"])
     assert rc == 0
     assert "accuracy 100.00 %" in capsys.readouterr().out
     s = json.loads((tmp_path / "o" / "summary.json").read_text())
@@ -69,12 +69,12 @@ def test_eval_vsi_cli(tmp_path):
 def test_model_options_are_checked(tmp_path):
     data = write_rows(tmp_path / "d", synthetic_rows(2))
     base = ["bench", "eval", "--data", str(data), "--out", str(tmp_path / "o"), "--no-progress"]
-    with pytest.raises(SystemExit, match="does not apply"):
-        main(base + ["--model", "random", "--dtype", "bfloat16"])
-    with pytest.raises(SystemExit, match="KEY=VALUE"):
-        main(base + ["--model", "random", "--model-arg", "seed"])
+    with pytest.raises(ValueError, match="does not apply"):  # --debug re-raises the one-line error
+        main(base + ["--model", "random", "--dtype", "bfloat16", "--debug"])
+    with pytest.raises(ValueError, match="KEY=VALUE"):
+        main(base + ["--model", "random", "--model-arg", "seed", "--debug"])
     with pytest.raises(ValueError, match="unknown kind"):
-        main(base + ["--model", "gpt5"])
+        main(base + ["--model", "gpt5", "--debug"])
     assert main(base + ["--model", "random", "--model-arg", "seed=3"]) == 0
 
 

@@ -180,7 +180,7 @@ def test_frame_sets(bench, tmp_path):
     with pytest.raises(ValueError, match="'flow'"):
         frame_paths(bench / "frames", {k: v for k, v in row.items() if k != "frame_sets"}, "flow")
     with pytest.raises(ValueError, match="frames"):
-        EvalConfig(frames="random")
+        EvalConfig(frames="../random")  # any set the build made is accepted, but only a folder name
 
 
 def test_empty_frame_folder_still_scores_a_row(tmp_path):

@@ -21,8 +21,8 @@ SCRIPTS = {
     "table_dataset_stats": ("dataset_stats", ["### Benchmark statistics", "### Comparison table: the Dyn-3D row"]),
     "table_main_results": ("main_results", ["### Main results", "| oracle | 100.00 | 100.00 | 100.00 | 100.00 |"]),
     "table_vsi": ("vsi", ["### VSI-Bench MCQ", "| random | ", "| oracle | 100.0", "| tiny | "]),
-    "table_training_ablation": ("training_ablation", ["(a) base model", "(b) SFT only", "(c) Base GSPO (λ = 0)",
-                                                      "(d) Kinematic-GSPO"]),
+    "table_training_ablation": ("table", ["(a) untrained", "(b) SFT only", "(c) Base GSPO (λ = 0)",
+                                          "(d) Kinematic-GSPO"]),
     "table_sampling_ablation": ("sampling_ablation", ["(a) uniform", "(b) flow proxy", "(c) oracle SE(3)-FPS"]),
 }
 PAPER_MARK = "## The paper's numbers"
@@ -50,6 +50,10 @@ def test_quick_run(script, quick_demo, tmp_path, monkeypatch, capsys):  # noqa: 
     name, must = SCRIPTS[script]
     paper = script in ("table_main_results", "table_pilot_displacement", "table_training_ablation")
     args = ["--quick", "--workdir", str(quick_demo), "--out", str(tmp_path), "--no-progress"]
+    if script == "table_training_ablation":
+        # The quick setting trains four arms for minutes; the script's path is what this test checks,
+        # so it runs the test suite's micro setting (tests/test_training_ablation.py checks the rest).
+        args += ["--setting", "micro"]
     _run(script, args + (["--paper"] if paper else []), monkeypatch)
     md = (tmp_path / f"{name}.md").read_text(encoding="utf-8")
     assert f"wrote {tmp_path / f'{name}.md'}" in capsys.readouterr().out

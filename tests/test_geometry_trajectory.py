@@ -28,6 +28,7 @@ from dyn3d.geometry import (
     translation,
     validate_poses,
 )
+from dyn3d.geometry.trajectory import rotation_total_deg
 
 F64 = torch.float64
 
@@ -157,7 +158,7 @@ def test_retime_pose_tensor_polyline():
     assert (steps.max() - steps.min()).item() < 1e-3 * steps.mean().item()  # constant speed up to corners
     spin = rotation_in_place([0.0, 0.0, 0.0], num_frames=30)
     out = retime(spin, 60)  # no translation: uniform in frame index
-    assert trajectory_stats(out).rotation_angle.item() == pytest.approx(360.0, abs=1e-6)
+    assert trajectory_stats(out).rotation_angle.item() == pytest.approx(360.0 * 29 / 30, abs=1e-6)
     with pytest.raises(ValueError):
         retime(c2w, 0)
 
@@ -172,7 +173,7 @@ def test_rotation_in_place_expected_statistics():
     assert torch.equal(rot[:, :3, 3], torch.tensor(c + [0, 0, 0.1]).expand(120, 3))  # exactly constant
     st = trajectory_stats(rot)
     mt = st.as_motion_truth()
-    assert mt["rotation_angle"] == 360.0
+    assert mt["rotation_angle"] == 357.0  # 120 steps of 3°: one step short of the full turn
     assert mt["total_distance"] == 0.0 and mt["displacement_distance"] == 0.0 and mt["average_speed"] == 0.0
     assert motion_type(st) == "rotation" and trajectory_shape(st) == "in_place"
     # counter-clockwise from above, horizontal optical axis, no roll
@@ -183,6 +184,24 @@ def test_rotation_in_place_expected_statistics():
     assert headings[0] == pytest.approx(0.7)
     assert torch.all(rot[:, :3, 1] == torch.tensor([0.0, 0.0, -1.0], dtype=F64))
     torch.testing.assert_close(torch.linalg.det(rot[:, :3, :3]), torch.ones(120, dtype=F64))
+
+
+def test_rotation_first_and_last_views_differ_and_stay_off_the_bin_edges():
+    from dyn3d.spec import ROTATION_ANGLE_BINS, ROTATION_BIN_MARGIN_DEG
+
+    for n in (12, 120, 300):
+        rot = rotation_in_place([0.0, 0.0, 1.0], num_frames=n, yaw0=-0.4)
+        step = 360.0 / n
+        # the last view is one step short of the first (the old /(N-1) spacing repeated it)
+        first, last = heading_of(rot[0, :3, :3]), heading_of(rot[-1, :3, :3])
+        gap = math.degrees((first - last) % (2 * math.pi))
+        assert gap == pytest.approx(step, abs=1e-9)
+        total = trajectory_stats(rot).rotation_angle.item()
+        assert abs(total - 360.0) <= step + 1e-9  # "a 360° rotation" to within one frame step
+        assert min(abs(total - e) for e in ROTATION_ANGLE_BINS) >= ROTATION_BIN_MARGIN_DEG
+        assert total == pytest.approx(rotation_total_deg(n), abs=1e-9)
+    with pytest.raises(ValueError, match="bin edge"):
+        rotation_in_place([0.0, 0.0, 1.0], num_frames=720)  # 0.5° short of 360°: inside the margin
 
 
 def test_translation_expected_statistics():
@@ -367,3 +386,25 @@ def test_plot_trajectories_png(tmp_path):
     assert len(colours) > 20  # five coloured trajectories, not a blank canvas
     with pytest.raises(ValueError):
         plot_trajectories({}, tmp_path / "x.png")
+
+
+def test_qc_rejects_the_old_rotation_spacing_and_accepts_the_new():
+    from dyn3d.bench.qc import VideoEvidence, rotation_video_problems, verify_questions
+
+    def evidence(c2w):
+        return VideoEvidence(np.asarray(c2w), 30.0, 240, 160, 150.0, 150.0, 120.0, 80.0, [])
+
+    assert rotation_video_problems(evidence(rotation_in_place([0.0, 0.0, 1.0]))) == []
+    # the old spacing yaw0 + 2π·i/(N−1): the last frame repeats the first, and 360° sits on the edge
+    i = torch.arange(120, dtype=F64)
+    old = rotation_in_place([0.0, 0.0, 1.0]).clone()
+    old[:, :3, :3] = heading_rotation(2 * math.pi * i / 119)
+    problems = rotation_video_problems(evidence(old))
+    assert any("same" in p for p in problems) and any("bin edge" in p for p in problems)
+    half = rotation_in_place([0.0, 0.0, 1.0]).clone()
+    half[:, :3, :3] = heading_rotation(math.pi * i / 120)  # 178.5°: not a full turn
+    assert any("not 360°" in p for p in rotation_video_problems(evidence(half)))
+    # verify_questions reports the video once, under scene:trajectory, before any row check
+    rep = verify_questions([{"id": "s:rotation:B3:00", "scene_id": "s", "trajectory_name": "rotation",
+                             "trajectory_type": "rotation"}], evidence(old))
+    assert rep.failures[0][0] == "s:rotation" and not rep.passed

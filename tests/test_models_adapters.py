@@ -209,8 +209,8 @@ def test_openai_500_then_success(stub_server, bench):
 def test_openai_gives_up_after_retries(stub_server):
     _Stub.fail_first = 10
     model = OpenAIChat(stub_server, "m", retries=2, backoff=0.01)
-    with pytest.raises(RuntimeError, match="HTTP 500"):
-        model.generate([([], "Q?")])
+    (out,) = model.generate([([], "Q?")])  # a failed response (an error row), not an exception
+    assert out == "" and "HTTP 500" in out.error and "after 3 tries" in out.error
     assert len(_Stub.received) == 3
 
 
@@ -225,5 +225,5 @@ def test_openai_unreachable_and_bad_url():
     with pytest.raises(ValueError, match="http"):
         OpenAIChat("127.0.0.1:9/v1", "m")
     model = OpenAIChat("http://127.0.0.1:9/v1", "m", retries=1, backoff=0.01, timeout=1)
-    with pytest.raises(RuntimeError, match="unreachable"):
-        model.generate([([], "Q?")])
+    (out,) = model.generate([([], "Q?")])
+    assert out == "" and "connection failed" in out.error and "after 2 tries" in out.error

@@ -36,7 +36,7 @@ def test_all_types_agree(rows, evidence):
 
 def test_rotation_video_agrees(evidence):
     ev = VideoEvidence(F.rotation_poses(), F.FPS, F.W, F.H, F.F, F.F, F.CX, F.CY, [], None)
-    rows = generate_questions(F.make_rotation_meta(), CFG)
+    rows = generate_questions(F.make_rotation_meta(rotation_angle=round(360 * 40 / 41, 6)), CFG)
     assert {"B3", "B4", "B17", "B18"} <= {r["type_id"] for r in rows}
     assert check_questions(rows, ev, CFG).passed
 

@@ -261,8 +261,10 @@ def test_appearance_order(rows):
 
 def test_out_of_range_motion_gives_nothing():
     m = F.make_meta()
-    m["camera_motion"]["average_speed"] = 7.0
+    m["camera_motion"]["average_speed"] = 12.0  # over the 10 m/s sane-motion limit
     assert generate_questions(m, CFG) == []
+    m["camera_motion"]["average_speed"] = 7.0  # a fast video of the paper's 5 m Δd bucket is kept
+    assert generate_questions(m, CFG) != []
 
 
 def test_caps_and_default_config():

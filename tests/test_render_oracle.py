@@ -54,7 +54,7 @@ def test_matches_sequential_oracle_float64(rasterize_mode, alpha_max, render_mod
     assert np.abs(alpha - ref_alpha).max() <= 1e-6
     # the scene really exercises the stop rule, and culls behind-camera / off-screen Gaussians
     assert stats["stopped"] > 0.02 * ref_alpha.size
-    assert (meta["radii"][:, :30] == 0).all() and (meta["radii"][:, 30:60] == 0).all()
+    assert meta["gaussian_ids"].min() >= 60  # packed (gsplat's default): culled pairs are absent
 
 
 @pytest.mark.parametrize("render_mode", ["RGB", "D", "ED"])

@@ -128,4 +128,4 @@ def test_cli_sft_merge_gspo(tiny_vlm_dir, tmp_path, capsys):
     assert [json.loads(x)["step"] for x in (logs / "metrics.jsonl").read_text().splitlines()] == [1]
     assert "finished at step 2" in capsys.readouterr().out
     with pytest.raises(ValueError, match="unknown GSPOConfig field"):
-        main(["train", "gspo", "--config", str(tmp_path / "gspo.yaml"), "--set", "learnin_rate=1"])
+        main(["train", "gspo", "--config", str(tmp_path / "gspo.yaml"), "--set", "learnin_rate=1", "--debug"])

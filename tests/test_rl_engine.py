@@ -28,6 +28,7 @@ from dyn3d.rl.checkpoint import (
     find_latest_checkpoint,
     rotate_checkpoints,
     staging_dir,
+    write_manifest,
 )
 from dyn3d.rl.rollout import Rollout
 
@@ -108,6 +109,8 @@ def test_checkpoints_are_committed_whole(tmp_path):
         s = staging_dir(tmp_path, step)
         s.mkdir(exist_ok=True)
         (s / "trainer_state.json").write_text(json.dumps({"step": step}))
+        (s / "rng_state_0.pt").write_bytes(b"rng")
+        write_manifest(s, step=step, world_size=1)
         commit_checkpoint(s, tmp_path / f"checkpoint-{step}")
     assert find_latest_checkpoint(tmp_path).name == "checkpoint-4"
     assert not list(tmp_path.glob(".*"))
@@ -309,6 +312,7 @@ def test_sft_gains_save_limit_callbacks_and_world_size_check(tiny_vlm_dir, tmp_p
     state = json.loads(state_file.read_text())
     assert state["world_size"] == 1 and state["config"]["save_total_limit"] == 1
     state_file.write_text(json.dumps({**state, "world_size": 2}))
+    write_manifest(state_file.parent, step=3, world_size=1)  # the edit is not a corrupt file
     with pytest.raises(ValueError, match="written by 2 processes"):
         AnswerOnlySFT(_sft_cfg(tiny_vlm_dir, tmp_path / "a", resume_from="latest"),
                       train_dataset=SFTDataset(_sft_rows()))  # fmt: skip

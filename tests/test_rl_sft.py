@@ -124,3 +124,31 @@ def test_sft_dataset_errors():
         )
     with pytest.raises(ValueError, match="warmup_ratio"):
         SFTConfig(warmup_ratio=2.0)
+
+
+def test_sft_full_finetuning_without_lora(tiny_vlm_dir, tmp_path):
+    """use_lora=False (as GSPOConfig has): no LoRA module is added, the base weights themselves change,
+    the vision tower trains too when lora_exclude_regex matches nothing, and the final model is a full
+    checkpoint that loads without an adapter."""
+    from safetensors.torch import load_file
+
+    from dyn3d.models.loading import load_vlm
+
+    sft = AnswerOnlySFT(_cfg(tiny_vlm_dir, tmp_path / "full", use_lora=False, lora_exclude_regex=r"(?!)",
+                             max_steps=3, save_steps=3),
+                        train_dataset=SFTDataset(_sft_rows(4)))  # fmt: skip
+    model = sft._unwrapped
+    assert not any("lora_" in n for n, _ in model.named_modules())
+    before = {n: p.detach().clone() for n, p in model.named_parameters()}
+    assert all(p.requires_grad for p in model.parameters())
+    sft.train()
+    after = dict(model.named_parameters())
+    changed = {n for n in before if not torch.equal(before[n], after[n].detach())}
+    assert any("visual" in n for n in changed) and any("language_model" in n for n in changed)
+    final = tmp_path / "full" / "adapter"
+    assert (final / "config.json").is_file() and not (final / "adapter_config.json").exists()
+    saved = load_file(str(final / "model.safetensors"))
+    assert not any("lora_" in k for k in saved)
+    reloaded, _ = load_vlm(final, dtype="float32")
+    name = next(n for n in changed if "language_model" in n)
+    assert torch.equal(dict(reloaded.named_parameters())[name].detach(), after[name].detach())

@@ -284,3 +284,79 @@ def test_texture_gives_trackable_features(scene):
         expected = -K[0, 0] * 0.05 / depth  # pure sideways translation: du = −fx·b/Z, dv = 0
         assert np.median(np.abs(flow[:, 0] - expected) / np.abs(expected)) < 0.25
         assert np.median(np.abs(flow[:, 1])) < 0.3
+
+
+# ------------------------------------------------------------------------------------------ kinds
+
+
+def _quad_distance(points_xy: np.ndarray, obj) -> np.ndarray:
+    """Horizontal distance of points [P, 2] to an (upright) object box: the points at its centre height."""
+    p = np.concatenate([points_xy, np.full((len(points_xy), 1), obj.centroid[2])], 1)
+    excess = np.clip(np.abs((p - obj.centroid) @ obj.rotation) - obj.axes_lengths / 2, 0, None)
+    return np.linalg.norm(excess, axis=1)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind, seed", [("apartment", 1), ("corridor", 2), ("hall", 3)])
+def test_larger_kinds_span_the_paper_range(tmp_path, kind, seed):
+    """Apartments, corridors and halls: their size, free capture walk, and Δd reaching 2 m / 5 m."""
+    from dyn3d.bench.metadata import build_metadata
+    from dyn3d.geometry import se3_fps
+    from dyn3d.geometry.trajectory import counterfactual_trajectories
+    from dyn3d.scenes.synthetic import room_scene_id
+    from dyn3d.spec import delta_d_bucket
+
+    root = make_room(seed, tmp_path, kind=kind, num_gaussians=2000)
+    assert root.name == room_scene_id(seed, kind) == f"synth_{kind}_{seed:05d}"
+    s = load_scene(root)
+    facts = json.loads((root / "synthetic_room.json").read_text())
+    assert facts["kind"] == kind and len(s.objects) >= 8
+    extent = s.bounds[1] - s.bounds[0]
+    lo, hi = {"apartment": (10.5, 16.5), "corridor": (12.0, 28.0), "hall": (15.0, 25.0)}[kind]
+    assert lo <= extent[0] <= hi, extent
+    walls = [g for g in json.loads((root / "scans/segments_anno.json").read_text())["segGroups"] if g["label"] == "wall"]
+    if kind == "apartment":  # doorways: each room's wall toward the corridor is cut, with a lintel over the gap
+        assert sum(g["obb"]["min"][2] > 2.0 for g in walls) == 2
+    # the capture walk keeps its clearance from every piece of furniture
+    cams = s.capture_c2w[:, :3, 3]
+    for o in s.objects:
+        assert _quad_distance(cams[:, :2], o).min() > 0.35, o.label
+    trajs = counterfactual_trajectories(s.capture_c2w, s.bounds[0], s.bounds[1], vertices=np.asarray(s.mesh.vertices),
+                                        info=(info := {}))  # fmt: skip
+    assert info["infeasible"] == {}  # all five types fit
+    K = s.intrinsics.scaled(160, 107).K
+    dd = {}
+    for name in ("smooth", "translation"):
+        kf = se3_fps(trajs[name], 8).tolist()
+        dd[name] = build_metadata(s, name, trajs[name], fps=30, width=160, height=107, K=K,
+                                  keyframe_indices=kf)["keyframes"]["delta_d_m"]  # fmt: skip
+    # keyframe spacing of metres, as in the paper's ScanNet++ scenes (a room gives about 1 m)
+    assert delta_d_bucket(dd["smooth"]) == {"apartment": 2.0, "corridor": 2.0, "hall": 5.0}[kind], dd
+    assert dd["translation"] > 0.5
+
+
+@pytest.mark.slow
+def test_kind_mix_determinism_and_bad_kind(tmp_path):
+    from dyn3d.scenes.synthetic import DEFAULT_KIND_MIX, KINDS, default_kind, make_synthetic_scenes
+
+    assert set(DEFAULT_KIND_MIX) == set(KINDS) and [default_kind(s) for s in range(12)].count("hall") == 3
+    a = make_synthetic_scenes(4, tmp_path / "a", num_gaussians=1000)
+    assert [p.name for p in a] == ["synth_00000", "synth_apartment_00001", "synth_corridor_00002", "synth_hall_00003"]
+    b = make_synthetic_scenes(4, tmp_path / "b", num_gaussians=1000)
+    for x, y in zip(a, b, strict=True):
+        assert _digest(x) == _digest(y), x.name  # same seed and kind: byte-identical
+    # the same seed as another kind is another scene; a room keeps its old id and bytes
+    hall0 = make_room(0, tmp_path / "c", kind="hall", num_gaussians=1000)
+    assert _digest(hall0)["scans/segments_anno.json"] != _digest(a[0])["scans/segments_anno.json"]
+    assert "kind" not in json.loads((a[0] / "synthetic_room.json").read_text())
+    again = make_synthetic_scenes(4, tmp_path / "a", num_gaussians=1000)  # existing scenes are kept
+    assert again == a
+    from dyn3d.cli import main
+
+    assert main(["scene", "make", "--seed", "5", "--kind", "corridor", "--out", str(tmp_path / "d"),
+                 "--num-gaussians", "1000"]) == 0  # fmt: skip
+    assert json.loads((tmp_path / "d" / "synth_corridor_00005" / "synthetic_room.json").read_text())["kind"] == "corridor"
+    with pytest.raises(ValueError, match="kind"):
+        make_room(0, tmp_path, kind="castle")
+    with pytest.raises(ValueError, match="kind"):
+        build_room(0, kind="castle")

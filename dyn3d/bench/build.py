@@ -1,7 +1,9 @@
 """The benchmark build: counterfactual videos, frame sets, metadata, questions and QC, per scene.
 
-(About 600 lines: one scene's pipeline and the many-scene driver — resume, shards, merge — share
-the config and the output layout; the frame-set machinery is :mod:`dyn3d.bench.frame_sets`.)
+(About 900 lines, over the house limit: one scene's pipeline and the many-scene driver — resume,
+shards, merge, rebuild detection, per-frame-set question files, profiles — share the config and the
+output layout. The frame-set machinery is already :mod:`dyn3d.bench.frame_sets`; the driver and merge
+are the next split, noted as open.)
 
 For every scene directory (ScanNet++ layout + splatfacto run, or an embedded room of
 :func:`dyn3d.scenes.make_room`):
@@ -30,11 +32,20 @@ Output layout under ``out``::
     metadata/<scene_id>/video_<traj>.meta.json          per-video metadata (benchmark.md §3.2)
     contact_sheets/<scene_id>/video_<traj>.png          keyframes of each video
     scenes/<scene_id>/questions.jsonl                   this scene's benchmark questions (B1–B19)
-    scenes/<scene_id>/extra_questions.jsonl             training-only types (appearance order)
+    scenes/<scene_id>/extra_questions.jsonl             training-only types (appearance order, 4/3/2-way
+                                                        relative direction, route turn)
+    scenes/<scene_id>/questions_<set>.jsonl             the questions asked with another frame set's
+                                                        frames (and extra_questions_<set>.jsonl)
     scenes/<scene_id>/DONE.json                         written last (counts, frame sets, stage timings);
                                                         a build skips scenes that have it
     scenes/<scene_id>/FAILED.json                       error of a failed scene (retried next time)
     questions.jsonl, extra_questions.jsonl, stats.md, stats.json, build_report.json   (merge)
+    questions_<set>.jsonl, extra_questions_<set>.jsonl  one pair per built frame set (merge; the
+                                                        se3fps pair repeats questions.jsonl)
+
+Per-frame-set files (:mod:`dyn3d.bench.questions.per_frame_set`): the keyframe-dependent types
+(B7, B8, B9, B10, B13, B15, B16, appearance order) are generated from the frames that set shows
+and QC-checked against them; every other type keeps its SE(3)-FPS id and answer.
 
 Scenes are independent: ``shard=(i, n)`` builds the scenes whose position in the sorted scene list is
 ``≡ i (mod n)``; shards can write into the same ``out`` (different scenes touch different files) and
@@ -44,9 +55,11 @@ Scenes are independent: ``shard=(i, n)`` builds the scenes whose position in the
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import logging
+import math
 import os
 import shutil
 import time
@@ -67,10 +80,14 @@ from dyn3d.bench.frame_sets import (
     parse_frame_sets,
     scene_samplers,
 )
-from dyn3d.bench.questions import GenerationConfig, generate_scene_questions
+from dyn3d.bench.profiles import DEFAULT_PROFILE, balance_rows, get_profile, scene_frames
+from dyn3d.bench.questions import EXTRA_TYPES, GenerationConfig, generate_scene_questions
+from dyn3d.bench.questions.base import DEFAULT_MAX_PER_VIDEO
 from dyn3d.io.atomic import atomic_write_text
 from dyn3d.io.jsonl import read_jsonl
-from dyn3d.spec import FRAME_SETS, TRAJECTORY_NAMES
+from dyn3d.io.lock import LOCK_NAME, exclusive_lock
+from dyn3d.io.paths import safe_component
+from dyn3d.spec import DEFAULT_FRAME_SET, FRAME_SETS, TRAJECTORY_NAMES
 
 if TYPE_CHECKING:  # geometry imports torch: the build imports it when it runs, not at import
     from dyn3d.geometry import FrameSampler
@@ -154,6 +171,9 @@ class BuildConfig:
             (:func:`dyn3d.scenes.registration_error` above
             ``REGISTRATION_TOLERANCE_M``; rasterizer.md §12.2, benchmark.md §11.2). Default on.
         device: torch device for rendering ("cpu").
+        profile: build profile (:mod:`dyn3d.bench.profiles`): "paper" (default; the paper's
+            proportions), "balanced" (no answer text above 40 % of a stem's questions of one type,
+            varied durations) or "all" (every question that passes the filters).
     """
 
     width: int | None = None
@@ -174,15 +194,19 @@ class BuildConfig:
     contact_sheets: bool = True
     check_registration: bool = True
     device: str = "cpu"
+    profile: str = DEFAULT_PROFILE
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "frame_sets", frame_set_mapping(self.frame_sets))
+        get_profile(self.profile)  # one-line error for an unknown name
         if (self.width is None) != (self.height is None):
             raise ValueError("BuildConfig: give both width and height, or neither")
         if self.width is not None and (self.width < 8 or self.height < 8):  # type: ignore[operator]
             raise ValueError(f"BuildConfig: resolution {self.width}x{self.height} too small")
         if self.k < 2:
             raise ValueError(f"BuildConfig.k must be >= 2, got {self.k}")
+        if not (isinstance(self.fps, int | float) and math.isfinite(self.fps) and self.fps > 0):
+            raise ValueError(f"BuildConfig.fps must be a number > 0, got {self.fps!r}")  # --fps 0: speeds = inf
         if not 1 <= self.jpeg_quality <= 100:
             raise ValueError(f"BuildConfig.jpeg_quality must be in [1, 100], got {self.jpeg_quality}")
 
@@ -192,7 +216,15 @@ class BuildConfig:
         return EMBEDDED_RESOLUTION if embedded else PAPER_RESOLUTION
 
     def question_config(self) -> GenerationConfig:
-        return dataclasses.replace(self.questions, seed=self.seed)
+        """``questions`` with the build's seed and the profile's caps and keep rates (where
+        ``questions`` keeps the defaults)."""
+        prof = get_profile(self.profile)
+        kw: dict[str, Any] = {"seed": self.seed}
+        if not self.questions.keep_rate:
+            kw["keep_rate"] = dict(prof.keep_rate)
+        if dict(self.questions.max_per_video) == DEFAULT_MAX_PER_VIDEO:
+            kw["max_per_video"] = dict(prof.max_per_video)
+        return dataclasses.replace(self.questions, **kw)
 
     def digest(self) -> str:
         """SHA-256 of the options that change the outputs (resume refuses a different digest)."""
@@ -205,6 +237,9 @@ class BuildConfig:
             "trajectory_kwargs": {k: repr(v) for k, v in sorted(self.trajectory_kwargs.items())},
             "seed": self.seed, "jpeg_quality": self.jpeg_quality, "questions": self.question_config().as_dict(),
         }
+        prof = get_profile(self.profile)
+        if prof.frames or prof.max_answer_share is not None:  # what the caps and rates do not say
+            d["profile"] = prof.as_dict()
         custom = custom_samplers(self.frame_sets)
         if custom:  # only then: the built-in three leave the digest of earlier builds unchanged
             d["frame_set_samplers"] = custom
@@ -213,13 +248,33 @@ class BuildConfig:
 
 @dataclass
 class BuildReport:
-    """What a :func:`build` call did: scenes built, skipped (already done) and failed."""
+    """What a :func:`build` call did, and what the whole output holds after it.
+
+    Attributes:
+        built: scenes built by this call.
+        rebuilt: ``{scene: why}`` for the scenes of ``built`` that were done before but whose inputs
+            changed (mesh, annotations, splat run, transforms; content hashes, not mtimes).
+        skipped: scenes of this call left as they were (done before, same options, same inputs).
+        built_before: every finished scene in the output not built by this call (``skipped`` plus
+            the scenes of other shards or earlier calls).
+        failed: ``{scene: error}`` of this call.
+        skipped_trajectories: ``{scene: {trajectory: reason}}``: trajectory types a scene cannot
+            hold (no clearance for the translation, say); its other types were built.
+        num_questions_built: benchmark questions of the scenes built by this call.
+        num_questions: benchmark questions of every finished scene in the output.
+        num_scenes: finished scenes in the output.
+    """
 
     built: list[str] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)
     failed: dict[str, str] = field(default_factory=dict)
     num_questions: int = 0
     seconds: float = 0.0
+    rebuilt: dict[str, str] = field(default_factory=dict)
+    built_before: list[str] = field(default_factory=list)
+    skipped_trajectories: dict[str, dict[str, str]] = field(default_factory=dict)
+    num_questions_built: int = 0
+    num_scenes: int = 0
 
     def as_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -264,6 +319,8 @@ def discover_scenes(paths: Iterable[str | Path]) -> list[Path]:
         if not cands:
             raise ValueError(f"--scenes: {p} is neither a scene (scans/segments_anno.json) nor a folder of scenes")
         for c in cands:
+            # the folder name is the scene id, a path component of every output
+            safe_component(c.name, source=f"--scenes {p}", field="scene id")
             if c.name in found and found[c.name].resolve() != c.resolve():
                 raise ValueError(f"--scenes: scene id {c.name!r} appears twice ({found[c.name]} and {c})")
             found[c.name] = c
@@ -298,18 +355,30 @@ def _link_or_copy(src: Path, dst: Path) -> None:
 # one scene
 
 
-def _default_trajectories(scene: Any, cfg: BuildConfig) -> dict[str, np.ndarray]:
+def _default_trajectories(
+    scene: Any, cfg: BuildConfig, infeasible: dict[str, str] | None = None
+) -> dict[str, np.ndarray]:
+    """The paper's five videos (+ rig videos); types without clearance are left out and their reasons
+    put into ``infeasible`` (the build reports them per scene and type)."""
     from dyn3d.geometry import counterfactual_trajectories
 
     kw = dict(cfg.trajectory_kwargs)
+    varied = scene_frames(get_profile(cfg.profile), scene.scene_id, cfg.seed)
+    if varied and "frames" not in kw:  # the balanced profile: durations that do not name the type
+        kw["frames"] = varied
     if "vertices" not in kw:
         try:  # exact scene depth along the translation direction (geometry.md §5.5)
             kw["vertices"] = np.asarray(scene.mesh.vertices, dtype=np.float64)
         except Exception:  # noqa: BLE001 - without a readable mesh the bounds' corners are used
             logger.warning("scene %s: mesh not readable, translation depth from the bounds", scene.scene_id)
+    info: dict[str, Any] = {}
     out = counterfactual_trajectories(
-        scene.capture_c2w, scene.bounds[0], scene.bounds[1], fps=cfg.fps, seed=cfg.seed, **kw
+        scene.capture_c2w, scene.bounds[0], scene.bounds[1], fps=cfg.fps, seed=cfg.seed, info=info, **kw
     )
+    for name, why in info.get("infeasible", {}).items():
+        out.pop(name, None)
+        if infeasible is not None:
+            infeasible[name] = why
     if cfg.rig_trajectories:
         from dyn3d.geometry import embodied_trajectory
 
@@ -341,13 +410,14 @@ def build_scene(
         progress: tqdm bars.
 
     Raises:
-        dyn3d.bench.qc.QCError: an answer disagrees with the independent recomputation.
+        dyn3d.bench.qc.QCError: an answer disagrees with the independent recomputation, or a
+            rendered frame is entirely background or non-finite (:func:`~dyn3d.bench.qc.render_problems`).
     """
     import torch
     from tqdm.auto import tqdm
 
     from dyn3d.bench.metadata import build_metadata, metadata_path, save_metadata
-    from dyn3d.bench.qc import VideoEvidence, check_questions
+    from dyn3d.bench.qc import QCError, VideoEvidence, check_questions, render_problems
     from dyn3d.geometry import save_poses_json
     from dyn3d.scenes import load_scene
 
@@ -380,27 +450,42 @@ def build_scene(
     shrink = min(1.0, side / max(W, H))
     wl, hl = max(8, round(W * shrink)), max(8, round(H * shrink))
     Kl = np.asarray(scene.intrinsics.scaled(wl, hl).K, dtype=np.float64)
-    trajs = dict((trajectory_fn or _default_trajectories)(scene, cfg))
+    infeasible: dict[str, str] = {}
+    trajs = dict(trajectory_fn(scene, cfg) if trajectory_fn else _default_trajectories(scene, cfg, infeasible))
+    infeasible = {k: v for k, v in infeasible.items() if k in (cfg.trajectories or tuple(infeasible))}
+    for name, why in infeasible.items():
+        logger.warning("scene %s: no %s video: %s", sid, name, why)
     names = [n for n in (cfg.trajectories or tuple(trajs)) if n in trajs]
     names += [f"rig_{i}" for i in range(cfg.rig_trajectories) if f"rig_{i}" in trajs and f"rig_{i}" not in names]
-    missing = [n for n in (cfg.trajectories or ()) if n not in trajs]
+    missing = [n for n in (cfg.trajectories or ()) if n not in trajs and n not in infeasible]
     if missing:
         raise ValueError(f"{scene_dir}: trajectory function returned no {missing} (got {sorted(trajs)})")
+    if not names:
+        raise ValueError(f"{scene_dir}: no trajectory type fits this scene: "
+                         + "; ".join(f"{k}: {v}" for k, v in infeasible.items()))
     gen = {"name": "dyn3d.bench.build", "version": BUILD_VERSION, "seed": cfg.seed, "config_sha256": cfg.digest()}
+
+    health: dict[str, list[Any]] = {}  # per frame of the last render: max alpha, all finite
 
     def render(c2w: np.ndarray, idx: list[int], w: int, h: int, Kr: np.ndarray, depth: bool) -> tuple[np.ndarray, np.ndarray | None]:
         vm = torch.linalg.inv(torch.as_tensor(c2w[idx], dtype=torch.float64)).to(dtype)
         Ks = torch.as_tensor(Kr, dtype=dtype)
         rgbs, deps = [], []
+        health["alpha_max"], health["finite"] = [], []
         with torch.no_grad():
             for s in range(0, len(idx), 8):
-                col, _, _ = gaussians.render(vm[s:s + 8], Ks, w, h, render_mode="RGB+ED" if depth else "RGB")
+                col, acc, _ = gaussians.render(vm[s:s + 8], Ks, w, h, render_mode="RGB+ED" if depth else "RGB")
+                # before the uint8 clamp hides them: background-only and NaN / Inf frames (QC)
+                health["alpha_max"] += acc.flatten(1).amax(1).tolist()
+                health["finite"] += torch.isfinite(col).flatten(1).all(1).tolist()
                 rgbs.append((col[..., :3].clamp(0, 1) * 255.0 + 0.5).to(torch.uint8).cpu().numpy())
                 if depth:
                     deps.append(col[..., 3].to(torch.float64).cpu().numpy())
         return np.concatenate(rgbs), (np.concatenate(deps) if depth else None)
 
     metas, depth_by_video, sets_by_video, sheets = [], {}, {}, {}
+    set_metas: dict[str, dict[str, dict[str, Any]]] = {}  # frame set -> trajectory -> metadata
+    dep_all: dict[str, dict[int, np.ndarray]] = {}  # trajectory -> rendered depth of every frame shown
     clock: dict[str, float] = {"flow_proxy": 0.0, "render": 0.0, "write_frames": 0.0, "metadata": 0.0}
     counts = {"rendered_full": 0, "rendered_low_res": 0}
     tick = time.perf_counter()
@@ -426,6 +511,10 @@ def build_scene(
         union = sorted(set().union(*sets.values()))
         rgb, dep = render(c2w, union, W, H, K, True)
         counts["rendered_full"] += len(union)
+        problems = render_problems(union, health["alpha_max"], health["finite"])
+        if problems:  # no questions about frames that show nothing
+            raise QCError(f"QC failed for video {sid}:{name}: " + "; ".join(problems[:5])
+                          + (f"; ... and {len(problems) - 5} more" if len(problems) > 5 else ""))
         lap("render")
         folder = out / "frames" / sid / f"video_{name}"
         if folder.exists():
@@ -441,6 +530,9 @@ def build_scene(
         lap("write_frames")
         pos = {i: j for j, i in enumerate(union)}
         depths = {i: dep[pos[i]] for i in sets["se3fps"]}
+        # views into ``dep``, which the SE(3)-FPS depths keep alive anyway: no copy; the generator and
+        # QC of every set read these same arrays
+        dep_all[name] = {i: dep[pos[i]] for i in union}
         depth_by_video[name] = depths
         sheets[name] = [(i, rgb[pos[i]]) for i in sets["se3fps"]]
         pose_rel = f"{sid}_hq/video_{name}.json"
@@ -455,6 +547,13 @@ def build_scene(
         )
         save_metadata(metadata_path(out / "metadata", sid, name), meta)
         metas.append(meta)
+        for set_name, idx in sets.items():  # the other sets' view: their frames, visibility, depth
+            if set_name != DEFAULT_FRAME_SET:
+                set_metas.setdefault(set_name, {})[name] = build_metadata(
+                    scene, name, torch.as_tensor(c2w), fps=cfg.fps, width=W, height=H, K=K, trajectory_type=ttype,
+                    keyframe_indices=idx, sampler=set_name, alpha=None, poses_file=pose_rel,
+                    generator={**gen, "parameters": {"frame_sets": sets}},
+                    keyframe_depths={i: dep_all[name][i] for i in idx})
         lap("metadata")
 
     rows = generate_scene_questions(metas, cfg.question_config(),
@@ -466,6 +565,7 @@ def build_scene(
             r["frame_sets"] = {k: list(v) for k, v in sets_by_video[name].items()}
         ev = VideoEvidence.from_files(out / "videos" / f"{sid}_hq" / f"video_{name}.json", anno, depth_by_video[name])
         check_questions(vrows, ev, cfg.question_config())
+    per_set = _frame_set_questions(rows, set_metas, sets_by_video, out, sid, anno, dep_all, cfg)
     lap("questions_and_qc")
 
     if cfg.contact_sheets:
@@ -476,25 +576,99 @@ def build_scene(
         lap("contact_sheets")
 
     sdir = out / "scenes" / sid
-    bench_rows = [r for r in rows if r["type_id"] != "AO"]
-    extra_rows = [r for r in rows if r["type_id"] == "AO"]
+    bench_rows = [r for r in rows if r["type_id"] not in EXTRA_TYPES]
+    extra_rows = [r for r in rows if r["type_id"] in EXTRA_TYPES]
     atomic_write_text(sdir / "questions.jsonl", _jsonl(bench_rows))
     atomic_write_text(sdir / "extra_questions.jsonl", _jsonl(extra_rows))
+    for set_name, srows in per_set.items():
+        atomic_write_text(sdir / f"questions_{set_name}.jsonl", _jsonl(r for r in srows if r["type_id"] not in EXTRA_TYPES))
+        atomic_write_text(sdir / f"extra_questions_{set_name}.jsonl", _jsonl(r for r in srows if r["type_id"] in EXTRA_TYPES))
     (sdir / "FAILED.json").unlink(missing_ok=True)
-    done = {"scene_id": sid, "scene_dir": str(scene_dir), "config_sha256": cfg.digest(), "trajectories": names,
+    done = {"scene_id": sid, "scene_dir": str(scene_dir), "config_sha256": cfg.digest(),
+            "inputs_sha256": scene_inputs_digest(scene_dir), "skipped_trajectories": infeasible, "trajectories": names,
             "resolution": [W, H], "num_questions": len(bench_rows), "num_extra_questions": len(extra_rows),
-            "frame_sets": sets_by_video, "rendered_frames": counts,
+            "frame_sets": sets_by_video, "rendered_frames": counts, "profile": cfg.profile,
             "registration_error_m": None if reg_err is None else round(float(reg_err), 6),
             "timings_s": {k: round(v, 3) for k, v in clock.items()}}
     atomic_write_text(sdir / "DONE.json", json.dumps(done, indent=1) + "\n")
     return rows
 
 
+def _frame_set_questions(
+    rows: list[dict[str, Any]], set_metas: Mapping[str, Mapping[str, dict[str, Any]]],
+    sets_by_video: Mapping[str, Mapping[str, list[int]]], out: Path, sid: str, anno: Path,
+    depths: Mapping[str, Mapping[int, np.ndarray]], cfg: BuildConfig,
+) -> dict[str, list[dict[str, Any]]]:
+    """Every non-SE(3)-FPS set's rows (:mod:`dyn3d.bench.questions.per_frame_set`), each checked by QC
+    against the set's own frames and depth maps."""
+    from dyn3d.bench.qc import VideoEvidence, check_questions
+    from dyn3d.bench.questions.per_frame_set import frame_set_rows
+
+    first = {name: int(s[DEFAULT_FRAME_SET][0]) for name, s in sets_by_video.items()}
+    result: dict[str, list[dict[str, Any]]] = {}
+    for set_name, by_traj in set_metas.items():
+        names = list(by_traj)
+        gen_rows = generate_scene_questions(
+            [by_traj[n] for n in names], cfg.question_config(), sources=[f"{sid}/video_{n} ({set_name})" for n in names])
+        srows = frame_set_rows(rows, gen_rows, by_traj, first)
+        for name in names:
+            vrows = [r for r in srows if r["trajectory_name"] == name]
+            for r in vrows:
+                r["frame_sets"] = {k: list(v) for k, v in sets_by_video[name].items()}
+                r["qc"] = {"recomputed": False, "validation_passed": False}
+            ev = VideoEvidence.from_files(out / "videos" / f"{sid}_hq" / f"video_{name}.json", anno, depths[name])
+            check_questions(vrows, ev, cfg.question_config())
+        result[set_name] = srows
+    return result
+
+
 # --------------------------------------------------------------------------------------------
 # many scenes
 
 
-def _done(out: Path, sid: str, digest: str) -> bool:
+#: The files of a scene whose content a build depends on (besides its splatfacto run); a change in
+#: any of them rebuilds the scene on the next run.
+SCENE_INPUT_FILES: tuple[str, ...] = (
+    "scans/mesh_aligned_0.05.ply", "scans/segments.json", "scans/segments_anno.json",
+    "dslr/nerfstudio/transforms.json", "dslr/nerfstudio/transforms_undistorted.json", "dslr/train_test_lists.json",
+)
+
+
+def scene_inputs_digest(scene_dir: str | Path) -> str:
+    """SHA-256 (16 hex digits) of the content of a scene's inputs: :data:`SCENE_INPUT_FILES` and every
+    file of its splatfacto run (splat PLY, ``dataparser_transforms.json``, config, checkpoints).
+
+    Content, not mtimes: copying a scene keeps its digest, and an edit that keeps the size and the
+    time stamp still changes it.
+
+    Example:
+        >>> import tempfile
+        >>> with tempfile.TemporaryDirectory() as tmp:
+        ...     a = scene_inputs_digest(tmp)
+        ...     _ = (Path(tmp) / "scans").mkdir(), (Path(tmp) / "scans" / "segments.json").write_text("{}")
+        ...     a != scene_inputs_digest(tmp)
+        True
+    """
+    from dyn3d.scenes.scannetpp.files import find_splatfacto_run
+
+    root = Path(scene_dir)
+    files = [root / rel for rel in SCENE_INPUT_FILES if (root / rel).is_file()]
+    run = find_splatfacto_run(root)
+    if run is not None:
+        files += sorted(p for p in run.rglob("*") if p.is_file())
+    h = hashlib.sha256()
+    for f in files:
+        h.update(f.relative_to(root).as_posix().encode() + b"\0")
+        with f.open("rb") as fh:
+            for chunk in iter(lambda: fh.read(1 << 20), b""):
+                h.update(chunk)
+        h.update(b"\0")
+    return h.hexdigest()[:16]
+
+
+def _done(out: Path, sid: str, digest: str, scene_dir: Path | None = None) -> bool | str:
+    """True when the scene is done and current; False when not done; a reason string when it was
+    done but its inputs changed since (it is then rebuilt)."""
     p = out / "scenes" / sid / "DONE.json"
     if not p.is_file():
         return False
@@ -507,9 +681,57 @@ def _done(out: Path, sid: str, digest: str) -> bool:
             f"{p}: scene {sid!r} was built with other options (config {d.get('config_sha256')} vs {digest}); "
             "use a new --out or delete that scene's folder to rebuild it"
         )
+    if scene_dir is not None:
+        now = scene_inputs_digest(scene_dir)
+        if d.get("inputs_sha256") != now:
+            return (f"inputs changed (inputs_sha256 {d.get('inputs_sha256')} -> {now}: mesh, annotations, "
+                    "splat run or transforms)")
     return True
 
 
+def _output_summary(out: Path, report: BuildReport) -> None:
+    """Fill the whole-output fields of ``report`` from every ``scenes/*/DONE.json`` under ``out``."""
+    report.num_questions = 0
+    report.num_scenes = 0
+    report.built_before = []
+    for p in sorted((out / "scenes").glob("*/DONE.json")):
+        try:
+            d = json.loads(p.read_text(encoding="utf-8"))
+        except json.JSONDecodeError:
+            continue
+        sid = p.parent.name
+        report.num_scenes += 1
+        report.num_questions += int(d.get("num_questions", 0))
+        if sid not in report.built:
+            report.built_before.append(sid)
+        if d.get("skipped_trajectories"):
+            report.skipped_trajectories[sid] = dict(d["skipped_trajectories"])
+
+
+def build_lock_name(shard: tuple[int, int] = (0, 1)) -> str:
+    """The lock file of one build process in OUT: one per shard, so the shards of one build run
+    side by side while two runs of the same shard cannot.
+
+    Example:
+        >>> build_lock_name(), build_lock_name((1, 4))
+        ('.dyn3d.lock', '.dyn3d-shard-1of4.lock')
+    """
+    i, n = shard
+    return LOCK_NAME if n == 1 else f".dyn3d-shard-{i}of{n}.lock"
+
+
+def _exclusive_build(func: Callable[..., BuildReport]) -> Callable[..., BuildReport]:
+    """Hold OUT's lock for this shard (:func:`build_lock_name`) while ``func`` runs."""
+
+    @functools.wraps(func)
+    def run(scenes: Any, out: Any, config: Any = None, **kw: Any) -> BuildReport:
+        with exclusive_lock(out, build_lock_name(tuple(kw.get("shard", (0, 1))))):
+            return func(scenes, out, config, **kw)
+
+    return run
+
+
+@_exclusive_build
 def build(
     scenes: Iterable[str | Path],
     out: str | Path,
@@ -551,9 +773,15 @@ def build(
     digest = cfg.digest()
     for d in tqdm(mine, desc="bench build", disable=not progress):
         sid = d.name
-        if _done(out, sid, digest):
+        state = _done(out, sid, digest, d)
+        if state is True:
             report.skipped.append(sid)
             continue
+        if isinstance(state, str):
+            logger.info("scene %s: %s; rebuilding", sid, state)
+            report.rebuilt[sid] = state
+            # not done any more: a failing rebuild must not leave the old outputs marked current
+            (out / "scenes" / sid / "DONE.json").unlink()
         try:
             rows = build_scene(d, out, cfg, trajectory_fn=trajectory_fn, progress=progress)
         except Exception as exc:  # noqa: BLE001 - one failing scene must not stop the others
@@ -564,13 +792,61 @@ def build(
                           json.dumps({"scene_id": sid, "error": msg, "traceback": traceback.format_exc()}, indent=1))
             continue
         report.built.append(sid)
-        report.num_questions += sum(1 for r in rows if r["type_id"] != "AO")
+        report.num_questions_built += sum(1 for r in rows if r["type_id"] not in EXTRA_TYPES)
     report.seconds = round(time.perf_counter() - t0, 3)
+    _output_summary(out, report)
     if merge_outputs if merge_outputs is not None else n == 1:
         merge(out)
     name = "build_report.json" if n == 1 else f"build_report_{i}of{n}.json"
     atomic_write_text(out / name, json.dumps(report.as_dict(), indent=1) + "\n")
     return report
+
+
+def _merged_profile(done: list[Path]) -> str:
+    """The profile the finished scenes were built with (one for all; "paper" for older builds)."""
+    names = set()
+    for sdir in done:
+        try:
+            names.add(str(json.loads((sdir / "DONE.json").read_text(encoding="utf-8")).get("profile", DEFAULT_PROFILE)))
+        except (OSError, json.JSONDecodeError):
+            names.add(DEFAULT_PROFILE)
+    if len(names) > 1:
+        raise ValueError(f"scenes built with different --profile values {sorted(names)}: rebuild them with one")
+    return names.pop() if names else DEFAULT_PROFILE
+
+
+def _profile_balance(done: list[Path]) -> Callable[[list[dict[str, Any]]], tuple[list[dict[str, Any]], dict[str, int]]] | None:
+    prof = get_profile(_merged_profile(done))
+    if prof.max_answer_share is None:
+        return None
+    share, min_group = prof.max_answer_share, prof.min_group
+    return lambda rows: balance_rows(rows, share, min_group=min_group, halves=True)  # type: ignore[return-value]
+
+
+def _merge_frame_sets(out: Path, done: list[Path], rows: list[dict[str, Any]], extra: list[dict[str, Any]],
+                      balance: Callable[[list[dict[str, Any]]], tuple[list[dict[str, Any]], dict[str, int]]] | None = None,
+                      ) -> None:
+    """``questions_<set>.jsonl`` / ``extra_questions_<set>.jsonl`` for every set that every finished
+    scene has (a set missing in one scene would make its file silently smaller)."""
+    per_scene = [{p.name[len("questions_"):-len(".jsonl")] for p in sdir.glob("questions_*.jsonl")} for sdir in done]
+    common = set.intersection(*per_scene) if per_scene else set()
+    partial = set.union(*per_scene) - common if per_scene else set()
+    if partial:
+        logger.warning("frame sets %s are missing in some scenes (built before per-set files?): not merged",
+                       sorted(partial))
+    atomic_write_text(out / f"questions_{DEFAULT_FRAME_SET}.jsonl", _jsonl(rows))
+    atomic_write_text(out / f"extra_questions_{DEFAULT_FRAME_SET}.jsonl", _jsonl(extra))
+    for name in sorted(common - {DEFAULT_FRAME_SET}):
+        for stem in ("questions", "extra_questions"):
+            got: list[dict[str, Any]] = []
+            for sdir in done:
+                f = sdir / f"{stem}_{name}.jsonl"
+                if f.is_file():
+                    got += read_jsonl(f)
+            got.sort(key=lambda r: str(r["id"]))
+            if balance is not None and stem == "questions":  # each set's own answers, balanced alike
+                got = balance(got)[0]
+            atomic_write_text(out / f"{stem}_{name}.jsonl", _jsonl(got))
 
 
 def merge(out: str | Path) -> dict[str, Any]:
@@ -598,9 +874,20 @@ def merge(out: str | Path) -> dict[str, Any]:
         dup = {x for x in ids if ids.count(x) > 1} if len(set(ids)) != len(ids) else set()
         if dup:
             raise ValueError(f"{out}: duplicate question ids across scenes: {sorted(dup)[:5]}")
+    balance = _profile_balance(done)
+    info = None
+    if balance is not None:
+        before = len(rows)
+        rows, dropped = balance(rows)
+        info = {"max_answer_share": get_profile(_merged_profile(done)).max_answer_share, "before": before,
+                "dropped": dropped, "dropped_total": before - len(rows)}
     atomic_write_text(out / "questions.jsonl", _jsonl(rows))
     atomic_write_text(out / "extra_questions.jsonl", _jsonl(extra))
+    _merge_frame_sets(out, done, rows, extra, balance)
     stats = compute_stats(rows, extra_rows=extra)
+    stats["profile"] = _merged_profile(done)
+    if info is not None:
+        stats["balance"] = info
     write_stats(stats, out)
     return stats
 

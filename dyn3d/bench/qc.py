@@ -1,5 +1,8 @@
 """Quality control: recompute every answer from the raw poses and boxes (benchmark.md §11).
 
+(About 600 lines: QC is one independent recomputation of every type, kept in one file so that a
+reader can check it against the generators side by side without it importing any of them.)
+
 This module is deliberately a **second code path**. It never reads the per-video metadata and never
 calls the generators' helpers: it reads the camera-to-world poses of every rendered frame (the
 ``video_<trajectory>.json`` pose file), the oriented boxes of ``segments_anno.json`` (``normalizedAxes``
@@ -8,7 +11,7 @@ keyframes (for B16), and the question rows. From those alone it recomputes the c
 (scipy rotations for the geodesic angles), visibility by the 8-corner rule, camera-frame positions,
 closest-point distances, directions, counts and sizes, derives the expected answer text of every
 question, and checks that the option under ``correct_answer`` carries it — plus the structural rules
-(four distinct options, the answer present exactly once, ``motion_truth`` and the Δd bucket
+(four distinct options — three or two for the 3- and 2-way direction tasks D3 / D2 — the answer present exactly once, ``motion_truth`` and the Δd bucket
 consistent with the poses, the ambiguity margins). Shared with the generators are only the spec's
 vocabulary: the constants of :mod:`dyn3d.spec` (bin thresholds, class edges, Δd buckets, letters,
 direction names), the option texts of the binned types and the generation margins.
@@ -34,8 +37,12 @@ from dyn3d.bench.questions.base import GenerationConfig
 from dyn3d.bench.questions.bins import BINS
 from dyn3d.spec import (
     ANSWER_LETTERS,
+    BACKGROUND_ALPHA,
     DELTA_D_BUCKETS,
     DELTA_D_EDGES,
+    DIRECTION_3WAY_BACK_DEG,
+    DIRECTIONS_2,
+    DIRECTIONS_3,
     DIRECTIONS_4,
     DIRECTIONS_8,
     LOOP_MIN_LENGTH_M,
@@ -43,11 +50,18 @@ from dyn3d.spec import (
     MIN_ROTATION_DEG,
     MIN_TRANSLATION_M,
     MOTION_TRUTH_DECIMALS,
+    ROTATION_ANGLE_BINS,
+    ROTATION_BIN_MARGIN_DEG,
+    ROUTE_TURN_EDGES_DEG,
+    ROUTE_TURNS,
     SECTOR_WIDTH_DEG,
     STRAIGHT_RATIO,
 )
 
-__all__ = ["Box", "QCError", "QCReport", "VideoEvidence", "check_questions", "load_boxes", "verify_questions"]
+__all__ = [
+    "Box", "QCError", "QCReport", "VideoEvidence", "check_questions", "load_boxes", "rotation_video_problems",
+    "verify_questions", "render_problems",
+]
 
 # QC cuts sectors by searchsorted on explicit edges (-157.5, ..., 157.5), not by the generators'
 # floor formula, so a mistake in either shows up as a disagreement
@@ -255,19 +269,62 @@ class QCReport:
 
 def _option_text(row: Mapping[str, Any]) -> tuple[list[str], str]:
     opts = list(row.get("options") or [])
+    # four options, except the 3- and 2-way direction tasks of Dyn-3D-Instruct
+    n = _NUM_OPTIONS.get(str(row.get("type_id")), 4)
     letters = [o[:1] for o in opts]
-    if letters != list(ANSWER_LETTERS) or any(o[1:3] != ". " for o in opts):
-        raise AssertionError(f"options must be four lines 'A. …'..'D. …', got {opts!r}")
+    if letters != list(ANSWER_LETTERS[:n]) or any(o[1:3] != ". " for o in opts):
+        raise AssertionError(f"options must be {n} lines 'A. …'..'{ANSWER_LETTERS[n - 1]}. …', got {opts!r}")
     texts = [o[3:] for o in opts]
-    if len(set(texts)) != 4:
+    if len(set(texts)) != n:
         raise AssertionError(f"options are not distinct: {texts!r}")
     q = str(row.get("question", ""))
-    if q.split("\n")[-4:] != opts:
-        raise AssertionError("question text does not end with the four option lines")
+    if q.split("\n")[-n:] != opts:
+        raise AssertionError(f"question text does not end with the {n} option lines")
     letter = str(row.get("correct_answer", ""))
-    if letter not in ANSWER_LETTERS or len(letter) != 1:
-        raise AssertionError(f"correct_answer {letter!r} is not a letter A-D")
+    if letter not in ANSWER_LETTERS[:n] or len(letter) != 1:
+        raise AssertionError(f"correct_answer {letter!r} is not a letter A-{ANSWER_LETTERS[n - 1]}")
     return texts, texts[ANSWER_LETTERS.index(letter)]
+
+
+_NUM_OPTIONS = {"D3": 3, "D2": 2}
+
+
+def _floor_turn(origin: np.ndarray, toward: np.ndarray, target: np.ndarray, cfg: GenerationConfig) -> float:
+    """Clockwise angle (degrees, + = right) from the horizontal direction ``toward`` to
+    ``target - origin``, both seen from ``origin`` (headings by atan2, not the generators' frame)."""
+    v = target[:2] - origin[:2]
+    if np.hypot(*toward) < cfg.min_horizontal_m or np.hypot(*v) < cfg.min_horizontal_m:
+        raise AssertionError("objects too close horizontally")
+    ang = math.atan2(toward[1], toward[0]) - math.atan2(v[1], v[0])
+    return math.degrees((ang + math.pi) % (2 * math.pi) - math.pi)
+
+
+def _relative_answer(t: str, phi: float, cfg: GenerationConfig) -> str:
+    """D4 / D3 / D2 / RT answer at angle ``phi`` by explicit interval tests, with the margin check."""
+    if t == "RT":
+        lo, hi = ROUTE_TURN_EDGES_DEG
+        edges = [lo, -lo, hi, -hi]
+    elif t == "D3":
+        edges = [0.0, DIRECTION_3WAY_BACK_DEG, -DIRECTION_3WAY_BACK_DEG]
+    elif t == "D2":
+        edges = [0.0, 180.0, -180.0]
+    else:
+        edges = [0.0, 90.0, -90.0, 180.0, -180.0]
+    if min(abs(phi - e) for e in edges) < cfg.angle_margin_deg:
+        raise AssertionError(f"angle {phi:.2f} within {cfg.angle_margin_deg} deg of an edge")
+    if t == "RT":
+        if abs(phi) < lo:
+            return ROUTE_TURNS[0]
+        if abs(phi) >= hi:
+            return ROUTE_TURNS[3]
+        return ROUTE_TURNS[2] if phi > 0 else ROUTE_TURNS[1]
+    if t == "D2":
+        return DIRECTIONS_2[1] if phi > 0 else DIRECTIONS_2[0]
+    if t == "D3":
+        if abs(phi) >= DIRECTION_3WAY_BACK_DEG:
+            return DIRECTIONS_3[2]
+        return DIRECTIONS_3[1] if phi > 0 else DIRECTIONS_3[0]
+    return _quadrant(phi)
 
 
 def _expected(row: Mapping[str, Any], ev: VideoEvidence, kf: list[int], cfg: GenerationConfig, st: dict) -> str:
@@ -326,6 +383,12 @@ def _expected(row: Mapping[str, Any], ev: VideoEvidence, kf: list[int], cfg: Gen
         if ans is None:
             raise AssertionError(why)
         return ans
+    if t in ("D4", "D3", "D2", "RT"):
+        a, b = (ev.box(i).centroid for i in refs)
+        c = ev.box(ids[0]).centroid
+        if t == "RT":  # at B, walking from A
+            return _relative_answer(t, _floor_turn(b, b[:2] - a[:2], c, cfg), cfg)
+        return _relative_answer(t, _floor_turn(a, b[:2] - a[:2], c, cfg), cfg)
     if t == "B9":
         box = ev.box(ids[0])
         ds = [float(np.linalg.norm(box.centroid - centers[i])) for i in kf]
@@ -423,6 +486,69 @@ def _expected(row: Mapping[str, Any], ev: VideoEvidence, kf: list[int], cfg: Gen
     raise AssertionError(f"unknown type {t!r}")
 
 
+def rotation_video_problems(ev: VideoEvidence) -> list[str]:
+    """What is wrong with an in-place rotation video's poses (empty list: nothing).
+
+    Recomputed from the poses alone (scipy geodesic angles): the first and last views differ (by
+    at least half the mean frame step; the old ``2π·i/(N−1)`` spacing repeated the first view), the
+    accumulated rotation is 360° to within one frame step (the paper's "360° in-place rotation"),
+    and it stays at least :data:`~dyn3d.spec.ROTATION_BIN_MARGIN_DEG` from every B3 / reward bin
+    edge (:data:`~dyn3d.spec.ROTATION_ANGLE_BINS`), so the B3 answer cannot flip on rounding.
+
+    Example:
+        >>> import numpy as np
+        >>> c2w = np.tile(np.eye(4), (4, 1, 1))
+        >>> rotation_video_problems(VideoEvidence(c2w, 30.0, 8, 8, 4.0, 4.0, 4.0, 4.0, []))[0][:24]
+        'first and last views are'
+    """
+    out: list[str] = []
+    R = ev.c2w[:, :3, :3]
+    if len(R) < 2:
+        return ["a rotation video needs at least 2 frames"]
+    steps = np.degrees(Rotation.from_matrix(np.einsum("nji,njk->nik", R[:-1], R[1:])).magnitude())
+    total = float(steps.sum())
+    step = float(steps.max())
+    end_gap = float(np.degrees(Rotation.from_matrix(R[0].T @ R[-1]).magnitude()))
+    if end_gap < 0.5 * float(steps.mean()) or end_gap < 1e-6:
+        out.append(f"first and last views are the same ({end_gap:.4f}° apart; mean step {steps.mean():.4f}°)")
+    if abs(total - 360.0) > step + 1e-9:
+        out.append(f"accumulated rotation {total:.4f}° is not 360° to within one frame step ({step:.4f}°)")
+    edge = min(ROTATION_ANGLE_BINS, key=lambda e: abs(total - e))
+    if abs(total - edge) < ROTATION_BIN_MARGIN_DEG:
+        out.append(f"accumulated rotation {total:.4f}° is within {ROTATION_BIN_MARGIN_DEG}° of the {edge}° bin edge")
+    return out
+
+
+def render_problems(
+    frame_indices: Sequence[int], alpha_max: Sequence[float], finite: Sequence[bool],
+    *, min_alpha: float = BACKGROUND_ALPHA,
+) -> list[str]:
+    """What is wrong with a video's rendered frames (empty list: nothing).
+
+    A frame whose largest alpha is below ``min_alpha`` shows only background (the camera sees
+    no Gaussian: a broken pose, scene or scale); a frame with NaN / Inf colour or depth is
+    corrupt. Either would still produce questions with confident answers about frames that show
+    nothing, so the build fails the video with these reasons instead.
+
+    Args:
+        frame_indices: the video frame index of each rendered frame.
+        alpha_max: per frame, the largest accumulated alpha over its pixels.
+        finite: per frame, whether every colour and depth value is finite.
+
+    Example:
+        >>> render_problems([0, 5, 9], [0.9, 0.0, 0.5], [True, True, False])
+        ['frame 5 is entirely background (max alpha 0 < 0.001)', 'frame 9 has non-finite colour or depth']
+    """
+    out: list[str] = []
+    for i, a, ok in zip(frame_indices, alpha_max, finite, strict=True):
+        a = float(a)
+        if not math.isfinite(a) or not ok:
+            out.append(f"frame {int(i)} has non-finite colour or depth")
+        elif a < min_alpha:
+            out.append(f"frame {int(i)} is entirely background (max alpha {a:.3g} < {min_alpha:g})")
+    return out
+
+
 def verify_questions(
     rows: Sequence[dict[str, Any]], evidence: VideoEvidence, cfg: GenerationConfig | None = None
 ) -> QCReport:
@@ -440,6 +566,9 @@ def verify_questions(
     report = QCReport()
     st = evidence.stats()
     n = len(evidence.c2w)
+    if rows and str(rows[0].get("trajectory_type") or rows[0].get("trajectory_name")) == "rotation":
+        video = f"{rows[0].get('scene_id')}:{rows[0].get('trajectory_name')}"
+        report.failures += [(video, why) for why in rotation_video_problems(evidence)]
     for row in rows:
         report.checked += 1
         rid = str(row.get("id"))

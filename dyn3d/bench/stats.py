@@ -16,6 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from dyn3d.bench.questions.base import BENCHMARK_TYPES, DIMENSIONS
+from dyn3d.bench.text_prior import prior_report
 from dyn3d.io.atomic import atomic_write_text
 from dyn3d.spec import ANSWER_LETTERS, DELTA_D_BUCKETS, TRAJECTORY_NAMES
 
@@ -80,6 +82,7 @@ def compute_stats(rows: Sequence[Mapping[str, Any]], extra_rows: Sequence[Mappin
         "answer_letters": {x: letters.get(x, 0) for x in ANSWER_LETTERS},
         "answer_letters_pct": {x: round(100.0 * letters.get(x, 0) / n, 2) if n else 0.0 for x in ANSWER_LETTERS},
         "extra": dict(sorted(Counter(str(r["type_id"]) for r in extra_rows).items())),
+        "text_prior": prior_report(rows),
         "paper": PAPER_STATS,
     }
 
@@ -111,12 +114,36 @@ def stats_markdown(s: Mapping[str, Any]) -> str:
         pv = [p["by_delta_d"][key][f"{b:.1f}"] for b in DELTA_D_BUCKETS]
         lines.append(f"| {key} | " + " | ".join(str(v) for v in vals) + f" | {sum(vals)} |")
         lines.append(f"| {key} (paper) | " + " | ".join(str(v) for v in pv) + f" | {sum(pv)} |")
-    lines += ["", "## Per type", "", "| type | questions |", "|---|---|"]
-    lines += [f"| {k} | {v} |" for k, v in s["by_type"].items()]
+    # every one of the 19 types gets a row, zero included: a type the build never generates (B10 and
+    # B15 once) shows up here instead of silently missing; the paper gives per-type counts only for
+    # B17 / B18 (benchmark.md §7)
+    lines += ["", "## Per type", "", "| type | dimension | questions | % | paper |", "|---|---|---|---|---|"]
+    for k in sorted(set(BENCHMARK_TYPES) | set(s["by_type"]), key=_type_key):
+        v = s["by_type"].get(k, 0)
+        lines.append(f"| {k} | {DIMENSIONS.get(k, '')} | {v} | {100.0 * v / n:.1f} | {p['by_type'].get(k, '—')} |")
     lines += ["", "## Per trajectory", "", "| trajectory | questions |", "|---|---|"]
     lines += [f"| {k} | {v} |" for k, v in s["by_trajectory"].items()]
     lines += ["", "## Answer letters", "", "| letter | questions | % |", "|---|---|---|"]
     lines += [f"| {x} | {s['answer_letters'][x]} | {s['answer_letters_pct'][x]} |" for x in ANSWER_LETTERS]
+    if s.get("profile"):
+        lines += ["", f"Build profile: `{s['profile']}` (dyn3d.bench.profiles)."]
+    bal = s.get("balance")
+    if bal:
+        per = ", ".join(f"{k} {v}" for k, v in bal["dropped"].items()) or "none"
+        lines += [f"Balancing (no answer text above {100 * bal['max_answer_share']:.0f} % of the questions that "
+                  f"share a stem, in all scenes and in each half) dropped {bal['dropped_total']} of {bal['before']} questions: {per}."]
+    tp = s.get("text_prior")
+    if tp and tp["overall"]["n"]:
+        lines += ["", "## Blind text prior (answers a model can read from the text)", "",
+                  f"Most frequent answer text per question stem (back-off: numbers masked, overall), fitted on "
+                  f"{tp['fit_scenes']} scenes and scored on the other {tp['test_scenes']} "
+                  "(dyn3d.bench.text_prior; the paper does not measure this).", "",
+                  "| type / dimension | questions | text prior % | chance % |", "|---|---|---|---|"]
+        for group in ("by_type", "by_dimension"):
+            for k, c in tp[group].items():
+                lines.append(f"| {k} | {c['n']} | {c['accuracy']} | {c['chance']} |")
+        o = tp["overall"]
+        lines.append(f"| all | {o['n']} | {o['accuracy']} | {o['chance']} |")
     if s.get("extra"):
         lines += ["", "## Extra training types (not in the benchmark)", "", "| type | questions |", "|---|---|"]
         lines += [f"| {k} | {v} |" for k, v in s["extra"].items()]
@@ -200,16 +227,21 @@ def review_sheets(
     from PIL import Image
 
     from dyn3d.bench.questions import seeded_rng
-    from dyn3d.io.jsonl import read_jsonl
+    from dyn3d.io.jsonl import iter_jsonl
+    from dyn3d.io.paths import resolve_inside, safe_component
 
     out = Path(out)
-    rows = read_jsonl(out / "questions.jsonl")
     extra = out / "extra_questions.jsonl"
-    if extra.is_file():
-        rows += read_jsonl(extra)
     by_type: dict[str, list] = {}
-    for r in rows:
-        by_type.setdefault(str(r["type_id"]), []).append(r)
+    for src in [out / "questions.jsonl"] + ([extra] if extra.is_file() else []):
+        for n, r in iter_jsonl(src, what="questions file"):
+            # type_id names the sheet, scene_id / trajectory_name the frame read: all three are
+            # path components, so a crafted row must not reach outside OUT.
+            for key in ("scene_id", "trajectory_name"):
+                safe_component(r.get(key), source=str(src), field=key, line=n)
+            t = safe_component(r.get("type_id"), source=str(src), field="type_id", line=n)
+            by_type.setdefault(t, []).append(r)
+    review_root = Path(dest) if dest is not None else out / "review"
     written = []
     for t in sorted(by_type, key=_type_key):
         group = by_type[t]
@@ -251,7 +283,7 @@ def review_sheets(
             text = "\n".join(textwrap.fill(line, 60) for line in r["question"].split("\n"))
             ax.set_title(f"{r['id']}  gold {r['correct_answer']}\n{text}", fontsize=5.5, loc="left")
         fig.subplots_adjust(wspace=0.05, hspace=0.45)
-        path = (Path(dest) if dest is not None else out / "review") / f"{t}.png"
+        path = resolve_inside(review_root, f"{t}.png", source=str(out / "questions.jsonl"), field="type_id")
         path.parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(path, dpi=90, metadata={"Software": None})
         plt.close(fig)

@@ -5,12 +5,24 @@ Each command lives in its own module under :mod:`dyn3d.cli` and exposes
 ``train``, ``scene``) names it in ``GROUP``. Registration must stay cheap:
 heavy imports (torch, transformers) happen inside the command's handler so that
 ``dyn3d --help`` answers at once. Handlers call library functions only.
+
+User mistakes end in one line, never a traceback: :func:`main` catches ``ValueError`` (every
+dyn3d error type derives from it or from ``FileNotFoundError``) and ``OSError``, prints
+``dyn3d <command>: error: <message>`` on stderr and returns 2. ``--debug`` (anywhere on the
+command line) or ``DYN3D_DEBUG=1`` re-raises instead, so the traceback shows.
+
+Example:
+    >>> from dyn3d.cli import main
+    >>> main(["train", "gspo", "--config", "/nonexistent.yaml"])  # doctest: +SKIP
+    2
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
+import sys
 from collections.abc import Sequence
 
 # One entry per command module. Only commands that work are listed here.
@@ -39,6 +51,8 @@ def build_parser() -> argparse.ArgumentParser:
     from dyn3d import __version__
 
     parser.add_argument("--version", action="version", version=f"dyn3d {__version__}")
+    parser.add_argument("--debug", action="store_true",
+                        help="show the full traceback of an error (also DYN3D_DEBUG=1; allowed anywhere)")
     top = parser.add_subparsers(dest="command", metavar="COMMAND")
     groups: dict[str, argparse._SubParsersAction] = {}
     for name in COMMAND_MODULES:
@@ -55,11 +69,53 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: What a user's input can raise: the library's own errors derive from ValueError or
+#: FileNotFoundError (an OSError); anything else is a bug and keeps its traceback.
+USER_ERRORS: tuple[type[BaseException], ...] = (ValueError, OSError)
+
+
+def debug_enabled(argv: Sequence[str]) -> bool:
+    """``--debug`` on the command line or ``DYN3D_DEBUG`` set to anything but ``""``/``0``."""
+    return "--debug" in argv or os.environ.get("DYN3D_DEBUG", "").strip() not in ("", "0")
+
+
+def one_line(exc: BaseException) -> str:
+    """The message of ``exc`` on one line (a multi-line message is joined with `` | ``).
+
+    Example:
+        >>> one_line(ValueError("a.json: line 3: bad\\nsecond"))
+        'a.json: line 3: bad | second'
+        >>> one_line(FileNotFoundError(2, "No such file or directory", "x.yaml"))
+        'x.yaml: No such file or directory'
+    """
+    if isinstance(exc, OSError) and exc.filename is not None and exc.strerror:
+        text = f"{exc.filename}: {exc.strerror}"
+    else:
+        text = str(exc) or type(exc).__name__
+    return " | ".join(part.strip() for part in text.splitlines() if part.strip())
+
+
+def _command_name(args: argparse.Namespace) -> str:
+    name = getattr(args, "command", None) or ""
+    sub = getattr(args, f"{name}_command", None)
+    return f"{name} {sub}" if sub else name
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    debug = debug_enabled(argv)
+    # --debug may follow a subcommand too; strip it so that no subparser has to know it.
+    argv = [a for a in argv if a != "--debug"]
     parser = build_parser()
     args = parser.parse_args(argv)
     func = getattr(args, "func", None)
     if func is None:
         parser.print_help()
         return 2
-    return int(func(args) or 0)
+    try:
+        return int(func(args) or 0)
+    except USER_ERRORS as exc:
+        if debug:
+            raise
+        print(f"dyn3d {_command_name(args)}: error: {one_line(exc)}", file=sys.stderr)
+        return 2

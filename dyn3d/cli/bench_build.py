@@ -7,31 +7,17 @@ Examples::
     dyn3d bench build --synthetic 1 --out OUT --frame-sets se3fps --frame-sets mine=my_pkg.samplers:MySampler
     dyn3d bench merge --out OUT
     dyn3d bench export --out OUT --split split.json             # Dyn-3D-Instruct RL/SFT rows
+    dyn3d bench export --out OUT --format trl                   # TRL rows (OUT/export/trl)
+    dyn3d bench export --out OUT --format hf                    # a datasets folder (OUT/export/hf)
+    dyn3d bench export --out OUT --format lmms-eval             # the lmms-eval task dyn3d
     dyn3d bench review --out OUT                                # per-type review sheets (PNG)
 """
 
 from __future__ import annotations
 
 import argparse
-import functools
-import sys
-from collections.abc import Callable
 
 GROUP = "bench"
-
-
-def _user_errors(func: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
-    """Bad input (a ValueError naming the file, field and value) → one line on stderr, exit 2."""
-
-    @functools.wraps(func)
-    def run(args: argparse.Namespace) -> int:
-        try:
-            return func(args)
-        except ValueError as exc:
-            print(f"dyn3d bench {args.bench_command}: error: {exc}", file=sys.stderr)
-            return 2
-
-    return run
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -39,8 +25,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--scenes", nargs="+", default=[], metavar="DIR",
                    help="scene directories or folders of scene directories (ScanNet++ layout + splatfacto run)")
     p.add_argument("--synthetic", type=int, default=0, metavar="N",
-                   help="also make N embedded rooms (seeds 0..N-1, or from --synthetic-seed) under OUT/rooms")
+                   help="also make N embedded scenes (seeds 0..N-1, or from --synthetic-seed; a mix of rooms, "
+                        "apartments, corridors and halls) under OUT/rooms")
     p.add_argument("--synthetic-seed", type=int, default=0, help="first seed of --synthetic rooms (0)")
+    p.add_argument("--synthetic-kind", default=None, choices=("room", "apartment", "corridor", "hall"),
+                   help="make every --synthetic scene of this kind (default: the mix room, apartment, corridor, "
+                        "hall by seed)")
+    p.add_argument("--room-gaussians", type=int, default=None, metavar="N",
+                   help="Gaussians per new --synthetic scene (default: each kind's, a room 32,000)")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--shard", default="0/1", help="build only shard i of n, as i/n (default 0/1)")
     p.add_argument("--width", type=int, default=None, help="render width (default 1752, embedded rooms 240)")
@@ -54,10 +46,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "(default se3fps,uniform,flow)")
     p.add_argument("--trajectories", default="fast,smooth,slow,rotation,translation",
                    help="comma-separated trajectory names")
+    p.add_argument("--trajectory-frames", default=None, metavar="NAME=N,...",
+                   help="frames per trajectory video, e.g. fast=30,smooth=90 (default: the paper's 150/450/900/120/120)")
     p.add_argument("--rig", type=int, default=0, metavar="N",
                    help="add N embodied robot-rig videos rig_0..rig_{N-1} per scene (pan-tilt camera on a mobile base)")
     p.add_argument("--seed", type=int, default=0, help="seed of trajectories and questions (0)")
     p.add_argument("--device", default="cpu", help="torch device for rendering (cpu)")
+    p.add_argument("--profile", default="paper", metavar="NAME",
+                   help="question proportions: paper (default; the paper's trap and per-type rates), balanced "
+                        "(no answer text above 40 %% of a stem's questions of one type; varied durations), all")
+    p.add_argument("--plan-only", action="store_true",
+                   help="compute the question plan from trajectories and metadata without rendering: "
+                        "OUT/plan.json and OUT/plan.md (B16 and the flow set are left out)")
     p.add_argument("--no-contact-sheets", action="store_true", help="skip the per-video PNG contact sheets")
     p.add_argument("--no-progress", action="store_true", help="no tqdm bars")
     p.set_defaults(func=run_build)
@@ -66,14 +66,23 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     m.add_argument("--out", required=True, help="build output directory")
     m.set_defaults(func=run_merge)
 
-    e = subparsers.add_parser("export", help="Dyn-3D-Instruct RL and SFT rows from the training scenes of a build")
+    e = subparsers.add_parser(
+        "export", help="training rows (instruct, trl), a Hugging Face dataset (hf) or an lmms-eval task (lmms-eval)")
     e.add_argument("--out", required=True, help="build output directory")
+    e.add_argument("--format", default="instruct", choices=("instruct", "trl", "hf", "lmms-eval"),
+                   help="instruct: Dyn-3D-Instruct RL/SFT rows (OUT/instruct); trl: TRL's conversational "
+                        "multimodal layout; hf: a datasets folder, one config per frame set; lmms-eval: the "
+                        "task 'dyn3d' (default instruct; the others write OUT/export/<format>)")
     e.add_argument("--split", default=None,
                    help="split JSON {'train': [...], 'eval': [...]} (default OUT/split.json, made if absent)")
     e.add_argument("--eval-fraction", type=float, default=0.4,
                    help="fraction of scenes held out for evaluation when the split is made (0.4)")
-    e.add_argument("--dest", default=None, help="folder of rl_train.jsonl / sft_train.jsonl (OUT/instruct)")
-    e.add_argument("--absolute-paths", action="store_true", help="write absolute image paths")
+    e.add_argument("--dest", default=None,
+                   help="output folder (OUT/instruct for instruct, OUT/export/<format> for the others)")
+    e.add_argument("--absolute-paths", action="store_true", help="instruct: write absolute image paths")
+    e.add_argument("--sft-types", default=None, metavar="TYPES",
+                   help="SFT rows: default the paper's six tasks (B12 nearest object, D4/D3/D2 direction, AO "
+                        "appearance order, RT route turn); 'all' = every type; or comma-separated type ids")
     e.set_defaults(func=run_export)
 
     r = subparsers.add_parser("review", help="manual-review sheets: a seeded sample per type with projected boxes")
@@ -83,42 +92,77 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     r.set_defaults(func=run_review)
 
 
-@_user_errors
+def _trajectory_frames(spec: str) -> dict[str, int]:
+    """``"fast=30,smooth=90"`` → ``{"fast": 30, "smooth": 90}``; ValueError naming the bad item."""
+    out: dict[str, int] = {}
+    for item in (x.strip() for x in spec.split(",") if x.strip()):
+        name, sep, n = item.partition("=")
+        if not sep or not n.strip().isdigit() or int(n) < 2:
+            raise ValueError(f"--trajectory-frames: {item!r} is not NAME=N with N >= 2")
+        out[name.strip()] = int(n)
+    return out
+
+
 def run_build(args: argparse.Namespace) -> int:
+    from dyn3d.bench.build import build_lock_name, parse_shard
+    from dyn3d.io.lock import exclusive_lock
+
+    # the lock covers making the --synthetic rooms too; a second run of this shard refuses at once
+    with exclusive_lock(args.out, build_lock_name(parse_shard(args.shard))):
+        return _run_build(args)
+
+
+def _run_build(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from dyn3d.bench.build import BuildConfig, build, parse_frame_sets, parse_shard
+    from dyn3d.bench.profiles import get_profile
     from dyn3d.spec import FRAME_SETS
 
     shard = parse_shard(args.shard)
+    get_profile(args.profile)  # an unknown name fails before any scene is made
     frame_sets = parse_frame_sets(args.frame_sets or [",".join(FRAME_SETS)])
     scenes = list(args.scenes)
     if args.synthetic:
-        from dyn3d.scenes import make_room
+        from dyn3d.scenes.synthetic import make_synthetic_scenes
 
         rooms = Path(args.out) / "rooms"
-        for s in range(args.synthetic_seed, args.synthetic_seed + args.synthetic):
-            if not (rooms / f"synth_{s:05d}").is_dir():
-                make_room(s, rooms)
-        scenes.append(rooms)
+        # the default mix of kinds: room, apartment, corridor, hall by seed (docs/scenes.md)
+        scenes += make_synthetic_scenes(args.synthetic, rooms, first_seed=args.synthetic_seed,
+                                        kind=args.synthetic_kind, num_gaussians=args.room_gaussians)
     if not scenes:
-        print("dyn3d bench build: give --scenes DIR... and/or --synthetic N")
-        return 2
+        raise ValueError("give --scenes DIR... and/or --synthetic N")
     cfg = BuildConfig(
         width=args.width, height=args.height, fps=args.fps, k=args.k, alpha=args.alpha,
         frame_sets=frame_sets,
         trajectories=tuple(t for t in args.trajectories.split(",") if t), seed=args.seed, rig_trajectories=args.rig,
-        contact_sheets=not args.no_contact_sheets, device=args.device,
+        contact_sheets=not args.no_contact_sheets, device=args.device, profile=args.profile,
+        trajectory_kwargs={"frames": _trajectory_frames(args.trajectory_frames)} if args.trajectory_frames else {},
     )
+    if args.plan_only:
+        from dyn3d.bench.plan import plan_questions, write_plan
+
+        plan = plan_questions(scenes, cfg, progress=not args.no_progress)
+        _, md = write_plan(plan, args.out)
+        st = plan["stats"]
+        shares = ", ".join(f"{d} {v} %" for d, v in st.get("by_dimension_pct", {}).items())
+        cost = f"; balancing dropped {st['balance']['dropped_total']}" if "balance" in st else ""
+        print(f"planned {st['num_questions']} questions ({shares}) in {st.get('num_scenes', 0)} scenes, "
+              f"profile {args.profile}{cost} -> {md}")
+        return 0
     report = build(scenes, args.out, cfg, shard=shard, progress=not args.no_progress)
-    print(f"built {len(report.built)}, skipped {len(report.skipped)} (already done), failed {len(report.failed)}; "
-          f"{report.num_questions} questions in {report.seconds:.1f} s")
+    rebuilt = f" ({len(report.rebuilt)} rebuilt: inputs changed)" if report.rebuilt else ""
+    print(f"built {len(report.built)}{rebuilt}, skipped {len(report.skipped)} (already done), failed {len(report.failed)}; "
+          f"{report.num_questions_built} new questions in {report.seconds:.1f} s; the output holds "
+          f"{report.num_scenes} scenes, {report.num_questions} questions")
     for sid, msg in report.failed.items():
         print(f"  FAILED {sid}: {msg}")
+    for sid, types in report.skipped_trajectories.items():
+        for traj, why in types.items():
+            print(f"  no {traj} video in {sid}: {why}")
     return 1 if report.failed else 0
 
 
-@_user_errors
 def run_merge(args: argparse.Namespace) -> int:
     from dyn3d.bench.build import merge
 
@@ -127,18 +171,39 @@ def run_merge(args: argparse.Namespace) -> int:
     return 0
 
 
-@_user_errors
 def run_export(args: argparse.Namespace) -> int:
-    from dyn3d.bench.export import export_instruct
+    from pathlib import Path
 
-    res = export_instruct(args.out, split=args.split, eval_fraction=args.eval_fraction, dest=args.dest,
-                          absolute_paths=args.absolute_paths)
+    from dyn3d.bench.export import default_dest, export_instruct
+
+    dest = args.dest if args.dest is not None else default_dest(args.out, args.format)
+    if args.format == "hf":
+        from dyn3d.bench.export_hf import export_hf
+
+        res = export_hf(args.out, dest)
+        print(f"{res['rows']} questions in {len(res['configs'])} configs ({', '.join(res['configs'])}) -> {dest}")
+        return 0
+    if args.format == "lmms-eval":
+        from dyn3d.bench.export_lmms import export_lmms_eval
+
+        res = export_lmms_eval(args.out, dest)
+        print(f"lmms-eval task {res['task']!r}: {res['rows']} questions -> {dest} "
+              f"(lmms-eval --include_path {dest} --tasks {res['task']})")
+        return 0
+    # trl converts the RL rows: export them first (to OUT/instruct unless they are there)
+    instruct_dest = args.dest if args.format == "instruct" else None
+    res = export_instruct(args.out, split=args.split, eval_fraction=args.eval_fraction, dest=instruct_dest,
+                          absolute_paths=args.absolute_paths, sft_types=args.sft_types)
     print(f"RL rows {res['rl_rows']}, SFT rows {res['sft_rows']} from {len(res['train_scenes'])} training scenes "
           f"-> {res['dest']}")
+    if args.format == "trl":
+        from dyn3d.rl.trl import export_trl
+
+        t = export_trl(Path(res["dest"]) / "rl_train.jsonl", dest)
+        print(f"TRL rows {t['rows']} ({t['images']} frames) -> {dest} (datasets.load_dataset({str(dest)!r}))")
     return 0
 
 
-@_user_errors
 def run_review(args: argparse.Namespace) -> int:
     from dyn3d.bench.stats import review_sheets
 

@@ -11,13 +11,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "make",
         help="write procedural furnished rooms in the ScanNet++ + splatfacto layout",
-        description="Write one room per seed to OUT/synth_<seed>/ (mesh, segments_anno.json, "
+        description="Write one scene per seed to OUT/synth_<seed>/ (mesh, segments_anno.json, "
         "transforms.json, splatfacto run). Same seed -> byte-identical files.",
     )
     p.add_argument("--seed", type=int, nargs="+", required=True, metavar="S", help="one or more seeds")
     p.add_argument("--out", required=True, metavar="DIR", help="parent folder of the scene folders")
     p.add_argument("--num-gaussians", type=int, default=None, metavar="N",
-                   help="approximate Gaussian budget per room (default: 32000)")  # fmt: skip
+                   help="approximate Gaussian budget per scene (default: each kind's, a room 32000)")  # fmt: skip
+    p.add_argument("--kind", default="room", choices=("room", "apartment", "corridor", "hall"),
+                   help="room (4-8 m, the default), apartment (two rooms and a corridor), corridor (12-28 m) "
+                        "or hall (15-25 m); folders synth_<seed> for rooms, synth_<kind>_<seed> otherwise")
     p.add_argument("--preview", action="store_true",
                    help="also write <scene>/preview.png (top-down map + rendered capture views)")  # fmt: skip
     p.set_defaults(func=run_make)
@@ -35,11 +38,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run_make(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from dyn3d.scenes import DEFAULT_NUM_GAUSSIANS, load_scene, make_room
+    from dyn3d.scenes import load_scene, make_room
 
-    n = DEFAULT_NUM_GAUSSIANS if args.num_gaussians is None else args.num_gaussians
     for seed in tqdm(args.seed, desc="rooms", unit="room", disable=len(args.seed) < 2):
-        root = make_room(seed, args.out, num_gaussians=n)
+        root = make_room(seed, args.out, num_gaussians=args.num_gaussians, kind=args.kind)
         scene = load_scene(root)
         labels = ", ".join(o.label for o in scene.objects)
         tqdm.write(f"{root}: {len(scene.objects)} objects ({labels}), {len(scene.capture_c2w)} capture poses")

@@ -40,6 +40,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "--set", action="append", metavar="KEY=VALUE", help="override a config field"
         )
         p.add_argument("--resume", default=None, help="'latest' or a checkpoint directory")
+        p.add_argument("--trust-remote-code", action="store_true",
+                       help="run the checkpoint's own Python code (auto_map); same as "
+                            "trust_remote_code: true in the config (off by default)")
         p.set_defaults(func=run_gspo if name == "gspo" else run_sft)
     m = subparsers.add_parser("merge-adapter", help="merge a LoRA adapter into its base model")
     m.add_argument("--base", required=True, help="base model directory or hub id")
@@ -47,7 +50,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     m.add_argument("--out", required=True, help="output directory (must be empty)")
     m.add_argument("--dtype", default="bfloat16", help="load/save dtype (default bfloat16)")
     m.add_argument("--max-shard-size", default="5GB")
-    m.add_argument("--trust-remote-code", action="store_true")
+    m.add_argument("--trust-remote-code", action="store_true",
+                   help="run the checkpoint's own Python code (auto_map); off by default")
     m.set_defaults(func=run_merge)
 
 
@@ -57,6 +61,8 @@ def run_gspo(args: argparse.Namespace) -> int:
     overrides = _parse_sets(args.set)
     if args.resume:
         overrides["resume_from"] = args.resume
+    if args.trust_remote_code:
+        overrides["trust_remote_code"] = True
     cfg = GSPOConfig.from_yaml(args.config, overrides)
     result = KinematicGSPO(cfg).train()
     print(f"finished at step {result['step']}; adapter in {cfg.output_dir}/adapter")
@@ -69,6 +75,8 @@ def run_sft(args: argparse.Namespace) -> int:
     overrides = _parse_sets(args.set)
     if args.resume:
         overrides["resume_from"] = args.resume
+    if args.trust_remote_code:
+        overrides["trust_remote_code"] = True
     cfg = SFTConfig.from_yaml(args.config, overrides)
     result = AnswerOnlySFT(cfg).train()
     print(f"finished at step {result['step']}; adapter in {cfg.output_dir}/adapter")

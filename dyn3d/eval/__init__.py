@@ -10,8 +10,10 @@ training (:mod:`dyn3d.rl`) and the apps. The public names below are imported on 
 * reports -- :func:`summarize`, :func:`write_reports` (:mod:`.report`);
 * VSI-Bench -- :func:`evaluate_vsi` (:mod:`.vsi`);
 * models -- :func:`load_model`, :func:`parse_spec` (SPEC strings, :mod:`.registry`);
-* baselines -- :class:`RandomBaseline`, :class:`PriorBaseline`, :class:`OracleBaseline`,
-  :class:`GeometryBaseline`, :func:`monocular_vo`, :func:`relative_motion` (:mod:`.baselines`).
+* vision ablations -- :data:`FRAMES_MODES`, :func:`apply_frames_mode` (:mod:`.frames_mode`);
+  bootstrap CIs -- :func:`bootstrap_ci`, :func:`paired_bootstrap_diff` (:mod:`.stats`);
+* baselines -- :class:`RandomBaseline`, :class:`PriorBaseline` (type-prior), :class:`TextPriorBaseline`,
+  :class:`VisualChangeBaseline`, :class:`OracleBaseline`, :class:`GeometryBaseline`, :func:`monocular_vo`, :func:`relative_motion` (:mod:`.baselines`).
 
 Example:
     >>> from dyn3d.eval import parse_answer
@@ -42,6 +44,13 @@ _EXPORTS: dict[str, str] = {
     "PriorBaseline": "dyn3d.eval.baselines.reference",
     "OracleBaseline": "dyn3d.eval.baselines.reference",
     "GeometryBaseline": "dyn3d.eval.baselines.geometry",
+    "TextPriorBaseline": "dyn3d.eval.baselines.text_prior",
+    "VisualChangeBaseline": "dyn3d.eval.baselines.visual_change",
+    "FRAMES_MODES": "dyn3d.eval.frames_mode",
+    "apply_frames_mode": "dyn3d.eval.frames_mode",
+    "bootstrap_ci": "dyn3d.eval.stats",
+    "paired_bootstrap_diff": "dyn3d.eval.stats",
+    "vision_ablation": "dyn3d.eval.report",
     "monocular_vo": "dyn3d.eval.baselines.visual_odometry",
     "relative_motion": "dyn3d.eval.baselines.visual_odometry",
 }

@@ -12,13 +12,32 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from dyn3d.bench.frame_sets import FRAME_SET_NAME
+from dyn3d.eval.frames_mode import check_frames_mode
 from dyn3d.eval.prompt import INSTRUCTION, build_prompt
 from dyn3d.spec import DEFAULT_FRAME_SET, FRAME_SETS
 
-__all__ = ["PROTOCOL_VERSION", "EvalConfig", "protocol_info", "model_protocol"]
+__all__ = ["PROTOCOL_VERSION", "PROTOCOLS", "EvalConfig", "protocol_info", "model_protocol", "parse_types"]
 
 #: Stored in every result row and summary; bump it when a change alters what a row means.
 PROTOCOL_VERSION = "dyn3d-eval-1"
+
+#: Scoring protocols: ``generate`` (the paper's: greedy response, parsed letter) and ``likelihood``
+#: (lmms-eval's ``multiple_choice``: the option whose text the model finds most likely, hf only).
+PROTOCOLS: tuple[str, ...] = ("generate", "likelihood")
+
+
+def parse_types(text: str | None) -> tuple[str, ...] | None:
+    """``"B1, b3,B4"`` → ``("B1", "B3", "B4")``; empty or ``None`` → ``None`` (every type).
+
+    Example:
+        >>> parse_types("B1, b3,B4")
+        ('B1', 'B3', 'B4')
+    """
+    if text is None:
+        return None
+    items = tuple(dict.fromkeys(t.strip().upper() for t in str(text).split(",") if t.strip()))
+    return items or None
 
 
 @dataclass
@@ -27,7 +46,14 @@ class EvalConfig:
 
     Attributes:
         frames: frame set fed to the model: ``"se3fps"`` (paper, D3), ``"uniform"`` or ``"flow"``
-            (the authors' README default; sampling ablation, Table 6).
+            (the authors' README default; sampling ablation, Table 6), or a user sampler's set built
+            with ``--frame-sets name=module:Class``. A set other than se3fps reads the build's
+            ``questions_<set>.jsonl`` (its keyframe-dependent questions are about its own frames). CLI ``--frame-set``.
+        frames_mode: vision ablation (CLI ``--frames``): ``"real"`` (paper), ``"swapped"``,
+            ``"blank"``, ``"shuffled"`` or ``"first"`` (:mod:`dyn3d.eval.frames_mode`).
+        protocol: ``"generate"`` (paper: parse the letter of a greedy response) or
+            ``"likelihood"`` (argmax option-text log-likelihood; ``hf`` models only).
+        types: only questions of these types (``type_id``, else ``type_name``); ``None`` = all.
         batch_size: questions per model call; also the most a killed run can lose.
         sample_size: evaluate ``random.Random(seed).sample(range(n), sample_size)`` rows (the
             authors' 1,000-question sample uses 1000 and seed 42); ``None`` = the full set (D3).
@@ -43,6 +69,9 @@ class EvalConfig:
         progress: show a tqdm bar with running accuracy.
         merge: merge shards and write the summary at the end (rank 0).
         plots: write PNG plots next to the summary.
+        max_consecutive_failures: give up (``ModelUnavailableError``, every finished row kept)
+            after this many failed questions in a row, e.g. a remote endpoint that is down;
+            0 = never.
 
     Example:
         >>> EvalConfig(frames="flow", batch_size=4).frames
@@ -50,6 +79,9 @@ class EvalConfig:
     """
 
     frames: str = DEFAULT_FRAME_SET
+    frames_mode: str = "real"
+    protocol: str = "generate"
+    types: tuple[str, ...] | None = None
     batch_size: int = 8
     sample_size: int | None = None
     seed: int = 42
@@ -64,14 +96,29 @@ class EvalConfig:
     progress: bool = True
     merge: bool = True
     plots: bool = True
+    max_consecutive_failures: int = 10
 
     def __post_init__(self) -> None:
-        if self.frames not in FRAME_SETS:
-            raise ValueError(f"EvalConfig.frames must be one of {FRAME_SETS}, got {self.frames!r}")
+        # any set the build made (a user sampler's too); evaluate() checks it against the data
+        if not isinstance(self.frames, str) or not FRAME_SET_NAME.fullmatch(self.frames):
+            raise ValueError(f"EvalConfig.frames must be a frame-set name such as {FRAME_SETS}, got {self.frames!r}")
+        check_frames_mode(self.frames_mode)
+        if self.protocol not in PROTOCOLS:
+            raise ValueError(
+                f"unknown protocol {self.protocol!r}; expected one of {', '.join(PROTOCOLS)}"
+            )
+        if isinstance(self.types, str):
+            self.types = parse_types(self.types)
+        elif self.types is not None:
+            self.types = parse_types(",".join(self.types))
         if self.batch_size < 1:
             raise ValueError(f"EvalConfig.batch_size must be >= 1, got {self.batch_size}")
         if self.option_shuffle < 0:
             raise ValueError(f"EvalConfig.option_shuffle must be >= 0, got {self.option_shuffle}")
+        if self.max_consecutive_failures < 0:
+            raise ValueError(
+                f"EvalConfig.max_consecutive_failures must be >= 0 (0 = never give up), got {self.max_consecutive_failures}"
+            )
 
 
 def protocol_info(cfg: EvalConfig, model_name: str, **extra: Any) -> dict[str, Any]:
@@ -80,6 +127,9 @@ def protocol_info(cfg: EvalConfig, model_name: str, **extra: Any) -> dict[str, A
         "protocol_version": PROTOCOL_VERSION,
         "model": model_name,
         "frames": cfg.frames,
+        "frames_mode": cfg.frames_mode,
+        "protocol": cfg.protocol,
+        "types": list(cfg.types) if cfg.types else None,
         "sample_size": cfg.sample_size,
         "seed": cfg.seed,
         "option_shuffle": cfg.option_shuffle,

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from dyn3d.eval.parse import question_options, split_question
+from dyn3d.io.paths import resolve_inside, safe_component
 from dyn3d.models.base import Query
 from dyn3d.spec import DEFAULT_FRAME_SET, NUM_KEYFRAMES, OPTION_LETTERS
 
@@ -124,7 +125,10 @@ def frame_paths(
     Raises:
         ValueError: a listed frame file does not exist, or the frame set is unavailable.
     """
-    folder = Path(frames_root) / str(row["scene_id"]) / f"video_{row['trajectory_name']}"
+    where = f"question {row.get('id')!r}"
+    scene = safe_component(row["scene_id"], source=where, field="scene_id")
+    traj = safe_component(row["trajectory_name"], source=where, field="trajectory_name")
+    folder = resolve_inside(frames_root, scene, f"video_{traj}", source=where, field="scene_id")
     idx = _indices(row, frames)
     if idx is not None:
         paths = [folder / f"frame_{i:04d}.jpg" for i in sorted(idx)]

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from dyn3d.io.jsonl import iter_jsonl
+from dyn3d.io.paths import safe_component
 from dyn3d.spec import ANSWER_LETTERS
 
 __all__ = ["REQUIRED_FIELDS", "load_questions", "select_rows", "shard_rows"]
@@ -28,8 +29,11 @@ def load_questions(path: str | Path) -> list[dict[str, Any]]:
     Raises:
         ValueError: missing file, a line that is not a JSON object, a missing required field
             (``id``, ``scene_id``, ``trajectory_name``, ``type_name``, ``question``,
-            ``correct_answer``), a gold letter outside A–D, or a duplicate id — naming the file, line,
-            field and value.
+            ``correct_answer``), a gold letter outside A–D, a duplicate id, a ``scene_id`` or
+            ``trajectory_name`` that is not one safe path component
+            (:class:`~dyn3d.io.paths.UnsafePathError`), a ``question`` that is not a string, or
+            ``options`` that are not a non-empty list of strings — naming the file, line, field and
+            value.
     """
     path = Path(path)
     rows: list[dict[str, Any]] = []
@@ -38,6 +42,21 @@ def load_questions(path: str | Path) -> list[dict[str, Any]]:
         for key in REQUIRED_FIELDS:
             if key not in row or row[key] is None:
                 raise ValueError(f"{path}:{n}: missing field {key!r}")
+        # scene_id and trajectory_name become path components of the frames read (and sent to a
+        # remote endpoint): a crafted row must not reach outside the frames root.
+        for key in ("scene_id", "trajectory_name"):
+            safe_component(row[key], source=str(path), field=key, line=n)
+        if not isinstance(row["question"], str):
+            raise ValueError(
+                f"{path}: line {n}: field 'question' = {row['question']!r}: expected a string"
+            )
+        if "options" in row:
+            opts = row["options"]
+            if not isinstance(opts, list) or not opts or not all(isinstance(o, str) for o in opts):
+                raise ValueError(
+                    f"{path}: line {n}: field 'options' = {opts!r}: expected a non-empty list of "
+                    "strings (or no 'options' field: the options are then read from 'question')"
+                )
         gold = str(row["correct_answer"]).strip().upper()
         if gold not in tuple(ANSWER_LETTERS):
             raise ValueError(

@@ -6,7 +6,9 @@
 | ``internvl:NAME_OR_PATH`` | InternVL 3.5 through remote code (:class:`~dyn3d.models.internvl.InternVLChat`) |
 | ``openai:BASE_URL@MODEL`` | OpenAI-compatible chat endpoint, e.g. vLLM (:class:`~dyn3d.models.openai_compat.OpenAIChat`) |
 | ``random`` / ``random:SEED`` | uniform random letter, seeded per question (:class:`~dyn3d.eval.baselines.RandomBaseline`) |
-| ``prior:TRAIN.jsonl`` | most frequent answer text per type in a training split |
+| ``text-prior:TRAIN.jsonl`` | most frequent answer text per question stem (what a model sees; no metadata) |
+| ``type-prior:TRAIN.jsonl`` | most frequent answer text per type in a training split (**uses metadata: type_id**; alias ``prior:``) |
+| ``visual-change:TRAIN.jsonl`` | answers kinematic/trajectory types from image change alone (flow, photometric difference) |
 | ``oracle`` | answers from the question metadata (must score 100 %) |
 | ``geometry`` | OpenCV monocular visual odometry (:class:`~dyn3d.eval.baselines.GeometryBaseline`) |
 | ``py:package.module:factory`` | your own object: ``factory(**options)`` must return a ``VLM`` |
@@ -24,9 +26,17 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-__all__ = ["load_model", "parse_spec", "coerce_value", "SPEC_KINDS"]
+__all__ = [
+    "load_model", "parse_spec", "canonical_spec", "coerce_value", "model_label", "SPEC_KINDS",
+    "SPEC_ALIASES", "METADATA_NOTES",
+]
 
-SPEC_KINDS = ("hf", "internvl", "openai", "random", "prior", "oracle", "geometry", "py")
+SPEC_KINDS = (
+    "hf", "internvl", "openai", "random", "text-prior", "type-prior", "prior", "visual-change", "oracle",
+    "geometry", "py",
+)
+#: Old spec names still accepted: ``prior`` is the metadata-keyed ``type-prior``.
+SPEC_ALIASES = {"prior": "type-prior"}
 
 
 def parse_spec(spec: str) -> tuple[str, str]:
@@ -45,6 +55,37 @@ def parse_spec(spec: str) -> tuple[str, str]:
             f"model spec {spec!r}: unknown kind {kind!r}; expected one of {', '.join(SPEC_KINDS)}"
         )
     return kind, arg.strip()
+
+
+#: Baselines that read question metadata no model is shown, and the note every table prints beside them.
+METADATA_NOTES: dict[str, str] = {"type-prior": "uses metadata (type_id)"}
+
+
+def canonical_spec(spec: str) -> str:
+    """The spec with an alias kind replaced by its name (``prior:X`` → ``type-prior:X``).
+
+    Example:
+        >>> canonical_spec("prior:train.jsonl"), canonical_spec("oracle")
+        ('type-prior:train.jsonl', 'oracle')
+    """
+    kind, sep, arg = str(spec).partition(":")
+    name = SPEC_ALIASES.get(kind.strip().lower())
+    return f"{name}{sep}{arg}" if name else str(spec)
+
+
+def model_label(name: str) -> str:
+    """A model name as tables print it: a metadata baseline carries its note.
+
+    Example:
+        >>> model_label("type-prior:bench/questions_train.jsonl")
+        'type-prior:bench/questions_train.jsonl [uses metadata (type_id)]'
+        >>> model_label("prior"), model_label("text-prior")
+        ('type-prior [uses metadata (type_id)]', 'text-prior')
+    """
+    name = canonical_spec(str(name))
+    kind = name.partition(":")[0].strip().lower()
+    note = METADATA_NOTES.get(kind)
+    return f"{name} [{note}]" if note and note not in name else name
 
 
 def coerce_value(text: str) -> Any:
@@ -78,6 +119,7 @@ def load_model(spec: str, **options: Any) -> Any:
         3
     """
     kind, arg = parse_spec(spec)
+    kind = SPEC_ALIASES.get(kind, kind)
 
     def need(what: str) -> str:
         if not arg:
@@ -89,10 +131,18 @@ def load_model(spec: str, **options: Any) -> Any:
             from dyn3d.eval.baselines.reference import RandomBaseline
 
             return RandomBaseline(seed=int(arg) if arg else int(options.pop("seed", 0)), **options)
-        if kind == "prior":
+        if kind == "type-prior":
             from dyn3d.eval.baselines.reference import PriorBaseline
 
             return PriorBaseline.from_jsonl(need("a training questions file"), **options)
+        if kind == "text-prior":
+            from dyn3d.eval.baselines.text_prior import TextPriorBaseline
+
+            return TextPriorBaseline.from_jsonl(need("a training questions file"), **options)
+        if kind == "visual-change":
+            from dyn3d.eval.baselines.visual_change import VisualChangeBaseline
+
+            return VisualChangeBaseline.from_jsonl(need("a training questions file"), **options)
         if kind == "oracle":
             from dyn3d.eval.baselines.reference import OracleBaseline
 

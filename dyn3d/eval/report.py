@@ -1,5 +1,8 @@
 """Aggregation of result rows into the paper's tables and plots (evaluation.md §4–§5).
 
+(A little over 500 lines: the aggregation, its markdown tables and its two PNGs share one row
+schema; the vision-ablation tables joined them.)
+
 All aggregates are **micro-averages over questions**; unparsed rows count as wrong. Macro averages
 (over types, over dimensions) are added as clearly labelled extra fields. Layouts:
 
@@ -7,7 +10,9 @@ All aggregates are **micro-averages over questions**; unparsed rows count as wro
 * pilot (paper Table 1): rows All / Spatial / Kinematic / Trajectory × the Δd buckets 0.1–5.0 m;
 * breakdowns per type (sorted by (−total, type_name)), dimension, trajectory, Δd bucket;
 * the option-shuffled B17 analysis: accuracy per true motion class, decoupled average, confusion
-  matrix, per-trajectory accuracy.
+  matrix, per-trajectory accuracy;
+* vision ablations (:func:`vision_ablation`): ``real − swapped`` / ``− blank`` / ``− shuffled`` per
+  dimension with paired bootstrap CIs over questions (:mod:`dyn3d.eval.stats`).
 """
 
 from __future__ import annotations
@@ -34,6 +39,10 @@ __all__ = [
     "write_reports",
     "plot_accuracy_vs_delta_d",
     "plot_confusion",
+    "ABLATION_CONTRASTS",
+    "vision_ablation",
+    "vision_ablation_markdown",
+    "write_vision_ablation",
 ]
 
 # benchmark.md §5: Kinematic = B1–B6 and B19; Spatial = B7–B16; Trajectory = B17–B18. Only the 19
@@ -220,6 +229,9 @@ def summarize(
         out["option_shuffle"] = shuffle_analysis([r for r in rows if "shuffle_rotation" in r])
     if protocol is not None:
         out["protocol"] = dict(protocol)
+        # the vision ablation and the question filter change what every number means: top level
+        out["frames_mode"] = protocol.get("frames_mode", "real")
+        out["types"] = protocol.get("types")
     return out
 
 
@@ -240,13 +252,19 @@ def _stats_table(title: str, key: str, groups: Sequence[Mapping[str, Any]]) -> l
 
 def markdown_tables(summary: Mapping[str, Any], model: str | None = None) -> str:
     """Markdown tables of a summary in the paper's layouts (main results, Table 1, breakdowns)."""
-    model = model or str(summary.get("protocol", {}).get("model", "model"))
+    from dyn3d.eval.registry import model_label
+
+    model = model_label(model or str(summary.get("protocol", {}).get("model", "model")))
     m = summary["main"]
     lines = [
         f"# Dyn-3D results: {model}",
         "",
         f"{summary['total']} questions, accuracy {_pct(summary['accuracy'])} %, "
         f"parse rate {_pct(summary['parse_rate'])} %.",
+        "",
+        f"Frames: {summary.get('protocol', {}).get('frames', '–')} keyframes, mode "
+        f"`{summary.get('frames_mode', 'real')}`; protocol `{summary.get('protocol', {}).get('protocol', 'generate')}`"
+        + (f"; types {', '.join(summary['types'])}" if summary.get("types") else "") + ".",
         "",
         "### Main results (paper Table 3 layout, accuracy %)",
         "",
@@ -373,3 +391,145 @@ def write_reports(summary: Mapping[str, Any], out: str | Path, plots: bool = Tru
         if summary.get("option_shuffle"):
             written.append(plot_confusion(summary["option_shuffle"], out / "b17_confusion.png"))
     return written
+
+
+# --------------------------------------------------------------------------------------------
+# vision ablations: real − swapped / blank / shuffled per dimension, paired over questions
+
+#: The contrasts of the vision-ablation table: (the ablated mode, what a positive gap shows).
+ABLATION_CONTRASTS: tuple[tuple[str, str], ...] = (
+    ("swapped", "reads the motion"),
+    ("blank", "uses the images at all"),
+    ("shuffled", "uses their order"),
+)
+
+
+def _rows_of(source: Any) -> list[Mapping[str, Any]]:
+    from dyn3d.eval.results import RESULTS_NAME, read_results
+
+    if isinstance(source, str | Path):
+        p = Path(source)
+        p = p / RESULTS_NAME if p.is_dir() else p
+        if not p.is_file():
+            raise ValueError(f"vision_ablation: {p} does not exist")
+        return read_results(p)
+    return list(source)
+
+
+def vision_ablation(
+    results: Mapping[str, Any],
+    *,
+    model: str | None = None,
+    n_boot: int = 2000,
+    seed: int = 0,
+    level: float = 0.95,
+) -> dict[str, Any]:
+    """``real − swapped``, ``real − blank``, ``real − shuffled`` per dimension with paired bootstrap CIs.
+
+    Args:
+        results: ``{frames mode: result rows or a results folder / results.jsonl}`` of one model;
+            must hold ``"real"``. Modes missing from it are left out of the table.
+        model: the model name printed (default: the rows' ``model``).
+        n_boot, seed, level: the bootstrap (:func:`dyn3d.eval.stats.paired_bootstrap_diff`).
+
+    Returns:
+        ``{"model", "level", "accuracy": {mode: {dimension: {"accuracy", "n"}}}, "contrasts": [
+        {"contrast", "mode", "dimension", "n", "diff", "lo", "hi"}, …]}``; dimensions are the
+        benchmark's (in table order) plus ``overall``. Questions are paired by ``str(id)``: only ids
+        answered under both modes enter a contrast.
+
+    Raises:
+        ValueError: no ``real`` rows, or a folder that does not exist.
+
+    Example:
+        >>> real = [{"id": i, "dimension": "kinematic", "is_correct": i < 8} for i in range(10)]
+        >>> swapped = [{"id": i, "dimension": "kinematic", "is_correct": i < 3} for i in range(10)]
+        >>> t = vision_ablation({"real": real, "swapped": swapped}, n_boot=200)
+        >>> c = t["contrasts"][0]
+        >>> c["contrast"], c["dimension"], c["n"], round(c["diff"], 2)
+        ('real − swapped', 'kinematic', 10, 0.5)
+    """
+    from dyn3d.eval.stats import paired_bootstrap_diff
+
+    rows = {mode: _rows_of(src) for mode, src in results.items()}
+    if not rows.get("real"):
+        raise ValueError("vision_ablation: needs the rows of frames mode 'real'")
+    name = model or str(rows["real"][0].get("model", "model"))
+    by_id = {mode: {str(r["id"]): r for r in rs} for mode, rs in rows.items()}
+    dims_present = {(_dimension(r) or "other") for r in rows["real"]}
+    dims = [d for d in DIMENSIONS if d in dims_present] + sorted(dims_present - set(DIMENSIONS)) + ["overall"]
+
+    def in_dim(r: Mapping[str, Any], d: str) -> bool:
+        return d == "overall" or (_dimension(r) or "other") == d
+
+    accuracy: dict[str, dict[str, dict[str, Any]]] = {}
+    for mode, rs in rows.items():
+        accuracy[mode] = {}
+        for d in dims:
+            sel = [r for r in rs if in_dim(r, d)]
+            accuracy[mode][d] = {"accuracy": group_stats(sel)["accuracy"] if sel else None, "n": len(sel)}
+    contrasts = []
+    for mode, _meaning in ABLATION_CONTRASTS:
+        if mode not in by_id:
+            continue
+        for d in dims:
+            ids = [i for i, r in by_id["real"].items() if i in by_id[mode] and in_dim(r, d)]
+            ids.sort()
+            entry: dict[str, Any] = {"contrast": f"real − {mode}", "mode": mode, "dimension": d, "n": len(ids)}
+            if ids:
+                a = [float(bool(by_id["real"][i].get("is_correct"))) for i in ids]
+                b = [float(bool(by_id[mode][i].get("is_correct"))) for i in ids]
+                entry["diff"], entry["lo"], entry["hi"] = paired_bootstrap_diff(
+                    a, b, n_boot=n_boot, seed=seed, level=level
+                )
+            else:
+                entry["diff"] = entry["lo"] = entry["hi"] = None
+            contrasts.append(entry)
+    return {"model": name, "level": level, "n_boot": n_boot, "seed": seed, "accuracy": accuracy,
+            "contrasts": contrasts}
+
+
+def vision_ablation_markdown(table: Mapping[str, Any]) -> str:
+    """The vision-ablation table of :func:`vision_ablation` as Markdown (points, with the paired CI)."""
+    from dyn3d.eval.registry import model_label
+
+    level = int(round(100 * float(table.get("level", 0.95))))
+    acc = table["accuracy"]
+    dims = list(next(iter(acc.values())).keys())
+    lines = [f"### Vision ablations: {model_label(str(table['model']))}", "",
+             "Accuracy % per frames mode (n questions):", "",
+             "| frames | " + " | ".join(DIMENSION_LABELS.get(d, d.capitalize()) for d in dims) + " |",
+             "|---|" + "---|" * len(dims)]
+    for mode, cells in acc.items():
+        lines.append(f"| {mode} | " + " | ".join(
+            f"{_pct(cells[d]['accuracy'])} (n={cells[d]['n']})" for d in dims) + " |")
+    meaning = dict(ABLATION_CONTRASTS)
+    lines += ["", f"Gaps in points, paired over questions, with the {level} % bootstrap CI "
+              f"({table.get('n_boot')} resamples, seed {table.get('seed')}):", "",
+              "| contrast | what a gap > 0 shows | " + " | ".join(DIMENSION_LABELS.get(d, d.capitalize()) for d in dims) + " |",
+              "|---|---|" + "---|" * len(dims)]
+    by = defaultdict(dict)
+    for c in table["contrasts"]:
+        by[c["contrast"]][c["dimension"]] = c
+    for contrast, cells in by.items():
+        mode = contrast.split(" − ")[-1]
+        out = []
+        for d in dims:
+            c = cells.get(d)
+            if not c or c["diff"] is None:
+                out.append("–")
+            else:
+                out.append(f"{100 * c['diff']:+.1f} [{100 * c['lo']:+.1f}, {100 * c['hi']:+.1f}] (n={c['n']})")
+        lines.append(f"| {contrast} | {meaning.get(mode, '')} | " + " | ".join(out) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_vision_ablation(table: Mapping[str, Any], out: str | Path) -> list[Path]:
+    """Write ``out/vision_ablation.json`` and ``out/vision_ablation.md`` atomically."""
+    from dyn3d.io.atomic import atomic_write_text, json_text
+
+    out = Path(out)
+    return [
+        atomic_write_text(out / "vision_ablation.json", json_text(dict(table), indent=2)),
+        atomic_write_text(out / "vision_ablation.md", vision_ablation_markdown(table)),
+    ]

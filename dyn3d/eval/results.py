@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +27,7 @@ __all__ = [
     "read_results",
     "result_files",
     "done_ids",
+    "latest_rows",
     "merge_results",
     "write_summary",
 ]
@@ -86,7 +87,20 @@ def default_row(q: Query, response: str, model_name: str, time_s: float) -> dict
 
 
 def repair_tail(path: str | Path) -> None:
-    """Drop a partial last line left by a killed writer, so appends stay valid JSON Lines."""
+    """Make ``path`` end in a newline so appends stay valid JSON Lines.
+
+    A last line without its newline is either a row cut short by a killed writer (not valid JSON:
+    dropped, it is asked again) or a complete row whose newline alone is missing (an editor, another
+    tool): that row is kept and the newline added, as :func:`read_results` already counts it.
+
+    Example:
+        >>> import tempfile, pathlib
+        >>> p = pathlib.Path(tempfile.mkdtemp()) / "r.jsonl"
+        >>> _ = p.write_text('{"id": 1}\\n{"id": 2}'); repair_tail(p); p.read_text()
+        '{"id": 1}\\n{"id": 2}\\n'
+        >>> _ = p.write_text('{"id": 1}\\n{"id": '); repair_tail(p); p.read_text()
+        '{"id": 1}\\n'
+    """
     path = Path(path)
     if not path.is_file() or path.stat().st_size == 0:
         return
@@ -96,7 +110,18 @@ def repair_tail(path: str | Path) -> None:
             return
         f.seek(0)
         data = f.read()
-        f.truncate(data.rfind(b"\n") + 1)
+        cut = data.rfind(b"\n") + 1
+        try:
+            whole = isinstance(json.loads(data[cut:].decode("utf-8")), dict)
+        except (UnicodeDecodeError, json.JSONDecodeError):
+            whole = False
+        if not whole:
+            f.truncate(cut)
+        else:
+            f.seek(0, os.SEEK_END)
+            f.write(b"\n")
+        f.flush()
+        os.fsync(f.fileno())
 
 
 def read_results(path: str | Path) -> list[dict[str, Any]]:
@@ -126,13 +151,19 @@ def result_files(out: str | Path, name: str = RESULTS_NAME) -> list[Path]:
 
 
 def done_ids(
-    out: str | Path, name: str = RESULTS_NAME, expect: dict[str, Any] | None = None
+    out: str | Path,
+    name: str = RESULTS_NAME,
+    expect: dict[str, Any] | None = None,
+    defaults: dict[str, Any] | None = None,
 ) -> set[str]:
     """Ids already answered in any result file under ``out`` (for resuming).
 
     Args:
         expect: fields every existing row must match (e.g. ``{"model": …, "frame_set": …}``), so that
-            a resumed run never mixes two models or two frame sets in one results folder.
+            a resumed run never mixes two models, frame sets, frames modes or protocols in one
+            results folder.
+        defaults: the value a row without a key of ``expect`` is taken to have (rows written before
+            the field existed); without a default such a row is not checked on that key.
 
     Raises:
         ValueError: an existing row disagrees with ``expect``.
@@ -141,13 +172,30 @@ def done_ids(
     for p in result_files(out, name):
         for r in read_results(p):
             for key, val in (expect or {}).items():
-                if key in r and r[key] != val:
+                have = r.get(key, (defaults or {}).get(key, val))
+                if have != val:
                     raise ValueError(
-                        f"{p} holds results with {key}={r[key]!r}, but this run has {key}={val!r}; "
-                        "use another output folder"
+                        f"{p} holds results with {key}={have!r}, but this run has {key}={val!r}; "
+                        "use another output folder, or pass --force-new to start over in a fresh one"
                     )
-            ids.add(str(r["id"]))
+            if not r.get("error"):  # a failed row (the model never answered) is asked again
+                ids.add(str(r["id"]))
     return ids
+
+
+def latest_rows(rows: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """One row per ``str(id)``, the last one written winning (a retried failed row replaces it).
+
+    Keeps the order of each id's first appearance.
+
+    Example:
+        >>> latest_rows([{"id": 1, "error": "HTTP 503"}, {"id": 2}, {"id": 1}])
+        [{'id': 1}, {'id': 2}]
+    """
+    out: dict[str, dict[str, Any]] = {}
+    for r in rows:
+        out[str(r["id"])] = dict(r)
+    return list(out.values())
 
 
 def merge_results(out: str | Path, name: str = RESULTS_NAME) -> list[dict[str, Any]]:

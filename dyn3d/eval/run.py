@@ -4,12 +4,13 @@ The pipeline of :func:`evaluate`:
 
 1. read ``<data>/questions.jsonl`` (benchmark.md §9.1) and validate every row
    (:mod:`dyn3d.eval.questions`);
-2. select rows (``sample_size``/``seed`` or ``sample_file``), expand B17 rows into option-shuffled
+2. keep the requested ``types``, select rows (``sample_size``/``seed`` or ``sample_file``), expand B17 rows into option-shuffled
    variants when ``option_shuffle`` > 0 (evaluation.md §5), take this rank's shard
    ``rows[rank::world_size]``;
 3. skip ids already present in any result file under ``out`` (resume, :mod:`dyn3d.eval.results`);
 4. for each batch: pose the :class:`~dyn3d.models.base.Query` objects (:mod:`dyn3d.eval.prompt`),
-   parse the responses (:func:`dyn3d.eval.parse.parse_answer`), append one JSON line per question
+   with their frames replaced by the vision ablation ``frames_mode`` (:mod:`dyn3d.eval.frames_mode`),
+   ask the model (``generate``) or score each option's text (``likelihood``), parse the responses (:func:`dyn3d.eval.parse.parse_answer`), append one JSON line per question
    to ``results.jsonl`` and flush — a killed run loses at most the batch in flight;
 5. with several ranks: barrier, then rank 0 merges ``shard_<i>/results.jsonl`` (de-duplicated by id,
    later shard wins, sorted by ``str(id)``) into ``out/results.jsonl``;
@@ -18,7 +19,9 @@ The pipeline of :func:`evaluate`:
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import functools
 import json
 import os
 import time
@@ -27,23 +30,96 @@ from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
+from dyn3d.bench.questions.per_frame_set import questions_file_for
 from dyn3d.eval.config import EvalConfig, model_protocol, protocol_info
+from dyn3d.eval.frames_mode import apply_frames_mode
 from dyn3d.eval.prompt import make_queries, shuffle_options
 from dyn3d.eval.questions import load_questions, select_rows, shard_rows
-from dyn3d.eval.registry import load_model
+from dyn3d.eval.registry import canonical_spec, load_model
 from dyn3d.eval.report import summarize, write_reports
 from dyn3d.eval.results import (
     RESULTS_NAME,
     default_row,
     done_ids,
+    latest_rows,
     merge_results,
     read_results,
     repair_tail,
     result_files,
 )
-from dyn3d.models.base import Query, respond
+from dyn3d.eval.settings import check_settings, run_settings
+from dyn3d.io.lock import exclusive_lock
+from dyn3d.models.base import FailedResponse, ModelUnavailableError, Query, respond
 
-__all__ = ["run_queries", "dist_env", "barrier", "evaluate"]
+__all__ = ["run_queries", "dist_env", "barrier", "evaluate", "LikelihoodScorer", "filter_types"]
+
+
+class LikelihoodScorer:
+    """The ``likelihood`` protocol as a :class:`~dyn3d.models.base.QueryModel`: each option's text is
+    scored by its summed token log-likelihood as the model's response to the prompt (lmms-eval's
+    ``multiple_choice`` output type) and the answer is the letter of the best option.
+
+    The scores of the last batch are kept in :attr:`scores` (``{query id: [(sum, mean), ...]}``) so the
+    result rows can record them.
+
+    Raises:
+        ValueError: the model has no ``option_loglikelihood_stats`` (only ``hf:`` models do).
+    """
+
+    def __init__(self, model: Any, model_name: str = "model") -> None:
+        if not callable(getattr(model, "option_loglikelihood_stats", None)):
+            raise ValueError(
+                f"protocol 'likelihood' needs an hf: model (HFPolicy); {model_name!r} is a "
+                f"{type(model).__name__}, which cannot score option texts"
+            )
+        self.model = model
+        self.scores: dict[str, list[tuple[float, float]]] = {}
+
+    def __getattr__(self, name: str) -> Any:  # max_new_tokens, dtype, device … of the wrapped model
+        if name == "model":
+            raise AttributeError(name)
+        return getattr(self.model, name)
+
+    def answer(self, queries: Sequence[Query]) -> list[str]:
+        from dyn3d.spec import OPTION_LETTERS
+
+        out = []
+        for q in queries:
+            if not q.options:
+                raise ValueError(f"protocol 'likelihood': question {q.id!r} has no options to score")
+            stats = self.model.option_loglikelihood_stats(q.frames, q.prompt, q.options)
+            pairs = [(float(s), float(s) / max(int(n), 1)) for s, n in stats]
+            self.scores[q.id] = pairs
+            sums = [s for s, _ in pairs]
+            out.append(f"<answer>{OPTION_LETTERS[sums.index(max(sums))]}</answer>")
+        return out
+
+    def make_row(self, q: Query, response: str, model_name: str, time_s: float) -> dict[str, Any]:
+        row = default_row(q, response, model_name, time_s)
+        pairs = self.scores.pop(q.id, [])
+        row["option_loglik_sum"] = [round(s, 6) for s, _ in pairs]
+        row["option_loglik_mean"] = [round(m, 6) for _, m in pairs]
+        return row
+
+
+def filter_types(rows: Sequence[dict[str, Any]], types: Sequence[str] | None, where: str = "questions") -> list[dict[str, Any]]:
+    """The rows whose ``type_id`` (else ``type_name``) is in ``types``; ``None`` keeps every row.
+
+    Raises:
+        ValueError: no row has one of the types (the message lists the types present).
+
+    Example:
+        >>> filter_types([{"type_name": "B1"}, {"type_name": "B7"}], ["B7"])
+        [{'type_name': 'B7'}]
+    """
+    if not types:
+        return list(rows)
+    wanted = {str(t).upper() for t in types}
+    kept = [r for r in rows if str(r.get("type_id") or r.get("type_name") or "").upper() in wanted]
+    if not kept:
+        present = sorted({str(r.get("type_id") or r.get("type_name")) for r in rows})
+        raise ValueError(f"--types {','.join(types)}: no question of these types in {where} (present: {', '.join(present)})")
+    return kept
 
 
 def run_queries(
@@ -58,11 +134,21 @@ def run_queries(
     extra_fields: dict[str, Any] | None = None,
     progress: bool = True,
     desc: str = "eval",
+    max_consecutive_failures: int | None = 10,
 ) -> list[dict[str, Any]]:
     """Ask ``model`` every query not in ``skip_ids`` and append one result row per query.
 
     Rows are written and flushed after each batch, so an interrupted run loses at most the batch in
-    flight; a partial last line from a killed writer is removed before appending.
+    flight; a partial last line from a killed writer is removed before appending (a complete last
+    row whose newline alone is missing is kept).
+
+    A :class:`~dyn3d.models.base.FailedResponse` (an endpoint that kept failing) becomes a failed
+    row: its ``error`` field says why, it has no answer and is not scored, and a resume asks it
+    again.
+
+    Raises:
+        ModelUnavailableError: ``max_consecutive_failures`` questions in a row failed (``None`` or
+            0: never give up); every row written so far is kept.
 
     Returns:
         the rows written by this call.
@@ -79,6 +165,7 @@ def run_queries(
 
         bar = tqdm(total=len(todo), desc=desc, unit="q", dynamic_ncols=True)
     correct = parsed = 0
+    failures, last_error = 0, ""
     with path.open("a", encoding="utf-8") as f:
         for start in range(0, len(todo), batch_size):
             batch = todo[start : start + batch_size]
@@ -89,6 +176,11 @@ def run_queries(
                 r = make_row(q, resp, model_name, dt)
                 if extra_fields:
                     r.update(extra_fields)
+                if isinstance(resp, FailedResponse):
+                    r.update(predicted_answer=None, is_correct=False, predicted_text=None, error=resp.error)
+                    failures, last_error = failures + 1, resp.error
+                else:
+                    failures = 0
                 correct += bool(r.get("is_correct"))
                 parsed += r.get("predicted_answer") is not None
                 f.write(json.dumps(r, ensure_ascii=False) + "\n")
@@ -99,6 +191,14 @@ def run_queries(
                 bar.update(len(batch))
                 n = len(written)
                 bar.set_postfix(acc=f"{100 * correct / n:.1f}%", parsed=f"{100 * parsed / n:.0f}%")
+            if max_consecutive_failures and failures >= max_consecutive_failures:
+                if bar is not None:
+                    bar.close()
+                raise ModelUnavailableError(
+                    f"{model_name}: {failures} questions in a row failed, giving up (last error: "
+                    f"{last_error}); the rows written so far are kept in {path}; rerun the same "
+                    "command to resume (failed rows are asked again)"
+                )
     if bar is not None:
         bar.close()
     return written
@@ -134,6 +234,31 @@ def barrier(world_size: int) -> bool:
     return True
 
 
+def _exclusive_output(func: Callable[..., dict[str, Any]]) -> Callable[..., dict[str, Any]]:
+    """Hold the output folder's lock (:func:`dyn3d.io.lock.exclusive_lock`) while ``func`` runs.
+
+    One process: ``out``. Several ranks: each locks its ``out/shard_<rank>``, and rank 0 ``out``
+    too (it merges there), so a second run on the same folder refuses at once.
+    """
+
+    @functools.wraps(func)
+    def run(data: Any, model: Any, out: Any, config: EvalConfig | None = None, **kw: Any) -> dict[str, Any]:
+        env_rank, env_world = dist_env()
+        rank = kw.get("rank", getattr(config, "rank", None))
+        world = kw.get("world_size", getattr(config, "world_size", None))
+        rank = env_rank if rank is None else rank
+        world = env_world if world is None else world
+        with contextlib.ExitStack() as stack:
+            if world == 1 or rank == 0:
+                stack.enter_context(exclusive_lock(out))
+            if world > 1:
+                stack.enter_context(exclusive_lock(Path(out) / f"shard_{rank}"))
+            return func(data, model, out, config, **kw)
+
+    return run
+
+
+@_exclusive_output
 def evaluate(
     data: str | Path,
     model: Any,
@@ -172,12 +297,17 @@ def evaluate(
     if isinstance(model, str):
         model_name = model_name or model
         model = load_model(model)
+    if model_name:
+        model_name = canonical_spec(model_name)  # "prior:X" is recorded as "type-prior:X"
     model_name = model_name or getattr(model, "name", type(model).__name__)
     rank, world = dist_env()
     rank = cfg.rank if cfg.rank is not None else rank
     world = cfg.world_size if cfg.world_size is not None else world
 
-    rows = select_rows(load_questions(data / cfg.questions_file), cfg.sample_size, cfg.seed, cfg.sample_file)
+    qfile = questions_file_for(data, cfg.frames, cfg.questions_file)  # questions_<set>.jsonl, checked
+    all_rows = load_questions(qfile)
+    rows = filter_types(all_rows, cfg.types, str(qfile))
+    rows = select_rows(rows, cfg.sample_size, cfg.seed, cfg.sample_file)
     if cfg.option_shuffle:
         wanted = set(cfg.shuffle_types)
         rows = [
@@ -190,20 +320,39 @@ def evaluate(
             raise ValueError(f"option_shuffle: no question of type {sorted(wanted)} in {data}")
     mine = shard_rows(rows, rank, world)
     out.mkdir(parents=True, exist_ok=True)
-    done = done_ids(out, expect={"model": model_name, "frame_set": cfg.frames})
+    # the rows are checked before the settings file is written, so a refused run records nothing;
+    # rows written before frames modes and protocols existed were real-frame, generate rows
+    done = done_ids(
+        out,
+        expect={"model": model_name, "frame_set": cfg.frames, "frames_mode": cfg.frames_mode,
+                "protocol": cfg.protocol},
+        defaults={"frames_mode": "real", "protocol": "generate"},
+    )
+    check_settings(out, run_settings(cfg, model_name, model))  # a resume never mixes two settings
+    asker: Any = model
+    make_row = default_row
+    if cfg.protocol == "likelihood":
+        asker = LikelihoodScorer(model, model_name)
+        make_row = asker.make_row
     results_path = out / (RESULTS_NAME if world == 1 else f"shard_{rank}/{RESULTS_NAME}")
     frames_root = Path(cfg.frames_root) if cfg.frames_root else data / "frames"
     meta_root = Path(cfg.metadata_root) if cfg.metadata_root else data / "metadata"
     queries = make_queries([r for r in mine if str(r["id"]) not in done], frames_root, cfg.frames, meta_root)
+    queries = apply_frames_mode(
+        queries, cfg.frames_mode, all_rows=all_rows, frames_root=frames_root, frame_set=cfg.frames,
+        metadata_root=meta_root, seed=cfg.seed, blank_dir=out / "blank_frames",
+    )
     run_queries(
-        model,
+        asker,
         queries,
         results_path,
         model_name=model_name,
         batch_size=cfg.batch_size,
-        extra_fields={"frame_set": cfg.frames},
+        make_row=make_row,
+        extra_fields={"frame_set": cfg.frames, "frames_mode": cfg.frames_mode, "protocol": cfg.protocol},
         progress=cfg.progress,
         desc=f"eval[{rank}/{world}]" if world > 1 else "eval",
+        max_consecutive_failures=cfg.max_consecutive_failures,
     )
 
     protocol = protocol_info(cfg, model_name, world_size=world, **model_protocol(model))
@@ -214,11 +363,16 @@ def evaluate(
             return summarize(read_results(results_path), protocol=protocol)
     all_rows = merge_results(out) if (world > 1 or len(result_files(out)) > 1) else read_results(results_path)
     wanted_ids = {str(r["id"]) for r in rows}
-    all_rows = [r for r in all_rows if str(r["id"]) in wanted_ids]
+    # a retried failed row is replaced by its retry; rows still failed are not answered
+    all_rows = latest_rows(r for r in all_rows if str(r["id"]) in wanted_ids)
+    failed = sum(1 for r in all_rows if r.get("error"))
+    all_rows = [r for r in all_rows if not r.get("error")]
     protocol["frames_per_question"] = {
         str(k): v for k, v in sorted(Counter(len(r.get("frame_paths") or []) for r in all_rows).items())
     }
     summary = summarize(all_rows, protocol=protocol, expected=len(rows))
+    if failed:
+        summary["failed"] = failed  # counted in "missing" too
     if cfg.merge:
         write_reports(summary, out, plots=cfg.plots)
     return summary

@@ -23,9 +23,17 @@ from dyn3d.eval.prompt import INSTRUCTION
 from dyn3d.eval.questions import select_rows, shard_rows
 from dyn3d.eval.registry import load_model
 from dyn3d.eval.report import group_stats
-from dyn3d.eval.results import done_ids, merge_results, read_results, result_files, write_summary
+from dyn3d.eval.results import (
+    done_ids,
+    latest_rows,
+    merge_results,
+    read_results,
+    result_files,
+    write_summary,
+)
 from dyn3d.eval.run import barrier, dist_env, run_queries
 from dyn3d.io.jsonl import iter_jsonl
+from dyn3d.io.paths import resolve_inside, safe_component
 from dyn3d.models.base import Query
 
 __all__ = [
@@ -121,7 +129,9 @@ def vsi_prompt(row: Mapping[str, Any]) -> str:
 
 def vsi_frames(frames_root: str | Path, row: Mapping[str, Any], k: int = 32) -> list[Path]:
     """Sorted cached frames ``<frames_root>/<dataset>/<scene_name>/<k>f/frame_*.jpg``."""
-    folder = Path(frames_root) / str(row["dataset"]) / str(row["scene_name"]) / f"{k}f"
+    where = f"VSI row {row.get('id')!r}"
+    parts = [safe_component(row[key], source=where, field=key) for key in ("dataset", "scene_name")]
+    folder = resolve_inside(frames_root, *parts, f"{k}f", source=where, field="scene_name")
     return sorted(folder.glob("frame_*.jpg")) if folder.is_dir() else []
 
 
@@ -312,8 +322,13 @@ def evaluate_vsi(
         return summarize_vsi(read_results(path), None, subset, protocol)
     merged = merge_results(out, RESULTS_NAME) if len(result_files(out, RESULTS_NAME)) > 1 else read_results(path)
     wanted = {str(r["id"]) for r in rows}
-    merged = [r for r in merged if str(r["id"]) in wanted]
+    # a retried failed row is replaced by its retry; rows still failed are not answered
+    merged = latest_rows(r for r in merged if str(r["id"]) in wanted)
+    failed = sum(1 for r in merged if r.get("error"))
+    merged = [r for r in merged if not r.get("error")]
     summary = summarize_vsi(merged, pruned, subset, protocol)
+    if failed:
+        summary["failed"] = failed
     summary["expected"] = len(rows)
     summary["missing"] = len(rows) - len(merged)
     write_vsi_reports(summary, out)

@@ -25,6 +25,8 @@ and :func:`dyn3d.eval.evaluate_vsi`; training is :class:`dyn3d.rl.KinematicGSPO`
 * :mod:`~dyn3d.experiments.embedded` -- the embedded setting: rooms → benchmark, the tiny VLM;
 * :mod:`~dyn3d.experiments.evaluation` -- model SPEC strings → models → evaluated summaries;
 * :mod:`~dyn3d.experiments.training` -- short SFT / GSPO runs of the tiny VLM;
+* :mod:`~dyn3d.experiments.training_ablation` -- the training ablation on a CPU (named setting
+  ``cpu-kinematic-v1``: a 1.2 M-parameter VLM from scratch, four arms, three seeds, held-out rooms);
 * :mod:`~dyn3d.experiments.tables` -- measured tables from summaries and statistics;
 * :mod:`~dyn3d.experiments.vsi` -- a VSI-Bench-format set made from an embedded build;
 * :mod:`~dyn3d.experiments.runners` -- the seven ``run_*`` table runners;

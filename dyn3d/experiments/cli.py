@@ -28,7 +28,7 @@ def example_parser(description: str, default_out: str, *, models: bool = True) -
     p.add_argument("--data", default=None, help="a built Dyn-3D benchmark (or VSI-Bench folder for table_vsi.py)")
     if models:
         p.add_argument("--model", action="append", default=None, metavar="[LABEL=]SPEC",
-                       help="model SPEC (hf:PATH, internvl:PATH, openai:URL@MODEL, random, prior[:TRAIN.jsonl], "
+                       help="model SPEC (hf:PATH, internvl:PATH, openai:URL@MODEL, random, text-prior[:TRAIN.jsonl], type-prior[:TRAIN.jsonl] (uses metadata), visual-change[:TRAIN.jsonl], "
                        "oracle, geometry, tiny, py:module:factory); repeatable")
     p.add_argument("--quick", action="store_true", help="small embedded build (seconds to minutes; used by the tests)")
     p.add_argument("--paper", action="store_true",

@@ -43,7 +43,8 @@ def resolve_models(
     """Map ``[LABEL=]SPEC[,KEY=VALUE...]`` strings to built models.
 
     Shorthands: ``tiny`` (the tiny VLM in ``tiny_dir``; ``tiny:ADAPTER`` with a PEFT adapter),
-    ``prior`` without a file (``<bench>/questions_train.jsonl``). ``KEY=VALUE`` pairs after the spec
+    ``prior`` / ``type-prior`` / ``text-prior`` / ``visual-change`` without a file
+    (``<bench>/questions_train.jsonl``). ``KEY=VALUE`` pairs after the spec
     are that model's options (``hf:/ckpt/merged,adapter=/runs/gspo/adapter,dtype=bfloat16``);
     ``options`` go to every ``hf``/``internvl`` model.
     """
@@ -67,13 +68,14 @@ def resolve_models(
             if spec.startswith("tiny:"):
                 extra["adapter"] = spec.split(":", 1)[1]
             out[label] = load_model(f"hf:{tiny_dir}", **{**tiny_model_options(), **extra, **per_model})
-        elif spec == "prior":
+        elif spec in ("prior", "type-prior", "text-prior", "visual-change"):
             if bench is None:
-                raise ValueError("model 'prior' without a file needs the benchmark (questions_train.jsonl)")
+                raise ValueError(f"model {spec!r} without a file needs the benchmark (questions_train.jsonl)")
             train = Path(bench) / "questions_train.jsonl"
             if not train.is_file():
-                raise ValueError(f"{train}: not found; give prior:TRAIN.jsonl")
-            out[label] = load_model(f"prior:{train}")
+                raise ValueError(f"{train}: not found; give {spec}:TRAIN.jsonl")
+            extra = {"data_root": bench} if spec == "visual-change" else {}
+            out[label] = load_model(f"{spec}:{train}", **{**extra, **per_model})
         else:
             kind = spec.partition(":")[0].lower()
             base = dict(options or {}) if kind in ("hf", "internvl") else {}
@@ -85,10 +87,12 @@ def _slug(label: str) -> str:
     """The folder name of a model's results: the label with runs of other characters as ``_``.
 
     Example:
-        >>> _slug("tiny + Kinematic-GSPO")
-        'tiny_+_Kinematic-GSPO'
+        >>> _slug("tiny + Kinematic-GSPO"), _slug(".."), _slug("../../x")
+        ('tiny_+_Kinematic-GSPO', 'model', 'x')
     """
-    return re.sub(r"[^A-Za-z0-9._+-]+", "_", label).strip("_") or "model"
+    # no leading '.' or '-': a label of ".." must not name the parent folder
+    slug = re.sub(r"[^A-Za-z0-9._+-]+", "_", label)
+    return re.sub(r"^[._-]+", "", slug).rstrip("_") or "model"
 
 
 def evaluate_models(

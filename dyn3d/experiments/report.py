@@ -45,8 +45,9 @@ class Setting:
         models = ", ".join(f"`{m}`" for m in self.models) or "none"
         if self.embedded:
             text = (
-                "**Setting: tiny offline model on embedded synthetic rooms.** A random-init tiny "
-                "Qwen2.5-VL (`dyn3d.models.build_tiny_vlm`) and the baselines on a small benchmark "
+                "**Setting: tiny offline model on embedded synthetic rooms.** A tiny Qwen2.5-VL built from a "
+                "config (`dyn3d.models.build_tiny_vlm`, random init; trained here only where a row says so) "
+                "and the baselines on a small benchmark "
                 f"built from procedural rooms ({self.data}). Models: {models}. These numbers show that "
                 "the pipeline runs end to end; they are not the paper's setting and not comparable to it."
             )

@@ -24,7 +24,6 @@ from dyn3d.experiments.embedded import (
     BASELINES,
     prepare_embedded_benchmark,
     prepare_tiny_vlm,
-    tiny_model_options,
 )
 from dyn3d.experiments.evaluation import (
     _results_dir,
@@ -51,9 +50,8 @@ from dyn3d.experiments.tables import (
     stats_tables,
     vsi_table,
 )
-from dyn3d.experiments.training import train_tiny_gspo, train_tiny_sft
 from dyn3d.experiments.vsi import vsi_from_benchmark
-from dyn3d.plots import plot_bars, plot_pilot, plot_reward_curve
+from dyn3d.plots import plot_bars, plot_pilot
 from dyn3d.spec import DEFAULT_FRAME_SET, NONLINEAR_TRAJECTORIES
 
 __all__ = [
@@ -212,58 +210,39 @@ def run_vsi(out: str | Path, *, models: Sequence[str] | None = None, data: str |
 def run_training_ablation(out: str | Path, *, models: Sequence[str] | None = None, data: str | Path | None = None,
                           quick: bool = False, paper: bool = False, progress: bool = True,
                           workdir: str | Path | None = None, steps: int | None = None) -> Path:
-    """Training-strategy ablation → ``training_ablation.md``: (a) base, (b) SFT only, (c) Base GSPO
-    (λ = 0), (d) Kinematic-GSPO, all evaluated on the same questions.
+    """Training-strategy ablation: (a) base, (b) SFT only, (c) Base GSPO (λ = 0), (d) Kinematic-GSPO, all
+    evaluated on the same questions.
 
-    Embedded: the tiny VLM is trained here — SFT for ``steps`` steps and merged, then both GSPO
-    variants for ``steps`` steps from the merged SFT model (the paper's pipeline). User setting:
-    ``models`` are the four trained checkpoints as ``LABEL=SPEC`` in the order (a)–(d) (train them with
-    ``dyn3d train sft`` / ``dyn3d train gspo`` or ``accelerate launch``, see docs/cluster.md).
+    Embedded (no ``data``): :func:`dyn3d.experiments.training_ablation.run_training_ablation_embedded`
+    with the ``cpu-kinematic-v1`` setting (``quick``: ``cpu-kinematic-v1-quick``) → ``table.md``.
+    User setting → ``training_ablation.md``: ``models`` are the four trained checkpoints as
+    ``LABEL=SPEC`` in the order (a)–(d) (train them with ``dyn3d train sft`` / ``dyn3d train gspo`` or
+    ``accelerate launch``, see docs/cluster.md). ``steps`` is ignored (the setting fixes the budget).
     """
     out = Path(out)
-    labels = ["(a) base model", "(b) SFT only", "(c) Base GSPO (λ = 0)", "(d) Kinematic-GSPO"]
     work = Path(workdir) if workdir is not None else out / "_work"
     if data is None:
-        n = steps if steps is not None else (2 if quick else 6)
-        bench = prepare_embedded_benchmark(work, quick=quick, progress=progress)
-        tiny = prepare_tiny_vlm(work)
-        merged = train_tiny_sft(bench, tiny, work / "train" / "sft", steps=n, progress=progress)
-        base0 = train_tiny_gspo(bench, merged, work / "train" / "gspo_lambda0", steps=n, kinematic_weight=0.0,
-                                progress=progress)
-        kin = train_tiny_gspo(bench, merged, work / "train" / "gspo_lambda0.1", steps=n, kinematic_weight=0.1,
-                              progress=progress)
-        from dyn3d.eval import load_model
+        from dyn3d.experiments.training_ablation import (
+            TRAINING_SETTING,
+            run_training_ablation_embedded,
+        )
 
-        opts = tiny_model_options()
-        resolved = {
-            labels[0]: load_model(f"hf:{tiny}", **opts),
-            labels[1]: load_model(f"hf:{merged}", **opts),
-            labels[2]: load_model(f"hf:{merged}", adapter=str(base0), **opts),
-            labels[3]: load_model(f"hf:{merged}", adapter=str(kin), **opts),
-        }
-        setting = Setting(True, tuple(resolved), str(bench),
-                          f"Each training stage ran {n} optimiser steps on the training room(s); evaluated on the "
-                          "held-out room.")
-        qfile = "questions_eval.jsonl"
-    else:
-        bench = Path(data)
-        if not models or len(models) != 4:
-            raise ValueError("with --data, give exactly four --model LABEL=SPEC: base, SFT only, Base GSPO, Kinematic-GSPO")
-        resolved = resolve_models(models, bench=bench)
-        setting = Setting(False, tuple(resolved), str(bench))
-        qfile = "questions.jsonl"
+        return run_training_ablation_embedded(out, setting=f"{TRAINING_SETTING}-quick" if quick else TRAINING_SETTING,
+                                              progress=progress, paper=paper)
+    bench = Path(data)
+    if not models or len(models) != 4:
+        raise ValueError("with --data, give exactly four --model LABEL=SPEC: base, SFT only, Base GSPO, Kinematic-GSPO")
+    resolved = resolve_models(models, bench=bench)
+    setting = Setting(False, tuple(resolved), str(bench))
+    qfile = "questions.jsonl"
     sums = evaluate_models(bench, resolved, _results_dir(work, "training_ablation"), questions_file=qfile,
                            progress=progress)
     rows = [[label, _pct(s["main"]["overall"]), _pct(s["main"]["kinematic"]), _pct(s["main"]["spatial"]),
              _pct(s["main"]["trajectory"]), s["total"]] for label, s in sums.items()]
     t = Table("Training-strategy ablation (Dyn-3D accuracy %)",
               ["variant", "Overall", "Kinematic", "Spatial", "Trajectory", "questions"], rows)
-    images = []
-    metrics = work / "train" / "gspo_lambda0.1" / "logs" / "metrics.jsonl"
-    if data is None and metrics.is_file():
-        images.append(("Kinematic-GSPO reward per step", plot_reward_curve(metrics, out / "training_reward.png")))
     return write_report(out, "training_ablation", "Training-strategy ablation", setting, [t],
-                        paper=[paper_training_table()] if paper else (), images=images)
+                        paper=[paper_training_table()] if paper else ())
 
 
 def run_sampling_ablation(out: str | Path, *, models: Sequence[str] | None = None, data: str | Path | None = None,

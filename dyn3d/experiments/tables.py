@@ -11,6 +11,7 @@ import json
 from collections.abc import Mapping
 from typing import Any
 
+from dyn3d.eval.registry import model_label
 from dyn3d.eval.report import DIMENSIONS
 from dyn3d.experiments.paper import COMPARISON_COLUMNS
 from dyn3d.experiments.report import Table, _pct
@@ -57,25 +58,30 @@ def main_results_table(summaries: Mapping[str, Mapping[str, Any]], title: str | 
     rows = []
     for label, s in summaries.items():
         m = s["main"]
-        rows.append([label, _pct(m["kinematic"]), _pct(m["spatial"]), _pct(m["trajectory"]),
+        # a metadata baseline (type-prior) carries its label in every table
+        rows.append([model_label(label), _pct(m["kinematic"]), _pct(m["spatial"]), _pct(m["trajectory"]),
                      _pct(m["overall"]), _pct(s["parse_rate"]), s["total"]])
     return Table(title or "Main results (accuracy %, 8 SE(3)-FPS frames per video)",
                  ["model", "Kinematic", "Spatial", "Trajectory", "Overall", "parse rate %", "questions"], rows)
 
 
-def pilot_tables(summaries: Mapping[str, Mapping[str, Any]]) -> list[Table]:
+def pilot_tables(summaries: Mapping[str, Mapping[str, Any]], *, drop_empty: bool = False) -> list[Table]:
     """Accuracy by inter-frame displacement Δd bucket and dimension (paper Table 1 layout) per model,
-    and the question counts per cell."""
-    cols = ["model", "subset", *(f"{b:g} m" for b in DELTA_D_BUCKETS)]
+    and the question counts per cell. ``drop_empty`` leaves out the buckets no model has a question in
+    (a small benchmark's table would otherwise carry all-empty columns)."""
+    buckets = list(DELTA_D_BUCKETS)
+    if drop_empty:
+        buckets = [b for b in buckets if any(s["pilot_counts"]["all"][f"{b:g}"] for s in summaries.values())]
+    cols = ["model", "subset", *(f"{b:g} m" for b in buckets)]
     acc, cnt, seen = [], [], set()
     for label, s in summaries.items():
         counts = json.dumps(s["pilot_counts"], sort_keys=True)
         for name in ("all", *DIMENSIONS):
             cells = s["pilot"][name]
             sub = "All" if name == "all" else name.capitalize()
-            acc.append([label, sub, *(_pct(cells[f"{b:g}"]) for b in DELTA_D_BUCKETS)])
+            acc.append([model_label(label), sub, *(_pct(cells[f"{b:g}"]) for b in buckets)])
             if counts not in seen:  # models evaluated on the same questions share one count table
-                cnt.append([label, sub, *(s["pilot_counts"][name][f"{b:g}"] for b in DELTA_D_BUCKETS)])
+                cnt.append([model_label(label), sub, *(s["pilot_counts"][name][f"{b:g}"] for b in buckets)])
         seen.add(counts)
     return [Table("Accuracy by Δd bucket (accuracy %; – = no question in the cell)", cols, acc),
             Table("Questions per Δd cell (#; one block per distinct question set)", cols, cnt)]
@@ -95,7 +101,7 @@ def b17_tables(summaries: Mapping[str, Mapping[str, Any]]) -> list[Table]:
             return _pct(_bc[c]["accuracy"]) if c in _bc else None
 
         rot_as_mixed = sh["confusion_rate"].get("pure rotation", {}).get("translation plus rotation")
-        main.append([label, sh["questions"], sh["instances"], acc("pure rotation"), acc("pure translation"),
+        main.append([model_label(label), sh["questions"], sh["instances"], acc("pure rotation"), acc("pure translation"),
                      acc("translation plus rotation"), _pct(sh["decoupled_average"]), _pct(rot_as_mixed)])
         for true, row in sh["confusion"].items():
             for pred, count in row.items():
@@ -118,7 +124,7 @@ def vsi_table(summaries: Mapping[str, Mapping[str, Any]]) -> Table:
     rows = []
     for label, s in summaries.items():
         by = {t["task"]: t for t in s["by_task"]}
-        rows.append([label, _pct(s["overall"]["accuracy"]),
+        rows.append([model_label(label), _pct(s["overall"]["accuracy"]),
                      *(_pct(by[t]["accuracy"]) if t in by else None for t in VSI_TASK_ORDER),
                      s["overall"]["total"]])
     return Table("VSI-Bench MCQ (accuracy %)", ["model", "Overall", *VSI_TASK_ORDER, "questions"], rows)

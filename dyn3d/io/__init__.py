@@ -6,6 +6,7 @@ Above :mod:`dyn3d.spec` and below everything else (``docs/architecture.md``): no
 * :mod:`dyn3d.io.jsonl` -- JSON Lines rows (questions, results, training rows);
 * :mod:`dyn3d.io.ply` -- 3DGS and mesh PLY files (:func:`read_gaussian_ply`, :func:`read_ply_vertices`);
 * :mod:`dyn3d.io.poses` -- pose files and nerfstudio ``camera_path.json``;
+* :mod:`dyn3d.io.paths` -- names that become paths (:func:`safe_component`, :func:`resolve_inside`);
 * :mod:`dyn3d.io.video` -- reading frames of a video or a frame folder.
 """
 

@@ -34,11 +34,38 @@ def _write_json(path: str | os.PathLike, obj: Any) -> None:
     atomic_write_text(path, json.dumps(obj, indent=1) + "\n")
 
 
-def _matrices(c2w: Any, name: str) -> np.ndarray:
+def number_array(value: Any, name: str) -> np.ndarray:
+    """``value`` (nested lists of numbers) as float64; strings, booleans, ragged lists raise.
+
+    ``np.asarray(["1"], dtype=float)`` silently parses strings; a pose file with strings where
+    numbers belong is malformed, and the ValueError says so, naming ``name``.
+
+    Example:
+        >>> number_array([[1, 2]], "t").tolist()
+        [[1.0, 2.0]]
+        >>> number_array([["1", 2]], "t")
+        Traceback (most recent call last):
+        ...
+        ValueError: t: expected numbers, got [['1', 2]]
+    """
     try:
-        C = np.asarray(c2w, dtype=np.float64)
-    except Exception as exc:  # noqa: BLE001 - re-raised as the documented error type
-        raise ValueError(f"{name}: not a numeric array: {exc}") from exc
+        raw = np.asarray(value)
+    except (TypeError, ValueError):
+        raw = None
+    if raw is None or raw.dtype.kind not in "iuf":
+        text = repr(value)
+        raise ValueError(f"{name}: expected numbers, got {text[:80] + '...' if len(text) > 80 else text}")
+    return raw.astype(np.float64)
+
+
+def _matrices(c2w: Any, name: str) -> np.ndarray:
+    if isinstance(c2w, np.ndarray | list | tuple):
+        C = number_array(c2w, name)
+    else:
+        try:  # a torch tensor or another array-like
+            C = np.asarray(c2w, dtype=np.float64)
+        except Exception as exc:  # noqa: BLE001 - re-raised as the documented error type
+            raise ValueError(f"{name}: not a numeric array: {exc}") from exc
     if C.ndim < 2 or C.shape[-2:] != (4, 4):
         raise ValueError(f"{name}: expected shape [N, 4, 4], got {C.shape}")
     if not np.isfinite(C).all():
@@ -50,10 +77,13 @@ def _transform_3x4(transform: Any) -> np.ndarray:
     """A nerfstudio dataparser transform (3×4 or 4×4) as ``[3, 4]``; identity if None."""
     if transform is None:
         return np.concatenate([np.eye(3), np.zeros((3, 1))], 1)
-    try:
-        T = np.asarray(transform, dtype=np.float64)
-    except Exception as exc:  # noqa: BLE001
-        raise ValueError(f"transform: not a numeric array: {exc}") from exc
+    if isinstance(transform, np.ndarray | list | tuple):
+        T = number_array(transform, "transform")
+    else:
+        try:
+            T = np.asarray(transform, dtype=np.float64)
+        except Exception as exc:  # noqa: BLE001
+            raise ValueError(f"transform: not a numeric array: {exc}") from exc
     if T.shape == (4, 4):
         T = T[:3]
     if T.shape != (3, 4):
@@ -147,13 +177,15 @@ def read_poses_json(path: str | os.PathLike) -> dict[str, Any]:
     """
     p = Path(path)
     data = _read_json(p, "pose file")
-    frames = data.get("frames") if isinstance(data, dict) else None
+    if not isinstance(data, dict):
+        raise ValueError(f"{p}: the top level must be a JSON object, got {type(data).__name__}")
+    frames = data.get("frames")
     if not isinstance(frames, list):
         raise ValueError(f"{p}: missing list field 'frames'")
     mats = []
     for i, f in enumerate(frames):
         m = f.get("camera_to_world") if isinstance(f, dict) else None
-        a = np.asarray(m, dtype=np.float64) if m is not None else None
+        a = number_array(m, f"{p}: frames[{i}].camera_to_world") if m is not None else None
         if a is None or a.shape != (4, 4):
             raise ValueError(f"{p}: frames[{i}].camera_to_world must be a 4x4 nested list")
         mats.append(a)
@@ -227,6 +259,30 @@ def write_camera_path(
     return obj
 
 
+#: The ``camera_type`` values of a nerfstudio camera path that dyn3d renders (a pinhole camera).
+PINHOLE_CAMERA_TYPES = ("perspective", "pinhole")
+
+
+def _is_number(x: Any) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _number(
+    p: Path, field: str, value: Any, *, integer: bool = False, low: float | None = None,
+    high: float | None = None, low_inclusive: bool = False,
+) -> float:
+    """``value`` as a finite number in range, else a ValueError naming the file, field and value."""
+    kind = "an integer" if integer else "a number"
+    if not _is_number(value) or (integer and float(value) != int(value)):
+        raise ValueError(f"{p}: field {field!r} = {value!r}: expected {kind}")
+    v = float(value)
+    if low is not None and (v < low or (v == low and not low_inclusive)):
+        raise ValueError(f"{p}: field {field!r} = {value!r}: must be {'>=' if low_inclusive else '>'} {low:g}")
+    if high is not None and v >= high:
+        raise ValueError(f"{p}: field {field!r} = {value!r}: must be < {high:g}")
+    return int(v) if integer else v
+
+
 def read_camera_path(path: str | os.PathLike, *, transform: Any = None, scale: float = 1.0) -> dict[str, Any]:
     """Read a nerfstudio ``camera_path.json`` (inverse of :func:`write_camera_path`).
 
@@ -241,24 +297,52 @@ def read_camera_path(path: str | os.PathLike, *, transform: Any = None, scale: f
         "seconds", "fps", "camera_type"}``.
 
     Raises:
-        ValueError: naming the file and the missing / malformed field.
+        ValueError: naming the file and the missing / malformed field: a top level that is not an
+            object, strings or booleans where numbers belong, ``render_width`` / ``render_height``
+            not positive integers, ``fps`` <= 0, ``seconds`` < 0 (or 0 without ``fps``), a ``fov``
+            outside (0, 180) degrees, or a ``camera_type`` other than pinhole ("perspective").
     """
     p = Path(path)
     data = _read_json(p, "camera path")
+    if not isinstance(data, dict):
+        raise ValueError(f"{p}: the top level must be a JSON object, got {type(data).__name__}")
     for key in ("camera_path", "render_height", "render_width", "seconds"):
         if key not in data:
             raise ValueError(f"{p}: missing field {key!r}")
+    camera_type = data.get("camera_type", "perspective")
+    if camera_type not in PINHOLE_CAMERA_TYPES:
+        # fisheye / equirectangular were rendered as pinhole without a word; refuse until
+        # dyn3d's rasterizer implements them.
+        raise ValueError(
+            f"{p}: field 'camera_type' = {camera_type!r}: only a pinhole camera "
+            f"({' or '.join(repr(t) for t in PINHOLE_CAMERA_TYPES)}) is implemented"
+        )
+    width = _number(p, "render_width", data["render_width"], integer=True, low=0)
+    height = _number(p, "render_height", data["render_height"], integer=True, low=0)
+    seconds = _number(p, "seconds", data["seconds"], low=0, low_inclusive=True)
+    fps = data.get("fps")
+    if fps is not None:
+        fps = _number(p, "fps", fps, low=0)
     frames = data["camera_path"]
     if not isinstance(frames, list) or not frames:
         raise ValueError(f"{p}: field 'camera_path' must be a non-empty list")
+    if fps is None and seconds == 0:
+        raise ValueError(f"{p}: field 'seconds' = 0 and no 'fps': the frame rate is undefined")
+    default_fov = data.get("default_fov")
+    if default_fov is not None:
+        default_fov = _number(p, "default_fov", default_fov, low=0, high=180)
     mats, fovs, aspects = [], [], []
     for i, f in enumerate(frames):
-        m = f.get("camera_to_world") if isinstance(f, dict) else None
-        if m is None or len(m) != 16:
+        if not isinstance(f, dict):
+            raise ValueError(f"{p}: camera_path[{i}] must be an object, got {type(f).__name__}")
+        m = f.get("camera_to_world")
+        if not isinstance(m, list) or len(m) != 16 or not all(_is_number(x) for x in m):
             raise ValueError(f"{p}: camera_path[{i}].camera_to_world must be 16 numbers, got {m!r}")
         mats.append(np.asarray(m, dtype=np.float64).reshape(4, 4))
-        fovs.append(float(f.get("fov", data.get("default_fov", float("nan")))))
-        aspects.append(float(f.get("aspect", data["render_width"] / data["render_height"])))
+        fov = f.get("fov", default_fov)
+        fovs.append(float("nan") if fov is None else _number(p, f"camera_path[{i}].fov", fov, low=0, high=180))
+        aspect = f.get("aspect")
+        aspects.append(width / height if aspect is None else _number(p, f"camera_path[{i}].aspect", aspect, low=0))
     ns = np.stack(mats)
     T = _transform_3x4(transform)
     A, b = T[:, :3], T[:, 3]
@@ -272,9 +356,9 @@ def read_camera_path(path: str | os.PathLike, *, transform: Any = None, scale: f
         "c2w_gl": gl,
         "fov_deg": np.asarray(fovs, dtype=np.float64),
         "aspect": np.asarray(aspects, dtype=np.float64),
-        "width": int(data["render_width"]),
-        "height": int(data["render_height"]),
-        "seconds": float(data["seconds"]),
-        "fps": float(fps) if fps is not None else len(frames) / float(data["seconds"]),
-        "camera_type": data.get("camera_type", "perspective"),
+        "width": int(width),
+        "height": int(height),
+        "seconds": seconds,
+        "fps": fps if fps is not None else len(frames) / seconds,
+        "camera_type": camera_type,
     }

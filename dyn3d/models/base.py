@@ -8,6 +8,11 @@ Baselines that need more than pixels and text (the oracle reads the answer text,
 question type, the geometry baseline the camera intrinsics) implement :class:`QueryModel` instead:
 ``answer(queries) -> list[str]`` on :class:`Query` objects that carry the question row too. The
 evaluator calls :func:`respond`, which dispatches between the two.
+
+A model that could not answer one question (a remote endpoint that kept failing) returns a
+:class:`FailedResponse` in its place: an empty string carrying ``error``. The evaluator records it as
+a failed row (not answered; a resume asks again) and gives up only after several in a row
+(:class:`ModelUnavailableError`).
 """
 
 from __future__ import annotations
@@ -18,9 +23,38 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
-__all__ = ["VLM", "QueryModel", "Query", "respond", "stable_seed"]
+__all__ = [
+    "VLM",
+    "QueryModel",
+    "Query",
+    "FailedResponse",
+    "ModelUnavailableError",
+    "respond",
+    "stable_seed",
+]
 
 Frames = Sequence["str | Path"]
+
+
+class FailedResponse(str):
+    """The response of a question the model could not answer: ``""`` with the reason in ``error``.
+
+    Example:
+        >>> r = FailedResponse("HTTP 503 after 3 tries")
+        >>> r == "", r.error
+        (True, 'HTTP 503 after 3 tries')
+    """
+
+    error: str
+
+    def __new__(cls, error: str) -> FailedResponse:
+        obj = super().__new__(cls, "")
+        obj.error = str(error)
+        return obj
+
+
+class ModelUnavailableError(ConnectionError):
+    """The model failed too many questions in a row; the rows answered so far are kept."""
 
 
 @runtime_checkable
@@ -80,7 +114,8 @@ def respond(model: Any, queries: Sequence[Query]) -> list[str]:
         raise ValueError(
             f"respond: {type(model).__name__} returned {len(out)} responses for {len(queries)} queries"
         )
-    return ["" if r is None else str(r) for r in out]
+    # a FailedResponse stays what it is (str() would turn it into a plain, "answered" empty string)
+    return ["" if r is None else r if isinstance(r, FailedResponse) else str(r) for r in out]
 
 
 def stable_seed(*parts: object) -> int:

@@ -56,7 +56,8 @@ class InternVLChat:
     """InternVL 3.5 as a :class:`~dyn3d.models.base.VLM` (one ``chat`` call per question).
 
     Args:
-        model: the remote-code model (``AutoModel.from_pretrained(..., trust_remote_code=True)``).
+        model: the InternVL model (its remote-code ``chat`` helper; loading such a checkpoint needs
+            ``trust_remote_code=True``, which is never the default).
         tokenizer: its slow tokenizer.
         max_new_tokens: 256 (D3); the authors used 32.
         dtype: dtype of ``pixel_values`` (the model's dtype by default).
@@ -78,18 +79,30 @@ class InternVLChat:
         dtype: Any = "bfloat16",
         device: Any = None,
         max_new_tokens: int = 256,
+        trust_remote_code: bool = False,
     ) -> InternVLChat:
-        """Load the remote-code model (bf16) and slow tokenizer (needs the weights locally)."""
+        """Load the model (bf16) and slow tokenizer (needs the weights locally).
+
+        InternVL's chat helper is the checkpoint's own code: it runs only with
+        ``trust_remote_code=True`` (``--trust-remote-code``); otherwise a checkpoint that declares
+        an ``auto_map`` is refused by :func:`~dyn3d.models.loading.check_checkpoint`.
+        """
+        from dyn3d.models.loading import check_checkpoint
+
+        # before transformers is even imported: a refusal costs nothing
+        check_checkpoint(name_or_path, trust_remote_code=trust_remote_code, who="internvl")
         import torch
         from transformers import AutoModel, AutoTokenizer
 
         if isinstance(dtype, str):
             dtype = getattr(torch, dtype)
-        model = AutoModel.from_pretrained(str(name_or_path), dtype=dtype, trust_remote_code=True)
+        model = AutoModel.from_pretrained(str(name_or_path), dtype=dtype, trust_remote_code=trust_remote_code)
         if device is None:
             device = "cuda" if torch.cuda.is_available() else "cpu"
         model = model.to(device).eval()
-        tok = AutoTokenizer.from_pretrained(str(name_or_path), trust_remote_code=True, use_fast=False)
+        tok = AutoTokenizer.from_pretrained(
+            str(name_or_path), trust_remote_code=trust_remote_code, use_fast=False
+        )
         out = cls(model, tok, max_new_tokens=max_new_tokens, dtype=dtype)
         out.name = f"internvl:{name_or_path}"
         return out

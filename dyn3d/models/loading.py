@@ -14,7 +14,92 @@ import json
 from pathlib import Path
 from typing import Any
 
-__all__ = ["load_vlm", "video_free_processor_class", "rebuild_processor", "set_max_pixels"]
+__all__ = [
+    "load_vlm",
+    "video_free_processor_class",
+    "rebuild_processor",
+    "set_max_pixels",
+    "check_checkpoint",
+    "RemoteCodeError",
+]
+
+#: The files of a checkpoint folder whose ``auto_map`` makes transformers import the folder's code.
+_AUTO_MAP_FILES = (
+    "config.json",
+    "tokenizer_config.json",
+    "preprocessor_config.json",
+    "processor_config.json",
+    "video_preprocessor_config.json",
+)
+_ANNOUNCED: set[str] = set()
+
+
+class RemoteCodeError(ValueError):
+    """A checkpoint ships its own code (``auto_map``) and ``trust_remote_code`` is off."""
+
+
+def _looks_local(path: str) -> bool:
+    """True when ``path`` can only mean a folder on disk (a hub id is ``name`` or ``org/name``)."""
+    return (
+        path.startswith((".", "/", "~")) or "\\" in path or path.count("/") > 1 or Path(path).exists()
+    )
+
+
+def check_checkpoint(name_or_path: str | Path, *, trust_remote_code: bool = False, who: str = "load_vlm") -> None:
+    """Refuse a checkpoint before transformers touches it; announce remote code once.
+
+    * an empty name, or a local-looking path that is not a folder: a ``ValueError`` saying so
+      (instead of the hub client's repository-id error);
+    * a local folder whose config files declare an ``auto_map`` (its own Python code) while
+      ``trust_remote_code`` is off: :class:`RemoteCodeError` saying how to opt in; nothing of the
+      folder is imported;
+    * ``trust_remote_code`` on: one line on stderr per checkpoint, so a run's log shows it.
+
+    Example:
+        >>> import json, tempfile
+        >>> from pathlib import Path
+        >>> d = Path(tempfile.mkdtemp())
+        >>> _ = (d / "config.json").write_text(json.dumps({"auto_map": {"AutoModel": "m.M"}}))
+        >>> check_checkpoint(d)  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        dyn3d.models.loading.RemoteCodeError: load_vlm: ... --trust-remote-code ...
+    """
+    import sys
+
+    path = str(name_or_path)
+    if not path.strip():
+        raise ValueError(f"{who}: no model given (an empty name or path; set model_name_or_path / hf:PATH)")
+    root = Path(path).expanduser()
+    if _looks_local(path):
+        if root.exists() and not root.is_dir():
+            raise ValueError(f"{who}: {path} is a file; give the checkpoint folder that holds config.json")
+        if not root.is_dir():
+            raise FileNotFoundError(f"{who}: model checkpoint folder {path} does not exist")
+        if not (root / "config.json").is_file():
+            raise ValueError(f"{who}: {path} is not a transformers checkpoint (no config.json)")
+    if trust_remote_code:
+        if path not in _ANNOUNCED:
+            _ANNOUNCED.add(path)
+            print(f"dyn3d: trust_remote_code is on: {path} may run its own Python code", file=sys.stderr)
+        return
+    if not root.is_dir():
+        return  # a hub id: transformers itself refuses remote code when trust_remote_code is off
+    for name in _AUTO_MAP_FILES:
+        f = root / name
+        if not f.is_file():
+            continue
+        try:
+            cfg = json.loads(f.read_text())
+        except (OSError, ValueError) as err:
+            raise ValueError(f"{who}: cannot read {f}: {err}") from err
+        if isinstance(cfg, dict) and cfg.get("auto_map"):
+            raise RemoteCodeError(
+                f"{who}: {f} declares auto_map (the checkpoint ships its own Python code), and "
+                "trust_remote_code is off; if you trust this checkpoint, pass --trust-remote-code "
+                "(eval/train CLIs), trust_remote_code: true (training config) or "
+                "trust_remote_code=True (Python)"
+            )
 
 # model_type -> (transformers processor class name)
 _PROCESSORS: dict[str, str] = {
@@ -155,10 +240,11 @@ def load_vlm(
         >>> processor.image_processor.merge_size
         2
     """
+    path = str(name_or_path)
+    check_checkpoint(path, trust_remote_code=trust_remote_code)  # before transformers is imported
     import torch
     from transformers import AutoModelForImageTextToText, AutoProcessor
 
-    path = str(name_or_path)
     if isinstance(dtype, str):
         if not isinstance(getattr(torch, dtype, None), torch.dtype):
             raise ValueError(f"load_vlm: dtype {dtype!r} is not a torch dtype name")
@@ -166,7 +252,17 @@ def load_vlm(
     kwargs: dict[str, Any] = {"trust_remote_code": trust_remote_code}
     if dtype is not None:
         kwargs["dtype"] = dtype
-    model = AutoModelForImageTextToText.from_pretrained(path, **kwargs)
+    try:
+        model = AutoModelForImageTextToText.from_pretrained(path, **kwargs)
+    except OSError as err:
+        if Path(path).is_dir():
+            raise
+        # The hub client's message is many lines about repository ids; say what happened.
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise ValueError(
+            f"load_vlm: {path!r} is not a local checkpoint folder, and loading it as a hub id "
+            f"failed: {first}"
+        ) from err
 
     processor: Any = None
     try:

@@ -394,6 +394,89 @@ class HFPolicy:
         new = out[:, inputs["input_ids"].shape[1] :]
         return list(self.tokenizer.batch_decode(new, skip_special_tokens=True))
 
+    # ------------------------------------------------------------------ likelihood scoring
+
+    def response_ids(self, messages: list[dict[str, Any]], response: str) -> list[int]:
+        """Token ids of ``response`` as the assistant turn the chat template renders after the
+        generation prompt (the text and the end-of-turn tokens; what answer-only SFT trains on)."""
+        tok = self.tokenizer
+        prompt = chat_text(self.processor, messages, add_generation_prompt=True)
+        full = chat_text(
+            self.processor,
+            [*messages, {"role": "assistant", "content": [{"type": "text", "text": response}]}],
+            add_generation_prompt=False,
+        )
+        if full.startswith(prompt):
+            ids = tok(full[len(prompt) :], add_special_tokens=False)["input_ids"]
+        else:  # a template that renders the assistant turn differently from its generation prompt
+            ids = tok(response, add_special_tokens=False)["input_ids"] + [tok.eos_token_id]
+        return [int(i) for i in ids]
+
+    def option_loglikelihood_stats(
+        self, frames: Frames, prompt: str, options: Sequence[str]
+    ) -> list[tuple[float, int]]:
+        """``(summed log-likelihood, token count)`` of each option text as the response to ``prompt``.
+
+        lmms-eval's ``multiple_choice`` output type: the context is the evaluation prompt (frames,
+        then the prompt text, then the generation prompt); the continuation is the option text as the
+        assistant turn (:meth:`response_ids`). One forward pass scores all options of a question.
+
+        Raises:
+            ValueError: no options.
+        """
+        import torch
+
+        if not options:
+            raise ValueError("option_loglikelihood_stats: no options to score")
+        imgs = load_images(frames)
+        messages = self.build_messages(imgs, prompt)
+        text = chat_text(self.processor, messages, add_generation_prompt=True)
+        conts = [self.response_ids(messages, str(o)) for o in options]
+        n = len(conts)
+        inputs = processor_inputs(self.processor, [text] * n, list(imgs) * n)
+        t = max(len(c) for c in conts)
+        pad = self.tokenizer.pad_token_id if self.tokenizer.pad_token_id is not None else 0
+        ids = torch.full((n, t), int(pad), dtype=torch.long)
+        mask = torch.zeros((n, t), dtype=torch.long)
+        for i, c in enumerate(conts):
+            ids[i, : len(c)] = torch.as_tensor(c, dtype=torch.long)
+            mask[i, : len(c)] = 1
+        feed = {k: v for k, v in inputs.items() if hasattr(v, "to")}
+        feed["input_ids"] = torch.cat([inputs["input_ids"], ids], dim=1)
+        feed["attention_mask"] = torch.cat([inputs["attention_mask"], mask.to(inputs["attention_mask"].dtype)], dim=1)
+        for key in ("mm_token_type_ids", "token_type_ids"):
+            if key in feed:
+                feed[key] = torch.cat([feed[key], feed[key].new_zeros(ids.shape)], dim=1)
+        dev = _model_device(self.model)
+        feed = {k: v.to(dev) for k, v in feed.items()}
+        training = bool(getattr(self.model, "training", False))
+        self.model.eval()
+        try:
+            with torch.no_grad():
+                # the last t + 1 positions predict the t continuation tokens
+                logits = self.model(**feed, logits_to_keep=t + 1, use_cache=False).logits
+        finally:
+            if training:
+                self.model.train()
+        logits = logits[:, -(t + 1) : -1, :].float()
+        logps = logits.log_softmax(-1).gather(-1, ids.to(dev).unsqueeze(-1)).squeeze(-1)
+        logps = logps * mask.to(dev)
+        return [(float(logps[i].sum()), len(c)) for i, c in enumerate(conts)]
+
+    def option_loglikelihoods(self, frames: Frames, prompt: str, options: Sequence[str]) -> list[float]:
+        """Summed token log-likelihood of each option text as the response to ``prompt``
+        (:meth:`option_loglikelihood_stats`; ``bench eval --protocol likelihood`` takes the argmax).
+
+        Example:
+            >>> import tempfile
+            >>> from dyn3d.models.tiny import build_tiny_vlm
+            >>> policy = HFPolicy.from_pretrained(build_tiny_vlm(tempfile.mkdtemp()))
+            >>> scores = policy.option_loglikelihoods([], "Q?", ["yes", "no"])
+            >>> len(scores), all(s < 0 for s in scores)
+            (2, True)
+        """
+        return [s for s, _ in self.option_loglikelihood_stats(frames, prompt, options)]
+
     def generate(self, queries: Sequence[tuple[Frames, str]], **gen: Any) -> list[str]:
         """Greedy responses to ``(frames, prompt)`` pairs (the :class:`~dyn3d.models.base.VLM`
         protocol), batched; items without frames go in their own (text-only) batch.

@@ -11,6 +11,7 @@ Nothing is downloaded; the output is a function of ``(arch, seed)`` only.
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -113,7 +114,8 @@ def _build_image_processor(arch: str) -> Any:
     )
 
 
-def _build_config(arch: str, tok: Any) -> Any:
+def _build_config(arch: str, tok: Any, text_overrides: Mapping[str, Any] | None = None,
+                  vision_overrides: Mapping[str, Any] | None = None) -> Any:
     ids = {t: tok.convert_tokens_to_ids(t) for t in TINY_SPECIAL_TOKENS}
     text: dict[str, Any] = {
         "vocab_size": len(tok),
@@ -129,6 +131,8 @@ def _build_config(arch: str, tok: Any) -> Any:
         "pad_token_id": ids["<|endoftext|>"],
         "tie_word_embeddings": False,
     }
+    text.update(text_overrides or {})
+    vo = dict(vision_overrides or {})
     common = {
         "image_token_id": ids["<|image_pad|>"],
         "video_token_id": ids["<|video_pad|>"],
@@ -151,7 +155,7 @@ def _build_config(arch: str, tok: Any) -> Any:
             "window_size": 56,
             "fullatt_block_indexes": [1],
         }
-        return Qwen2_5_VLConfig(text_config=text, vision_config=vision, **common)
+        return Qwen2_5_VLConfig(text_config=text, vision_config={**vision, **vo}, **common)
     if arch == "qwen2_vl":
         from transformers import Qwen2VLConfig
 
@@ -165,7 +169,7 @@ def _build_config(arch: str, tok: Any) -> Any:
             "spatial_merge_size": 2,
             "temporal_patch_size": 2,
         }
-        return Qwen2VLConfig(text_config=text, vision_config=vision, **common)
+        return Qwen2VLConfig(text_config=text, vision_config={**vision, **vo}, **common)
     if arch == "qwen3_vl":
         from transformers import Qwen3VLConfig
 
@@ -183,11 +187,54 @@ def _build_config(arch: str, tok: Any) -> Any:
             "num_position_embeddings": 64,
             "deepstack_visual_indexes": [0],
         }
-        return Qwen3VLConfig(text_config=text, vision_config=vision, **common)
+        return Qwen3VLConfig(text_config=text, vision_config={**vision, **vo}, **common)
     raise ValueError(f"build_tiny_vlm: arch must be one of {TINY_ARCHS}, got {arch!r}")
 
 
-def build_tiny_vlm(out_dir: str | Path, arch: str = "qwen2_5_vl", seed: int = 0) -> Path:
+#: The transformers processor class of each tiny architecture (what ``AutoProcessor`` builds).
+_STANDARD_PROCESSOR: dict[str, tuple[str, str]] = {
+    "qwen2_5_vl": ("Qwen2_5_VLProcessor", "Qwen2VLVideoProcessor"),
+    "qwen2_vl": ("Qwen2VLProcessor", "Qwen2VLVideoProcessor"),
+    "qwen3_vl": ("Qwen3VLProcessor", "Qwen3VLVideoProcessor"),
+}
+
+
+def _write_standard_processor_files(out: Path, arch: str, image_processor: Any) -> None:
+    """Name the family's own processor class and ship its video-processor config.
+
+    ``save_pretrained`` records the video-free subclass's name, which ``AutoProcessor`` cannot
+    resolve: it then silently returns the bare tokenizer (TRL's ``KeyError: 'pixel_values'``).
+    With the standard class name and a ``video_preprocessor_config.json`` beside it,
+    ``AutoProcessor.from_pretrained(out)`` builds the full processor wherever torchvision is
+    installed, and raises transformers' "requires the Torchvision library" error where it is not
+    (never a tokenizer); :func:`dyn3d.models.loading.load_vlm` then rebuilds the video-free one.
+    """
+    proc_cls, video_cls = _STANDARD_PROCESSOR[arch]
+    cfg_path = out / "processor_config.json"
+    cfg = json.loads(cfg_path.read_text())
+    cfg["processor_class"] = proc_cls
+    cfg_path.write_text(json.dumps(cfg, indent=2, sort_keys=True) + "\n")
+    ip = image_processor.to_dict()
+    video = {
+        "video_processor_type": video_cls,
+        "processor_class": proc_cls,
+        # one video frame pair per temporal patch, the same pixels per frame as an image
+        **{k: ip[k] for k in ("do_convert_rgb", "do_normalize", "do_rescale", "do_resize", "image_mean",
+                              "image_std", "merge_size", "patch_size", "resample", "rescale_factor",
+                              "size", "temporal_patch_size") if k in ip},
+        "do_sample_frames": False,
+    }
+    (out / "video_preprocessor_config.json").write_text(json.dumps(video, indent=2, sort_keys=True) + "\n")
+
+
+def build_tiny_vlm(
+    out_dir: str | Path,
+    arch: str = "qwen2_5_vl",
+    seed: int = 0,
+    *,
+    text_config: Mapping[str, Any] | None = None,
+    vision_config: Mapping[str, Any] | None = None,
+) -> Path:
     """Write a random-init tiny Qwen-VL checkpoint (model, tokenizer, image processor) to ``out_dir``.
 
     The directory loads with :func:`dyn3d.models.loading.load_vlm` (or
@@ -198,6 +245,10 @@ def build_tiny_vlm(out_dir: str | Path, arch: str = "qwen2_5_vl", seed: int = 0)
         out_dir: directory to create (may exist; files are overwritten).
         arch: ``"qwen2_5_vl"`` (default), ``"qwen2_vl"`` or ``"qwen3_vl"``.
         seed: seeds the tokenizer corpus and the weight initialisation.
+        text_config, vision_config: fields that replace the tiny defaults of the language model
+            (``hidden_size`` 64, ``intermediate_size`` 128, ``num_hidden_layers`` 2, …) and of the
+            vision tower, for a larger model built the same way (the training ablation's
+            ≈ 1 M-parameter setting, :mod:`dyn3d.experiments.training_ablation`).
 
     Returns:
         ``out_dir`` as a :class:`~pathlib.Path`.
@@ -220,7 +271,7 @@ def build_tiny_vlm(out_dir: str | Path, arch: str = "qwen2_5_vl", seed: int = 0)
     out.mkdir(parents=True, exist_ok=True)
     tok = _build_tokenizer(seed)
     image_processor = _build_image_processor(arch)
-    config = _build_config(arch, tok)
+    config = _build_config(arch, tok, text_config, vision_config)
 
     # Seed a private generator so building a model never disturbs the caller's RNG stream.
     with torch.random.fork_rng(devices=[]):
@@ -234,6 +285,10 @@ def build_tiny_vlm(out_dir: str | Path, arch: str = "qwen2_5_vl", seed: int = 0)
     model.save_pretrained(out)
     processor.save_pretrained(out)
     tok.save_pretrained(out)
+    _write_standard_processor_files(out, arch, image_processor)
     # Keep the template next to the tokenizer too (TRL calls apply_chat_template on either).
-    (out / "dyn3d_tiny.json").write_text(json.dumps({"arch": arch, "seed": seed}) + "\n")
+    info: dict[str, Any] = {"arch": arch, "seed": seed}
+    if text_config or vision_config:
+        info.update(text_config=dict(text_config or {}), vision_config=dict(vision_config or {}))
+    (out / "dyn3d_tiny.json").write_text(json.dumps(info) + "\n")
     return out

@@ -39,6 +39,31 @@ __all__ = ["composite_slice", "rasterize_to_pixels"]
 _NPACK = 6
 
 
+class _AbsTap(torch.autograd.Function):
+    """Identity on ``log α [A, S, P]`` whose backward also returns Σ_pixels |∂L/∂μ2D| (AbsGS).
+
+    μ2D enters a pixel's α only through σ, so the pixel's share of ∂L/∂μx is
+    G_p · (−(a·Δx_p + b·Δy_p)) with G_p = ∂L/∂log α_p (and ∂L/∂μy likewise with c, b). Autograd
+    sums these signed shares; gsplat's ``absgrad`` sums their absolute values instead, which this
+    function hands to the zero-valued ``probe`` columns of the packed rows.
+    """
+
+    @staticmethod
+    def forward(ctx, log_alpha, probe_x, probe_y, dx, dy, a, b, c):  # type: ignore[override]
+        ctx.save_for_backward(dx, dy, a, b, c)
+        return log_alpha.clone()
+
+    @staticmethod
+    def backward(ctx, grad):  # type: ignore[override]
+        dx, dy, a, b, c = ctx.saved_tensors  # dx: [A, S, ts] per column, dy per row; a, b, c: [A, S]
+        ts = dx.shape[-1]
+        g = grad.reshape(*grad.shape[:2], ts, ts)  # [A, S, rows, cols]
+        dxp, dyp = dx[..., None, :], dy[..., :, None]
+        gx = (g * (a[..., None, None] * dxp + b[..., None, None] * dyp)).abs().sum((-1, -2))
+        gy = (g * (c[..., None, None] * dyp + b[..., None, None] * dxp)).abs().sum((-1, -2))
+        return grad, gx, gy, None, None, None, None, None
+
+
 def _below(x: float, dtype: torch.dtype) -> float:
     """Largest ``dtype`` value below ``x``: ``threshold(α, _below(m))`` keeps exactly α ≥ m."""
     t = torch.tensor(x, dtype=dtype)
@@ -56,6 +81,7 @@ def composite_slice(
     t_min: float = 1e-4,
     with_colors: bool = True,
     need_any: bool = False,
+    absgrad: bool = False,
 ) -> tuple[Tensor | None, Tensor, Tensor, Tensor | None]:
     """One depth slice of the exact compositing rule for a batch of tiles.
 
@@ -76,6 +102,8 @@ def composite_slice(
         px: ``[A, ts]`` pixel-centre x of the tile's columns; py: ``[A, ts]`` of its rows.
         with_colors: compute ``dC`` and ``T_final`` (False: only the scan state).
         need_any: also return which (tile, slice position) any pixel accepted.
+        absgrad: ``gauss`` carries two zero probe columns after the opacity
+            (``mx, my, a, b, c, o, probe_x, probe_y, f..., 1``) that receive Σ_pixels |∂L/∂μ2D|.
 
     Returns:
         ``dC [A, P, D]`` colour added (or None), ``T_scan [A, P]`` transmittance to carry (0 once
@@ -102,6 +130,10 @@ def composite_slice(
     log_alpha = torch.addcmul(row[..., :, None], dy[..., :, None], cross[..., None, :])
     log_alpha = (log_alpha.add_(col[..., None, :]) if inplace else log_alpha + col[..., None, :])
     log_alpha = log_alpha.reshape(a_, s_, p_)
+    fs = _NPACK + 2 if absgrad else _NPACK  # first feature column
+    if absgrad and not inplace:
+        log_alpha = _AbsTap.apply(log_alpha, gauss[..., 6], gauss[..., 7], dx.detach(), dy.detach(),
+                                  gauss[..., 2].detach(), gauss[..., 3].detach(), gauss[..., 4].detach())
     clamp_max = float(gauss[..., 5].detach().max()) > alpha_max  # α ≤ o, so usually a no-op
     if inplace:
         alpha = F.threshold_(log_alpha.exp_(), _below(alpha_min, log_alpha.dtype), 0.0)
@@ -126,19 +158,19 @@ def composite_slice(
     if not with_colors:
         return None, t_scan, None, accepted_any
     w = alpha.mul_(t_excl).mul_(mask) if inplace else alpha * t_excl * mask
-    acc = torch.bmm(w.transpose(1, 2), gauss[..., _NPACK:])  # [A, P, D + 1]
+    acc = torch.bmm(w.transpose(1, 2), gauss[..., fs:])  # [A, P, D + 1]
     t_final = torch.where(alive, t_last, T - acc[..., -1])
     return acc[..., :-1], t_scan, t_final, accepted_any
 
 
 def _segment(
     C: Tensor, T: Tensor, T_final: Tensor, gauss: Tensor, px: Tensor, py: Tensor,
-    slice_size: int, alpha_max: float, alpha_min: float, t_min: float,
+    slice_size: int, alpha_max: float, alpha_min: float, t_min: float, absgrad: bool = False,
 ) -> tuple[Tensor, Tensor, Tensor]:
     for k0 in range(0, gauss.shape[1], slice_size):
         d_c, t_scan, t_fin, _ = composite_slice(
             T, gauss[:, k0 : k0 + slice_size], px, py,
-            alpha_max=alpha_max, alpha_min=alpha_min, t_min=t_min,
+            alpha_max=alpha_max, alpha_min=alpha_min, t_min=t_min, absgrad=absgrad,
         )
         C = C + d_c
         # pixels alive before the slice take its final T; stopped ones keep theirs
@@ -237,6 +269,7 @@ def rasterize_to_pixels(
     slice_size: int = 32,
     checkpoint: bool = True,
     stats: dict | None = None,
+    absgrad_probe: Tensor | None = None,
 ) -> tuple[Tensor, Tensor]:
     """Composite sorted, binned Gaussians into images with the exact per-pixel rule.
 
@@ -251,6 +284,8 @@ def rasterize_to_pixels(
         slice_size: depth-slice length of the scan (also the early-exit granularity).
         checkpoint: recompute each block in backward instead of storing its graph.
         stats: optional dict filled with ``pairs_evaluated`` and ``pairs_differentiable``.
+        absgrad_probe: optional ``[C, N, 2]`` zeros with ``requires_grad``; after backward its
+            ``.grad`` holds Σ over pixels of |∂L/∂means2d| per Gaussian (gsplat's ``absgrad``).
 
     Returns:
         ``render_colors [C, H, W, D]`` and ``render_alphas [C, H, W, 1]``.
@@ -291,6 +326,14 @@ def rasterize_to_pixels(
     consts = dict(alpha_max=alpha_max, alpha_min=alpha_min, t_min=t_min)
     needs_grad = torch.is_grad_enabled() and packed.requires_grad
     st, cnt = offsets[tiles], counts[tiles]
+    absgrad = absgrad_probe is not None and needs_grad
+    if absgrad:
+        if absgrad_probe.shape != (n_cam, n, 2):
+            raise ValueError(f"absgrad_probe: expected [{n_cam}, {n}, 2], got {tuple(absgrad_probe.shape)}")
+        probe = torch.cat([absgrad_probe.to(dtype).reshape(n_cam * n, 2), packed.new_zeros(1, 2)])
+        packed_grad = torch.cat([packed[:, :_NPACK], probe, packed[:, _NPACK:]], 1)
+    else:
+        packed_grad = packed
 
     with torch.no_grad():
         # attributes in sorted-intersection order (+ the padding row at index M): one gather
@@ -314,7 +357,7 @@ def rasterize_to_pixels(
         for sel, kc in chunks:
             k = torch.arange(kc, device=device)
             idx_all.append(torch.where(k < need[sel, None], st[sel, None] + k, m_).reshape(-1))
-        gathered = packed[fid[torch.cat(idx_all)]] if idx_all else packed[:0]
+        gathered = packed_grad[fid[torch.cat(idx_all)]] if idx_all else packed_grad[:0]
         parts = torch.split(gathered, [sel.numel() * kc for sel, kc in chunks])
         outs_c, outs_t = [], []
         for (sel, kc), part in zip(chunks, parts):
@@ -324,7 +367,7 @@ def rasterize_to_pixels(
             T_final = packed.new_ones(sel.numel(), p_)
             for s0 in range(0, kc, kseg):
                 args = (C, T, T_final, gauss[:, s0 : s0 + kseg], px[sel], py[sel], slice_size,
-                        alpha_max, alpha_min, t_min)
+                        alpha_max, alpha_min, t_min, absgrad)
                 if checkpoint:
                     C, T, T_final = _checkpoint(_segment, *args, use_reentrant=False)
                 else:

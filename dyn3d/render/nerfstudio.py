@@ -17,6 +17,8 @@ from typing import Any
 import numpy as np
 import yaml
 
+from dyn3d.io.poses import number_array
+
 __all__ = [
     "SPLATFACTO_EVAL_GREY",
     "SplatfactoSettings",
@@ -90,19 +92,22 @@ def read_splatfacto_settings(path: str | os.PathLike) -> SplatfactoSettings:
     """Read ``pipeline.model.{rasterize_mode, sh_degree, background_color}`` from config.yml."""
     path = Path(path)
     cfg = load_config_yaml(path)
-    model = (cfg.get("pipeline") or {}).get("model") or {}
+    pipeline = cfg.get("pipeline") if isinstance(cfg, dict) else None
+    model = (pipeline.get("model") if isinstance(pipeline, dict) else None) or {}
     if not isinstance(model, dict):
         raise ValueError(f"{path}: 'pipeline.model' is not a mapping")
     mode = model.get("rasterize_mode", "classic")
     if mode not in ("classic", "antialiased"):
         raise ValueError(f"{path}: 'pipeline.model.rasterize_mode' = {mode!r} (classic|antialiased)")
     deg = model.get("sh_degree", 3)
-    if not isinstance(deg, int) or not 0 <= deg <= 3:
+    if isinstance(deg, bool) or not isinstance(deg, int) or not 0 <= deg <= 3:
         raise ValueError(f"{path}: 'pipeline.model.sh_degree' = {deg!r} (expected 0..3)")
     bg = model.get("background_color", "random")
-    if isinstance(bg, list | tuple) and len(bg) == 3:
+    if isinstance(bg, list | tuple) and len(bg) == 3 and all(
+        isinstance(x, int | float) and not isinstance(x, bool) for x in bg
+    ):
         bg = tuple(float(x) for x in bg)
-    elif bg not in _NAMED_BACKGROUNDS:
+    elif not isinstance(bg, str) or bg not in _NAMED_BACKGROUNDS:
         raise ValueError(f"{path}: 'pipeline.model.background_color' = {bg!r} "
                          "(random|black|white or three floats)")
     return SplatfactoSettings(mode, deg, bg)
@@ -151,11 +156,11 @@ def read_dataparser_transforms(path: str | os.PathLike) -> np.ndarray:
         raise ValueError(f"{path}: not valid JSON: {err}") from err
     if not isinstance(obj, dict) or "transform" not in obj or "scale" not in obj:
         raise ValueError(f"{path}: expected keys 'transform' and 'scale'")
-    t = np.asarray(obj["transform"], dtype=np.float64)
+    t = number_array(obj["transform"], f"{path}: 'transform'")  # strings are not numbers
     if t.shape != (3, 4) or not np.isfinite(t).all():
         raise ValueError(f"{path}: 'transform' must be a finite 3×4 list, got shape {t.shape}")
     s = obj["scale"]
-    if not isinstance(s, int | float) or not math.isfinite(s) or s <= 0:
+    if isinstance(s, bool) or not isinstance(s, int | float) or not math.isfinite(s) or s <= 0:
         raise ValueError(f"{path}: 'scale' must be a positive number, got {s!r}")
     return dataparser_matrix(t, float(s))
 

@@ -20,6 +20,7 @@ __all__ = [
     "dilate_covars2d",
     "footprint_radii",
     "fully_fused_projection",
+    "ortho_proj",
     "persp_proj",
     "quat_scale_to_covar",
     "quat_to_rotmat",
@@ -159,6 +160,39 @@ def persp_proj(
     return means2d, covars2d
 
 
+def ortho_proj(means_c: Tensor, covars_c: Tensor, Ks: Tensor) -> tuple[Tensor, Tensor]:
+    """Orthographic projection (gsplat's ``camera_model="ortho"``): u = fx·x + cx, v = fy·y + cy.
+
+    ``fx``, ``fy`` are pixels per world unit; depth does not scale the footprint, so the Jacobian is
+    the constant ``[[fx, 0, 0], [0, fy, 0]]``.
+
+    Args:
+        means_c: ``[C, N, 3]`` camera-frame means. covars_c: ``[C, N, 3, 3]``.
+        Ks: ``[C, 3, 3]`` intrinsics (not differentiated).
+
+    Returns:
+        ``means2d [C, N, 2]`` and ``covars2d [C, N, 2, 2]`` (undilated).
+
+    Example:
+        >>> import torch
+        >>> K = torch.tensor([[[10.0, 0, 16], [0, 10.0, 12], [0, 0, 1]]])
+        >>> m2d, c2d = ortho_proj(torch.tensor([[[0.5, -0.25, 7.0]]]), torch.eye(3)[None, None], K)
+        >>> m2d.tolist(), c2d[0, 0].diagonal().tolist()
+        ([[[21.0, 9.5]]], [100.0, 100.0])
+    """
+    _check_last("means_c", means_c, (3,))
+    _check_last("Ks", Ks, (3, 3))
+    Ks = Ks.detach()
+    fx, fy = Ks[:, 0, 0, None], Ks[:, 1, 1, None]
+    cx, cy = Ks[:, 0, 2, None], Ks[:, 1, 2, None]
+    x, y = means_c[..., 0], means_c[..., 1]
+    # J·Σ·Jᵀ with J = diag(fx, fy) on the x/y block: scale rows and columns of Σ's 2x2 block.
+    f = torch.stack([fx, fy], -1)[:, :, :, None].expand(*x.shape, 2, 1)  # [C, N, 2, 1]
+    covars2d = covars_c[..., :2, :2] * f * f.transpose(-1, -2)
+    means2d = torch.stack([fx * x + cx, fy * y + cy], dim=-1)
+    return means2d, covars2d
+
+
 def dilate_covars2d(
     covars2d: Tensor, eps2d: float = 0.3, *, calc_compensations: bool = False,
     compensation_floor: float = 0.0,
@@ -284,6 +318,7 @@ def fully_fused_projection(
     opacities: Tensor | None = None,
     alpha_min: float = 1.0 / 255.0,
     radius_clip: float = 0.0,
+    camera_model: str = "pinhole",
 ) -> Projection:
     """World -> camera -> EWA projection -> dilation -> conic -> radii -> culling (spec §3-§8).
 
@@ -291,6 +326,8 @@ def fully_fused_projection(
         means: ``[N, 3]``; covars: ``[N, 3, 3]``; viewmats: ``[C, 4, 4]``; Ks: ``[C, 3, 3]``.
         opacities: ``[N]`` or ``[C, N]`` activated opacities; when given, radii use the
             opacity-aware box (including the compensation), else gsplat's 3.33σ box.
+        camera_model: ``"pinhole"`` (:func:`persp_proj`) or ``"ortho"`` (:func:`ortho_proj`);
+            ``"fisheye"`` / ``"ftheta"`` raise NotImplementedError.
 
     Returns:
         :class:`Projection` with radii ``[C, N, 2]``, means2d ``[C, N, 2]``, depths ``[C, N]``
@@ -305,8 +342,15 @@ def fully_fused_projection(
         >>> p.radii[0].tolist()
         [[4, 4], [0, 0]]
     """
+    if camera_model not in ("pinhole", "ortho"):
+        raise NotImplementedError(
+            f"camera_model={camera_model!r} is not implemented in dyn3d's rasterizer (only 'pinhole' "
+            "and 'ortho'); render distorted cameras with gsplat's CUDA rasterization (with_ut=True)")
     means_c, covars_c = world_to_cam(means, covars, viewmats)
-    means2d, covars2d = persp_proj(means_c, covars_c, Ks, width, height)
+    if camera_model == "ortho":
+        means2d, covars2d = ortho_proj(means_c, covars_c, Ks)
+    else:
+        means2d, covars2d = persp_proj(means_c, covars_c, Ks, width, height)
     covars2d, comp = dilate_covars2d(
         covars2d, eps2d, calc_compensations=calc_compensations, compensation_floor=compensation_floor
     )

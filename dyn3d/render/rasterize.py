@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import inspect
+import math
 from typing import Any
 
 import torch
@@ -42,51 +44,124 @@ def _features(
     return torch.clamp_min(spherical_harmonics(sh_degree, dirs, coeffs) + 0.5, 0.0)
 
 
+def _check_unsupported(
+    distributed: bool, with_ut: bool, with_eval3d: bool, distortion: dict[str, Any], rolling_shutter: Any,
+    viewmats_rs: Tensor | None,
+) -> None:
+    """gsplat 1.5 options dyn3d accepts by name but does not implement: a clear error each."""
+    if distributed:
+        raise NotImplementedError("rasterization(distributed=True) is not implemented in dyn3d: render "
+                                  "each rank's cameras with all Gaussians, or use gsplat's CUDA rasterization")
+    if with_ut or with_eval3d:
+        raise NotImplementedError("rasterization(with_ut=True / with_eval3d=True) (3DGUT) is not implemented "
+                                  "in dyn3d; use gsplat's CUDA rasterization")
+    given = sorted(k for k, v in distortion.items() if v is not None)
+    if given:
+        raise NotImplementedError(f"rasterization: camera distortion ({', '.join(given)}) is not "
+                                  "implemented in dyn3d; use gsplat's CUDA rasterization with with_ut=True")
+    if rolling_shutter is not None and getattr(rolling_shutter, "name", rolling_shutter) != "GLOBAL":
+        raise NotImplementedError(f"rasterization: rolling_shutter={rolling_shutter!r} is not implemented "
+                                  "in dyn3d (global shutter only)")
+    if viewmats_rs is not None:
+        raise NotImplementedError("rasterization: viewmats_rs (rolling shutter) is not implemented in dyn3d")
+
+
+def _set_absgrad(target: Tensor, probe: Tensor, index: tuple[Tensor, ...] | None) -> None:
+    """After each backward, expose the probe's gradient as ``target.absgrad`` (gsplat's attribute)."""
+    target.absgrad = torch.zeros_like(target)  # type: ignore[attr-defined]
+
+    def hook(p: Tensor) -> None:
+        g = p.grad if index is None else p.grad[index]
+        target.absgrad = g.reshape(target.shape).to(target.dtype)  # type: ignore[attr-defined]
+
+    probe.register_post_accumulate_grad_hook(hook)
+
+
 def rasterization(
     means: Tensor,
-    quats: Tensor,
-    scales: Tensor,
+    quats: Tensor | None,
+    scales: Tensor | None,
     opacities: Tensor,
     colors: Tensor,
     viewmats: Tensor,
     Ks: Tensor,
     width: int,
     height: int,
-    *,
-    sh_degree: int | None = None,
     near_plane: float = 0.01,
     far_plane: float = 1e10,
+    radius_clip: float = 0.0,
     eps2d: float = 0.3,
-    render_mode: str = "RGB",
-    rasterize_mode: str = "classic",
-    backgrounds: Tensor | None = None,
+    sh_degree: int | None = None,
+    packed: bool = True,
     tile_size: int = 16,
+    backgrounds: Tensor | None = None,
+    render_mode: str = "RGB",
+    sparse_grad: bool = False,
+    absgrad: bool = False,
+    rasterize_mode: str = "classic",
+    channel_chunk: int = 32,
+    distributed: bool = False,
+    camera_model: str = "pinhole",
+    segmented: bool = False,
+    covars: Tensor | None = None,
+    with_ut: bool = False,
+    with_eval3d: bool = False,
+    radial_coeffs: Tensor | None = None,
+    tangential_coeffs: Tensor | None = None,
+    thin_prism_coeffs: Tensor | None = None,
+    ftheta_coeffs: Any = None,
+    rolling_shutter: Any = None,
+    viewmats_rs: Tensor | None = None,
+    *,
     alpha_max: float = 0.999,
     alpha_min: float = 1.0 / 255.0,
     t_min: float = 1e-4,
-    radius_clip: float = 0.0,
     radius_mode: str = "opacity",
     tile_culling: bool = True,
     compensation_floor: float = 0.0,
     max_pairs: int = 1 << 20,
     slice_size: int = 32,
     checkpoint: bool = True,
+    **unknown: Any,
 ) -> tuple[Tensor, Tensor, dict[str, Any]]:
-    """Render 3D Gaussians into C pinhole cameras (gsplat 1.5.3 semantics, pure torch).
+    """Render 3D Gaussians into C cameras: gsplat 1.5.3's ``rasterization``, in pure torch.
+
+    The positional and keyword arguments are gsplat 1.5.3's, in its order and with its defaults
+    (``packed=True`` included), so gsplat code calls it unchanged; dyn3d's own options follow
+    as keyword-only arguments. Every tensor may carry leading batch dimensions ``[...]`` as in
+    gsplat (each batch its own Gaussians and cameras).
 
     Args:
-        means: ``[N, 3]`` world positions.
-        quats: ``[N, 4]`` **w, x, y, z** quaternions (unnormalised accepted).
-        scales: ``[N, 3]`` **activated** scales. opacities: ``[N]`` **activated** opacities.
-        colors: SH coefficients ``[N, K, 3]`` / ``[C, N, K, 3]`` when ``sh_degree`` is an int, plain
-            features ``[N, D]`` / ``[C, N, D]`` when it is None.
-        viewmats: ``[C, 4, 4]`` world-to-camera, OpenCV axes. Ks: ``[C, 3, 3]`` pixels.
+        means: ``[..., N, 3]`` world positions.
+        quats: ``[..., N, 4]`` **w, x, y, z** quaternions (unnormalised accepted); ignored when
+            ``covars`` is given (may then be None), like ``scales``.
+        scales: ``[..., N, 3]`` **activated** scales. opacities: ``[..., N]`` **activated**.
+        colors: SH coefficients ``[..., N, K, 3]`` / ``[..., C, N, K, 3]`` when ``sh_degree`` is an
+            int, plain features ``[..., N, D]`` / ``[..., C, N, D]`` when it is None.
+        viewmats: ``[..., C, 4, 4]`` world-to-camera, OpenCV axes. Ks: ``[..., C, 3, 3]`` pixels.
         width, height: image size.
+        near_plane, far_plane, radius_clip, eps2d: culling and dilation as gsplat.
         sh_degree: SH degree to evaluate (≤ stored), or None for plain features.
-        render_mode: ``"RGB" | "D" | "ED" | "RGB+D" | "RGB+ED"`` (depth = camera z; background 0).
-        rasterize_mode: ``"classic"`` or ``"antialiased"`` (opacity × compensation ρ).
-        backgrounds: ``[C, D]`` colour behind the splats (D = colour channels), or None (= 0).
+        packed: True (gsplat's default) returns per-visible-pair meta tensors ``[nnz, ...]`` with
+            ``batch_ids`` / ``camera_ids`` / ``gaussian_ids``; False returns ``[..., C, N, ...]``.
+            Images are identical; internally dyn3d always composites the dense layout.
         tile_size: tile edge in pixels; changes speed only (images equal up to round-off).
+        backgrounds: ``[..., C, D]`` colour behind the splats, or None (= 0).
+        render_mode: ``"RGB" | "D" | "ED" | "RGB+D" | "RGB+ED"`` (depth = camera z; background 0).
+        sparse_grad: accepted; gradients are always **dense** here (a sparse optimiser such as
+            ``SparseAdam`` needs gsplat's CUDA backend).
+        absgrad: after backward, ``meta["means2d"].absgrad`` holds Σ over pixels of |∂L/∂μ2D|
+            per (camera, Gaussian) — the AbsGS statistic gsplat's ``DefaultStrategy(absgrad=True)``
+            reads.
+        rasterize_mode: ``"classic"`` or ``"antialiased"`` (opacity × compensation ρ).
+        channel_chunk, segmented: accepted for compatibility and without effect: the compositor's
+            memory is bounded by ``max_pairs`` whatever the channel count, and binning is one
+            stable sort either way.
+        distributed, with_ut, with_eval3d, the distortion coefficients, ``rolling_shutter``
+            (other than global) and ``viewmats_rs``: NotImplementedError.
+        camera_model: ``"pinhole"`` or ``"ortho"``; ``"fisheye"`` / ``"ftheta"``:
+            NotImplementedError.
+        covars: ``[..., N, 3, 3]`` world covariances used instead of ``quats`` / ``scales``.
         alpha_max: 0.999 (released gsplat, D5) or 0.99 (Inria, gsplat main).
         alpha_min, t_min: skip and exclusive-stop thresholds (1/255, 1e-4).
         radius_mode: ``"opacity"`` (opacity-aware boxes, fewer tiles) or ``"3.33"`` (gsplat torch);
@@ -98,11 +173,16 @@ def rasterization(
             (see :mod:`dyn3d.render.composite`).
 
     Returns:
-        ``render_colors [C, H, W, X]``, ``render_alphas [C, H, W, 1]`` and ``meta`` with
+        ``render_colors [..., C, H, W, X]``, ``render_alphas [..., C, H, W, 1]`` and ``meta`` with
+        gsplat's keys (``batch_ids``, ``camera_ids``, ``gaussian_ids`` (None unless packed),
         ``radii``, ``means2d``, ``depths``, ``conics``, ``opacities`` (after compensation),
-        ``compensations``, ``tile_width``, ``tile_height``, ``tiles_per_gauss``, ``isect_ids``,
-        ``flatten_ids``, ``isect_offsets``, ``n_isects`` and compositor statistics. Radii, binning
-        outputs and statistics are non-differentiable status outputs.
+        ``tile_width``, ``tile_height``, ``tiles_per_gauss``, ``isect_ids``, ``flatten_ids``,
+        ``isect_offsets``, ``width``, ``height``, ``tile_size``, ``n_batches``, ``n_cameras``) in
+        its shapes, plus dyn3d's ``compensations``, ``n_isects`` and compositor statistics.
+        Radii, ids, binning outputs and statistics are non-differentiable status outputs.
+
+    Raises:
+        TypeError: a keyword neither gsplat 1.5.3 nor dyn3d knows (all such names listed).
 
     Example:
         >>> import torch
@@ -113,79 +193,171 @@ def rasterization(
         ...     torch.eye(4)[None], K, 32, 24, render_mode="RGB+ED")
         >>> img.shape, round(img[0, 12, 16, 3].item(), 4), round(alpha.max().item(), 3)
         (torch.Size([1, 24, 32, 4]), 2.0, 0.849)
+        >>> meta["gaussian_ids"].tolist(), meta["radii"].shape  # packed=True, as gsplat
+        ([0], torch.Size([1, 2]))
     """
+    if unknown:
+        raise TypeError(f"rasterization: unknown keyword argument(s) {sorted(unknown)}; accepted are "
+                        "gsplat 1.5.3's arguments and dyn3d's " + ", ".join(_DYN3D_OPTIONS))
+    _check_unsupported(distributed, with_ut, with_eval3d,
+                       dict(radial_coeffs=radial_coeffs, tangential_coeffs=tangential_coeffs,
+                            thin_prism_coeffs=thin_prism_coeffs, ftheta_coeffs=ftheta_coeffs),
+                       rolling_shutter, viewmats_rs)
     if render_mode not in RENDER_MODES:
         raise ValueError(f"render_mode must be one of {RENDER_MODES}, got {render_mode!r}")
     if rasterize_mode not in RASTERIZE_MODES:
         raise ValueError(f"rasterize_mode must be one of {RASTERIZE_MODES}, got {rasterize_mode!r}")
     if radius_mode not in ("opacity", "3.33"):
         raise ValueError(f"radius_mode must be 'opacity' or '3.33', got {radius_mode!r}")
-    if means.dim() != 2 or means.shape[-1] != 3:
-        raise ValueError(f"means: expected [N, 3], got {tuple(means.shape)}")
-    n = means.shape[0]
-    if quats.shape != (n, 4) or scales.shape != (n, 3) or opacities.shape != (n,):
-        raise ValueError(f"quats {tuple(quats.shape)}, scales {tuple(scales.shape)}, opacities "
-                         f"{tuple(opacities.shape)} must be [N, 4], [N, 3], [N] with N={n}")
-    if viewmats.dim() != 3 or viewmats.shape[1:] != (4, 4) or Ks.shape != (viewmats.shape[0], 3, 3):
+    if camera_model not in ("pinhole", "ortho"):
+        raise NotImplementedError(
+            f"camera_model={camera_model!r} is not implemented in dyn3d's rasterizer (only 'pinhole' "
+            "and 'ortho'); use gsplat's CUDA rasterization for fisheye / ftheta cameras")
+    if means.dim() < 2 or means.shape[-1] != 3:
+        raise ValueError(f"means: expected [..., N, 3], got {tuple(means.shape)}")
+    batch_dims = tuple(means.shape[:-2])
+    n = means.shape[-2]
+    n_batch = math.prod(batch_dims)
+    if covars is not None:
+        if covars.shape != (*batch_dims, n, 3, 3):
+            raise ValueError(f"covars: expected {[*batch_dims, n, 3, 3]}, got {tuple(covars.shape)}")
+    elif quats is None or scales is None or quats.shape != (*batch_dims, n, 4) or \
+            scales.shape != (*batch_dims, n, 3):
+        raise ValueError(f"quats {None if quats is None else tuple(quats.shape)}, scales "
+                         f"{None if scales is None else tuple(scales.shape)} must be "
+                         f"{[*batch_dims, n, 4]} and {[*batch_dims, n, 3]} (or pass covars)")
+    if opacities.shape != (*batch_dims, n):
+        raise ValueError(f"opacities: expected {[*batch_dims, n]}, got {tuple(opacities.shape)}")
+    if viewmats.dim() != len(batch_dims) + 3 or viewmats.shape[:-3] != batch_dims or \
+            viewmats.shape[-2:] != (4, 4) or Ks.shape != (*viewmats.shape[:-2], 3, 3):
         raise ValueError(f"viewmats {tuple(viewmats.shape)} / Ks {tuple(Ks.shape)}: expected "
-                         "[C, 4, 4] and [C, 3, 3]")
+                         f"{[*batch_dims, 'C', 4, 4]} and {[*batch_dims, 'C', 3, 3]}")
     width, height = int(width), int(height)
-    n_cam = viewmats.shape[0]
+    n_cam = viewmats.shape[-3]
+    n_img = n_batch * n_cam
     dtype = means.dtype
-    viewmats, Ks = viewmats.to(dtype), Ks.to(dtype)
+    means_b = means.reshape(n_batch, n, 3)
+    viewmats_b = viewmats.to(dtype).reshape(n_batch, n_cam, 4, 4)
+    Ks_b = Ks.to(dtype).reshape(n_batch, n_cam, 3, 3)
+    if covars is not None:
+        covars_b = covars.reshape(n_batch, n, 3, 3)
+    else:
+        covars_b = quat_scale_to_covar(quats.reshape(n_batch, n, 4), scales.reshape(n_batch, n, 3))
+    opac_b = opacities.reshape(n_batch, n)
+    colors_b = colors.reshape(n_batch, *colors.shape[len(batch_dims):])
 
-    covars = quat_scale_to_covar(quats, scales)
-    proj = fully_fused_projection(
-        means, covars, viewmats, Ks, width, height, eps2d=eps2d, near_plane=near_plane,
-        far_plane=far_plane, calc_compensations=rasterize_mode == "antialiased",
-        compensation_floor=compensation_floor,
-        opacities=opacities if radius_mode == "opacity" else None,
-        alpha_min=alpha_min, radius_clip=radius_clip,
-    )
-    opac = opacities[None, :].expand(n_cam, n)
-    if proj.compensations is not None:
-        opac = opac * proj.compensations
+    # Each batch is its own (Gaussians, cameras) problem; its images are stacked along the camera
+    # axis (image i = b·C + c, gsplat's image ids), so binning and compositing see I = B·C images.
+    projs, feats_l = [], []
+    for b in range(n_batch):
+        projs.append(fully_fused_projection(
+            means_b[b], covars_b[b], viewmats_b[b], Ks_b[b], width, height, eps2d=eps2d,
+            near_plane=near_plane, far_plane=far_plane,
+            calc_compensations=rasterize_mode == "antialiased", compensation_floor=compensation_floor,
+            opacities=opac_b[b] if radius_mode == "opacity" else None,
+            alpha_min=alpha_min, radius_clip=radius_clip, camera_model=camera_model,
+        ))
+        feats_l.append(_features(colors_b[b], sh_degree, means_b[b], viewmats_b[b], n_cam, n))
+    radii = torch.cat([p.radii for p in projs])
+    means2d = torch.cat([p.means2d for p in projs])
+    depths = torch.cat([p.depths for p in projs])
+    conics = torch.cat([p.conics for p in projs])
+    comps = torch.cat([p.compensations for p in projs]) if projs[0].compensations is not None else None
+    feats = torch.cat(feats_l)
+    opac = opac_b[:, None, :].expand(n_batch, n_cam, n).reshape(n_img, n)
+    if comps is not None:
+        opac = opac * comps
 
-    feats = _features(colors, sh_degree, means, viewmats, n_cam, n)
+    # Packed mode: the meta tensors are the visible (image, Gaussian) pairs in row-major order,
+    # as gsplat's CUDA packing. means2d is scattered back for the compositor so that its .grad
+    # (retain_grad) and .absgrad are those of the packed tensor users hold.
+    if packed:
+        with torch.no_grad():
+            img_ids, gauss_ids = torch.nonzero((radii > 0).all(-1), as_tuple=True)
+        means2d_meta = means2d[img_ids, gauss_ids]
+        means2d = means2d.detach().index_put((img_ids, gauss_ids), means2d_meta)
+    else:
+        # the compositor reads a view of the tensor handed out, so its .grad is the real one
+        means2d_meta = means2d.reshape(*batch_dims, n_cam, n, 2)
+        means2d = means2d_meta.reshape(n_img, n, 2)
+
     n_color = feats.shape[-1]
     if render_mode in ("D", "ED"):
-        feats = proj.depths[..., None]
+        feats = depths[..., None]
     elif render_mode in ("RGB+D", "RGB+ED"):
-        feats = torch.cat([feats, proj.depths[..., None]], -1)
+        feats = torch.cat([feats, depths[..., None]], -1)
     if backgrounds is not None:
         if render_mode in ("D", "ED"):
             backgrounds = None
         else:
-            if backgrounds.shape != (n_cam, n_color):
-                raise ValueError(f"backgrounds: expected [C, D] = [{n_cam}, {n_color}], "
+            if backgrounds.shape != (*batch_dims, n_cam, n_color):
+                raise ValueError(f"backgrounds: expected [..., C, D] = {[*batch_dims, n_cam, n_color]}, "
                                  f"got {tuple(backgrounds.shape)}")
+            backgrounds = backgrounds.reshape(n_img, n_color)
             if feats.shape[-1] != n_color:  # depth channel's background is 0
-                backgrounds = torch.cat([backgrounds, backgrounds.new_zeros(n_cam, 1)], -1)
+                backgrounds = torch.cat([backgrounds, backgrounds.new_zeros(n_img, 1)], -1)
 
     tile_w, tile_h = tile_grid(width, height, tile_size)
     tiles_per_gauss, isect_ids, flatten_ids = isect_tiles(
-        proj.means2d, proj.radii, proj.depths, tile_size, tile_w, tile_h,
-        conics=proj.conics if tile_culling else None, opacities=opac if tile_culling else None,
+        means2d, radii, depths, tile_size, tile_w, tile_h,
+        conics=conics if tile_culling else None, opacities=opac if tile_culling else None,
         alpha_min=alpha_min, image_size=(width, height),
     )
-    isect_offsets = isect_offset_encode(isect_ids, n_cam, tile_w, tile_h)
+    isect_offsets = isect_offset_encode(isect_ids, n_img, tile_w, tile_h)
+    probe = None
+    if absgrad and torch.is_grad_enabled():
+        probe = torch.zeros(n_img, n, 2, dtype=dtype, device=means.device, requires_grad=True)
+        _set_absgrad(means2d_meta, probe, (img_ids, gauss_ids) if packed else None)
     stats: dict[str, int] = {}
     render_colors, render_alphas = rasterize_to_pixels(
-        proj.means2d, proj.conics, feats, opac, width, height, tile_size, isect_offsets, flatten_ids,
+        means2d, conics, feats, opac, width, height, tile_size, isect_offsets, flatten_ids,
         backgrounds=backgrounds, alpha_max=alpha_max, alpha_min=alpha_min, t_min=t_min,
         max_pairs=max_pairs, slice_size=slice_size, checkpoint=checkpoint, stats=stats,
+        absgrad_probe=probe,
     )
     if render_mode in ("ED", "RGB+ED"):
         ed = render_colors[..., -1:] / render_alphas.clamp(min=1e-10)
         render_colors = torch.cat([render_colors[..., :-1], ed], -1)
-    meta: dict[str, Any] = dict(
-        radii=proj.radii, means2d=proj.means2d, depths=proj.depths, conics=proj.conics,
-        opacities=opac, compensations=proj.compensations, tile_width=tile_w, tile_height=tile_h,
-        tile_size=tile_size, tiles_per_gauss=tiles_per_gauss, isect_ids=isect_ids,
-        flatten_ids=flatten_ids, isect_offsets=isect_offsets, n_isects=int(isect_ids.numel()),
-        width=width, height=height, n_cameras=n_cam, **stats,
+
+    def dense(x: Tensor | None) -> Tensor | None:
+        return None if x is None else x.reshape(*batch_dims, n_cam, n, *x.shape[2:])
+
+    meta: dict[str, Any] = {}
+    if packed:
+        with torch.no_grad():
+            # flatten_ids index the packed pairs: the pairs' dense flat indices (i·N + g) are sorted
+            # (row-major nonzero), so a binary search maps each one to its pair position
+            flatten_ids = torch.searchsorted(img_ids * n + gauss_ids, flatten_ids.long()).int()
+        meta.update(
+            batch_ids=img_ids // n_cam, camera_ids=img_ids % n_cam, gaussian_ids=gauss_ids,
+            radii=radii[img_ids, gauss_ids], means2d=means2d_meta, depths=depths[img_ids, gauss_ids],
+            conics=conics[img_ids, gauss_ids], opacities=opac[img_ids, gauss_ids],
+            compensations=None if comps is None else comps[img_ids, gauss_ids],
+            tiles_per_gauss=tiles_per_gauss[img_ids, gauss_ids],
+        )
+    else:
+        meta.update(
+            batch_ids=None, camera_ids=None, gaussian_ids=None, radii=dense(radii),
+            means2d=means2d_meta, depths=dense(depths), conics=dense(conics),
+            opacities=dense(opac), compensations=dense(comps), tiles_per_gauss=dense(tiles_per_gauss),
+        )
+    meta.update(
+        tile_width=tile_w, tile_height=tile_h, isect_ids=isect_ids, flatten_ids=flatten_ids,
+        isect_offsets=isect_offsets.reshape(*batch_dims, n_cam, tile_h, tile_w), width=width,
+        height=height, tile_size=tile_size, n_batches=n_batch, n_cameras=n_cam,
+        n_isects=int(isect_ids.numel()), **stats,
     )
-    return render_colors, render_alphas, meta
+    out_shape = (*batch_dims, n_cam, height, width)
+    return (render_colors.reshape(*out_shape, render_colors.shape[-1]),
+            render_alphas.reshape(*out_shape, 1), meta)
+
+
+_DYN3D_OPTIONS = ("alpha_max", "alpha_min", "t_min", "radius_mode", "tile_culling",
+                  "compensation_floor", "max_pairs", "slice_size", "checkpoint")
+
+
+# every keyword after (width, height): gsplat 1.5.3's options and dyn3d's extras
+_OPTION_NAMES = tuple(list(inspect.signature(rasterization).parameters)[9:-1])
 
 
 class GaussianRasterizer(nn.Module):
@@ -204,7 +376,7 @@ class GaussianRasterizer(nn.Module):
 
     def __init__(self, **options: Any) -> None:
         super().__init__()
-        bad = set(options) - set(rasterization.__kwdefaults__)
+        bad = set(options) - set(_OPTION_NAMES)
         if bad:
             raise ValueError(f"unknown rasterization options: {sorted(bad)}")
         self.options = options

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -62,6 +63,11 @@ class GaussianScene(nn.Module):
         world_to_normalized: ``[4, 4]`` similarity or None.
         rasterize_mode: ``"classic"`` or ``"antialiased"`` (how the scene was trained).
         background: ``[3]`` default render background or None (black).
+        rasterizer: a callable (or a module with a ``rasterization`` attribute) with gsplat 1.5's
+            ``rasterization`` signature; None = dyn3d's :func:`~dyn3d.render.rasterization`.
+            Pass ``gsplat`` (the module) or ``gsplat.rasterization`` to render with gsplat's CUDA
+            kernels unchanged; :meth:`render` only uses gsplat's argument names unless the caller
+            adds dyn3d's own options.
 
     Example:
         >>> import torch
@@ -85,6 +91,7 @@ class GaussianScene(nn.Module):
         world_to_normalized: Tensor | None = None,
         rasterize_mode: str = "classic",
         background: Tensor | None = None,
+        rasterizer: Callable[..., Any] | Any | None = None,
     ) -> None:
         super().__init__()
         n = means.shape[0]
@@ -114,6 +121,18 @@ class GaussianScene(nn.Module):
             if background.shape != (3,):
                 raise ValueError(f"background: expected [3], got {tuple(background.shape)}")
         self.register_buffer("background", background)
+        fn = rasterization if rasterizer is None else getattr(rasterizer, "rasterization", rasterizer)
+        if not callable(fn):
+            raise TypeError(f"rasterizer: expected a callable or a module with `rasterization`, "
+                            f"got {type(rasterizer).__name__}")
+        # object.__setattr__: a rasterizer module (no parameters) must not become a submodule, so
+        # it never enters state_dict or .to() and a plain function is stored the same way.
+        object.__setattr__(self, "_rasterize_fn", fn)
+
+    @property
+    def rasterizer(self) -> Callable[..., Any]:
+        """The rendering function (dyn3d's ``rasterization`` unless another was given)."""
+        return self._rasterize_fn
 
     # ---------------------------------------------------------------- properties
     @property
@@ -203,7 +222,7 @@ class GaussianScene(nn.Module):
                 opts.pop(key, None)
         if opts.get("backgrounds") is None and self.background is not None:
             opts["backgrounds"] = self.background[None].expand(viewmats.shape[0], 3)
-        colors, alphas, meta = rasterization(
+        colors, alphas, meta = self.rasterizer(
             self.means, self.quats, self.scales, self.opacities, self.sh_coeffs,
             self.normalized_viewmats(viewmats), Ks, width, height, **opts,
         )
@@ -218,8 +237,24 @@ class GaussianScene(nn.Module):
         cls, path: str | os.PathLike, *, dc_is_logit: bool = False, dtype: torch.dtype = torch.float32,
         device: torch.device | str | None = None, **kwargs: Any,
     ) -> GaussianScene:
-        """Load a 3DGS PLY (see :mod:`dyn3d.io.ply`); ``kwargs`` go to the constructor."""
+        """Load a 3DGS PLY (see :mod:`dyn3d.io.ply`); ``kwargs`` go to the constructor.
+
+        Raises:
+            ValueError: the file holds zero Gaussians, or a log-scale whose ``exp`` overflows
+                ``dtype`` (both rendered black frames without a word; refused rather than
+                clamped, since no clamp value would give the scene its author meant).
+        """
         ply = read_gaussian_ply(path, dc_is_logit=dc_is_logit)
+        if len(ply.means) == 0:
+            raise ValueError(f"{path}: the PLY holds zero Gaussians (nothing to render)")
+        limit = math.log(torch.finfo(dtype).max)
+        worst = float(np.max(ply.log_scales))
+        if worst >= limit:
+            bad = int((ply.log_scales >= limit).any(axis=1).sum())
+            raise ValueError(
+                f"{path}: property 'scale_*' (log-scales) = {worst:.6g} in {bad} Gaussian(s): exp "
+                f"overflows {dtype} (needs < {limit:.4g}); the scene would render black"
+            )
 
         def t(a: np.ndarray) -> Tensor:
             return torch.from_numpy(np.ascontiguousarray(a)).to(dtype=dtype, device=device)
@@ -241,6 +276,7 @@ class GaussianScene(nn.Module):
     def from_nerfstudio(
         cls, run_dir: str | os.PathLike, *, ply_path: str | os.PathLike | None = None,
         dtype: torch.dtype = torch.float32, device: torch.device | str | None = None,
+        rasterizer: Callable[..., Any] | Any | None = None,
     ) -> GaussianScene:
         """Load a splatfacto run: ``config.yml``, ``dataparser_transforms.json`` and the exported PLY.
 
@@ -265,7 +301,7 @@ class GaussianScene(nn.Module):
         scene = cls.from_ply(
             ply_path, dtype=dtype, device=device, world_to_normalized=w2n.to(dtype),
             rasterize_mode=settings.rasterize_mode,
-            background=torch.tensor(settings.background_rgb, dtype=dtype),
+            background=torch.tensor(settings.background_rgb, dtype=dtype), rasterizer=rasterizer,
         )
         k = (settings.sh_degree + 1) ** 2
         if scene.sh_coeffs.shape[1] > k:

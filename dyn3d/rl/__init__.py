@@ -12,7 +12,8 @@ are imported on first use, so ``from dyn3d.rl import KinematicReward`` stays lig
 * :mod:`~dyn3d.rl.trainer` — :class:`KinematicGSPO` (its :mod:`~dyn3d.rl.rollout` and
   :mod:`~dyn3d.rl.update` steps, :mod:`~dyn3d.rl.sampler`);
 * :mod:`~dyn3d.rl.sft` — :class:`AnswerOnlySFT` and :func:`merge_adapter`;
-* :mod:`~dyn3d.rl.data`, :mod:`~dyn3d.rl.collate` — training rows and batches.
+* :mod:`~dyn3d.rl.data`, :mod:`~dyn3d.rl.collate` — training rows and batches;
+* :mod:`~dyn3d.rl.trl` — the rows in TRL's conversational multimodal layout (:func:`to_trl_dataset`).
 
 Example:
     >>> from dyn3d.rl import score_responses
@@ -72,6 +73,9 @@ _LAZY = {
     "HFGenerateSampler": "dyn3d.rl.sampler",
     "AnswerOnlySFT": "dyn3d.rl.sft",
     "merge_adapter": "dyn3d.rl.sft",
+    "to_trl_dataset": "dyn3d.rl.trl",
+    "trl_rows": "dyn3d.rl.trl",
+    "export_trl": "dyn3d.rl.trl",
 }
 
 __all__ = [

@@ -6,17 +6,28 @@ A checkpoint directory ``checkpoint-<step>/`` holds ``adapter/`` (PEFT, safetens
 tensors and plain Python values, so it is read with ``torch.load(weights_only=True)``: no arbitrary
 pickle is ever executed.
 
-A checkpoint is written into a hidden staging folder ``.checkpoint-<step>.partial/`` and renamed to
-``checkpoint-<step>/`` once every file is there (:func:`commit_checkpoint`), so a crash mid-save never
-leaves a ``checkpoint-*`` folder that resume would pick up half-written.
+A checkpoint is written into a hidden staging folder ``.checkpoint-<step>.partial/``. Once every
+process has written its files, the main process fsyncs each of them and writes ``manifest.json``
+last (:func:`write_manifest`: the size and SHA-256 of every file, the step and the world size); the
+folder is then renamed to ``checkpoint-<step>/`` (:func:`commit_checkpoint`) and the parent folder
+fsynced. So a crash mid-save never leaves a ``checkpoint-*`` folder that resume would pick up
+half-written.
+
+``trainer_state.json`` is no longer the only completeness marker: :func:`verify_checkpoint` checks
+the manifest (every file present with its size and hash, one ``rng_state_<rank>.pt`` per process of
+its world size) and raises :class:`CheckpointError` naming the checkpoint and the file.
+``resume_from="latest"`` (:func:`find_latest_checkpoint`) takes the newest checkpoint that passes,
+warning about each newer one it skips by name.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import random
 import shutil
+import warnings
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -28,6 +39,10 @@ from dyn3d.io.atomic import atomic_write_text
 __all__ = [
     "CHECKPOINT_PREFIX",
     "TRAINER_STATE",
+    "MANIFEST",
+    "CheckpointError",
+    "write_manifest",
+    "verify_checkpoint",
     "checkpoint_dir",
     "staging_dir",
     "commit_checkpoint",
@@ -41,6 +56,12 @@ __all__ = [
 
 CHECKPOINT_PREFIX = "checkpoint-"
 TRAINER_STATE = "trainer_state.json"
+MANIFEST = "manifest.json"
+MANIFEST_VERSION = 1
+
+
+class CheckpointError(ValueError):
+    """A checkpoint folder is incomplete, truncated or from another world size (message names it)."""
 
 
 def checkpoint_dir(output_dir: str | Path, step: int) -> Path:
@@ -68,8 +89,112 @@ def commit_checkpoint(staging: Path, final: Path) -> Path:
         shutil.rmtree(old, ignore_errors=True)
         os.replace(final, old)
     os.replace(staging, final)
+    _fsync_dir(final.parent)  # the rename itself survives a power loss
     shutil.rmtree(old, ignore_errors=True)
     return final
+
+
+def _fsync_dir(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:  # pragma: no cover - platforms without directory descriptors
+        return
+    try:
+        os.fsync(fd)
+    except OSError:  # pragma: no cover
+        pass
+    finally:
+        os.close(fd)
+
+
+def _digest(path: Path, *, fsync: bool = False) -> str:
+    h = hashlib.sha256()
+    with path.open("rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+        if fsync:
+            os.fsync(f.fileno())
+    return h.hexdigest()
+
+
+def _files(ckpt: Path) -> list[Path]:
+    return sorted(p for p in ckpt.rglob("*") if p.is_file() and p.name != MANIFEST)
+
+
+def write_manifest(ckpt: str | Path, *, step: int, world_size: int) -> Path:
+    """Fsync every file of ``ckpt`` and write ``manifest.json`` (sizes, SHA-256, step, world size).
+
+    Called last, after every process has written its files and before :func:`commit_checkpoint`.
+
+    Example:
+        >>> import tempfile, pathlib
+        >>> d = pathlib.Path(tempfile.mkdtemp())
+        >>> _ = (d / TRAINER_STATE).write_text("{}"); _ = (d / "rng_state_0.pt").write_bytes(b"x")
+        >>> _ = write_manifest(d, step=1, world_size=1); verify_checkpoint(d)["files"]["rng_state_0.pt"]["size"]
+        1
+    """
+    ckpt = Path(ckpt)
+    files = {}
+    for p in _files(ckpt):
+        files[p.relative_to(ckpt).as_posix()] = {
+            "size": p.stat().st_size,
+            "sha256": _digest(p, fsync=True),
+        }
+    for d in {p.parent for p in ckpt.rglob("*") if p.is_file()} | {ckpt}:
+        _fsync_dir(d)
+    manifest = {
+        "version": MANIFEST_VERSION,
+        "step": int(step),
+        "world_size": int(world_size),
+        "files": files,
+    }
+    return atomic_write_text(ckpt / MANIFEST, json.dumps(manifest, indent=1) + "\n")
+
+
+def verify_checkpoint(ckpt: str | Path, world_size: int | None = None) -> dict[str, Any]:
+    """Check ``ckpt`` against its manifest; returns the manifest.
+
+    Every listed file must exist with its size and SHA-256, ``trainer_state.json`` and one
+    ``rng_state_<rank>.pt`` per process must be listed, and (when given) ``world_size`` must match.
+
+    Raises:
+        CheckpointError: naming the checkpoint and the first file (or field) that is wrong.
+    """
+    ckpt = Path(ckpt)
+    mpath = ckpt / MANIFEST
+    if not mpath.is_file():
+        raise CheckpointError(
+            f"{ckpt}: incomplete checkpoint: no {MANIFEST} (written last when a save completes)"
+        )
+    try:
+        manifest = json.loads(mpath.read_text(encoding="utf-8"))
+        files = manifest["files"]
+        written_by = int(manifest["world_size"])
+    except (ValueError, KeyError, TypeError) as err:
+        raise CheckpointError(f"{mpath}: not a valid checkpoint manifest ({err})") from err
+    required = [TRAINER_STATE, *(f"rng_state_{r}.pt" for r in range(written_by))]
+    for name in required:
+        if name not in files:
+            raise CheckpointError(f"{ckpt}: incomplete checkpoint: {name} is not in its {MANIFEST}")
+    for name, entry in files.items():
+        p = ckpt / name
+        if not p.is_file():
+            raise CheckpointError(f"{ckpt}: incomplete checkpoint: {name} is missing")
+        size = p.stat().st_size
+        if size != entry.get("size"):
+            raise CheckpointError(
+                f"{ckpt}: truncated checkpoint: {name} is {size} bytes, its {MANIFEST} says {entry.get('size')}"
+            )
+        if _digest(p) != entry.get("sha256"):
+            raise CheckpointError(
+                f"{ckpt}: corrupt checkpoint: {name} does not match its SHA-256 in {MANIFEST}"
+            )
+    if world_size is not None and written_by != int(world_size):
+        raise CheckpointError(
+            f"{ckpt}: written by {written_by} processes, resuming with {world_size} "
+            "would change the data split and sampling streams"
+        )
+    return manifest
 
 
 def _step_of(p: Path) -> int:
@@ -105,21 +230,41 @@ def read_trainer_state(ckpt: str | Path) -> dict[str, Any]:
     return json.loads((Path(ckpt) / TRAINER_STATE).read_text())
 
 
-def find_latest_checkpoint(output_dir: str | Path) -> Path | None:
-    """The checkpoint directory with the highest step under ``output_dir`` (or None)."""
-    best: tuple[int, Path] | None = None
+def find_latest_checkpoint(output_dir: str | Path, world_size: int | None = None) -> Path | None:
+    """The newest complete checkpoint under ``output_dir`` (:func:`verify_checkpoint`), or None.
+
+    A newer checkpoint that fails verification is skipped with a warning naming it and what is
+    wrong.
+
+    Raises:
+        CheckpointError: there are checkpoints, but none is complete.
+    """
     root = Path(output_dir)
     if not root.is_dir():
         return None
-    for p in root.iterdir():
-        if p.is_dir() and p.name.startswith(CHECKPOINT_PREFIX) and (p / TRAINER_STATE).is_file():
-            try:
-                step = int(p.name[len(CHECKPOINT_PREFIX) :])
-            except ValueError:
-                continue
-            if best is None or step > best[0]:
-                best = (step, p)
-    return None if best is None else best[1]
+    found = sorted(
+        (
+            p
+            for p in root.iterdir()
+            if p.is_dir() and p.name.startswith(CHECKPOINT_PREFIX) and _step_of(p) >= 0
+        ),
+        key=_step_of,
+        reverse=True,
+    )
+    skipped = []
+    for p in found:
+        try:
+            verify_checkpoint(p, world_size)
+        except CheckpointError as err:
+            skipped.append(str(err))
+            warnings.warn(f"skipping {p.name}: {err}", stacklevel=2)
+            continue
+        return p
+    if skipped:
+        raise CheckpointError(
+            f"{root}: no complete checkpoint to resume from; " + "; ".join(skipped)
+        )
+    return None
 
 
 def rng_state() -> dict[str, Any]:

@@ -1,5 +1,8 @@
 """Training configurations: the fields every trainer shares, and GSPO's and SFT's own.
 
+(Over 500 lines: every field carries its help text and paper default, TRL style, and the typed
+YAML coercion sits beside the dataclasses it checks.)
+
 :class:`TrainerConfig` holds what the trainer engine (:mod:`dyn3d.rl.engine`) reads: model and
 data paths, LoRA, optimiser and scheduler, checkpointing, logging and the seed.
 :class:`GSPOConfig` (Kinematic-GSPO, ``rl.md`` §5.2) and :class:`SFTConfig` (answer-only SFT,
@@ -21,6 +24,7 @@ Example:
 from __future__ import annotations
 
 import dataclasses
+import os
 import types
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -105,7 +109,7 @@ class TrainerConfig:
     project_root: str | None = _f(
         None,
         "replaces __PROJECT_ROOT__ in image paths and resolves relative ones "
-        "(default: the folder of train_file)",
+        "(default: the bench root recorded in export.json beside train_file, else its folder)",
     )
     dtype: DTypeName = _f(
         "bfloat16", "model dtype (paper: bfloat16; float32 on a CPU; auto = the checkpoint's)"
@@ -166,6 +170,12 @@ class TrainerConfig:
     progress_bar: bool = _f(True, "tqdm progress bar on the main process")
 
     def __post_init__(self) -> None:
+        # Type-check (and convert unambiguous strings) before the range checks, so that a
+        # constructor call with use_lora="false" fails or converts instead of reading as True.
+        names = [f.name for f in dataclasses.fields(self)]
+        values = coerce_fields(type(self), {n: getattr(self, n) for n in names}, type(self).__name__)
+        for n in names:
+            setattr(self, n, values[n])
         self.validate()
 
     def _bad(self, name: str, why: str) -> None:
@@ -398,38 +408,169 @@ class SFTConfig(TrainerConfig):
             self._bad("warmup_ratio", "must be in [0, 1)")
 
 
-def _scalar_types(tp: Any) -> set[Any]:
-    """The plain types a (possibly optional) annotation admits; a ``Literal`` admits none."""
+#: The strings a boolean field accepts besides YAML's own booleans (``--set use_lora=no``).
+_TRUE_WORDS = frozenset({"true", "yes", "1", "on"})
+_FALSE_WORDS = frozenset({"false", "no", "0", "off"})
+
+
+class _Bad(Exception):
+    """Internal: a value does not fit its annotation (``why`` says what was expected)."""
+
+    def __init__(self, why: str) -> None:
+        super().__init__(why)
+        self.why = why
+
+
+def _describe(tp: Any) -> str:
+    """A short human name of an annotation: ``int or null``, ``one of 'a', 'b'``, ``list of str``."""
     origin = get_origin(tp)
     if origin is Literal:
-        return set()
+        return "one of " + ", ".join(repr(a) for a in get_args(tp))
     if origin in (Union, types.UnionType):
-        return set().union(*(_scalar_types(a) for a in get_args(tp)))
-    return {tp}
+        return " or ".join("null" if a is type(None) else _describe(a) for a in get_args(tp))
+    if origin in (list, tuple):
+        (inner, *_) = get_args(tp) or (Any,)
+        return f"a list of {_describe(inner)}"
+    if origin is dict:
+        k, v = get_args(tp) or (Any, Any)
+        return f"a mapping of {_describe(k)} to {_describe(v)}"
+    if tp is Any:
+        return "any value"
+    return getattr(tp, "__name__", str(tp))
+
+
+def _coerce(tp: Any, value: Any) -> Any:
+    """``value`` checked against annotation ``tp`` and converted where that is unambiguous.
+
+    Strings are parsed for numbers (YAML 1.1 reads ``1e-5`` as a string) and for the boolean words
+    true/false/yes/no/on/off/1/0; ``bool("false")`` being True is exactly the bug this prevents.
+    Raises :class:`_Bad` naming what was expected.
+    """
+    origin = get_origin(tp)
+    if tp is Any:
+        return value
+    if tp is type(None):
+        if value is None:
+            return None
+        raise _Bad("expected null")
+    if origin in (Union, types.UnionType):
+        args = get_args(tp)
+        if value is None:
+            if type(None) in args:
+                return None
+            raise _Bad(f"expected {_describe(tp)}, got null")
+        members = [a for a in args if a is not type(None)]
+        if len(members) == 1:  # Optional[X]: X's own message is the more precise one
+            return _coerce(members[0], value)
+        # Try the members in annotation order; the first that fits wins.
+        for arg in args:
+            if arg is type(None):
+                continue
+            try:
+                return _coerce(arg, value)
+            except _Bad:
+                continue
+        raise _Bad(f"expected {_describe(tp)}")
+    if origin is Literal:
+        if value in get_args(tp) and not isinstance(value, bool):
+            return value
+        raise _Bad(f"expected {_describe(tp)}")
+    if tp is bool:
+        if isinstance(value, bool):
+            return value
+        if isinstance(value, int) and value in (0, 1):
+            return bool(value)
+        if isinstance(value, str) and value.strip().lower() in _TRUE_WORDS | _FALSE_WORDS:
+            return value.strip().lower() in _TRUE_WORDS
+        raise _Bad("expected a boolean (true/false, yes/no, 1/0)")
+    if tp is int:
+        if isinstance(value, bool):
+            raise _Bad("expected an integer, got a boolean")
+        if isinstance(value, int):
+            return value
+        if isinstance(value, float | str):
+            try:
+                f = float(value)
+            except ValueError:
+                raise _Bad("expected an integer") from None
+            if f.is_integer():
+                return int(f)
+        raise _Bad("expected an integer")
+    if tp is float:
+        if isinstance(value, bool):
+            raise _Bad("expected a number, got a boolean")
+        if isinstance(value, int | float):
+            return float(value)
+        if isinstance(value, str):
+            try:
+                return float(value)
+            except ValueError:
+                raise _Bad("expected a number") from None
+        raise _Bad("expected a number")
+    if tp is str:
+        if isinstance(value, str):
+            return value
+        if isinstance(value, os.PathLike):  # a pathlib.Path for a path field, from Python
+            return os.fspath(value)
+        raise _Bad(f"expected a string, got {type(value).__name__}")
+    if origin in (list, tuple):
+        if isinstance(value, str) or not isinstance(value, list | tuple):
+            example = "[q_proj, v_proj]" if value and isinstance(value, str) else "[a, b]"
+            raise _Bad(f"expected {_describe(tp)} (a YAML list such as {example}), got {type(value).__name__}")
+        (inner, *_) = get_args(tp) or (Any,)
+        items = []
+        for i, item in enumerate(value):
+            try:
+                items.append(_coerce(inner, item))
+            except _Bad as err:
+                raise _Bad(f"item {i} ({item!r}): {err.why}") from None
+        return items
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise _Bad(f"expected {_describe(tp)} (a YAML mapping such as {{key: value}}), "
+                       f"got {type(value).__name__}")
+        kt, vt = get_args(tp) or (Any, Any)
+        out = {}
+        for k, v in value.items():
+            try:
+                out[_coerce(kt, k)] = _coerce(vt, v)
+            except _Bad as err:
+                raise _Bad(f"entry {k!r}: {err.why}") from None
+        return out
+    if isinstance(tp, type):
+        if isinstance(value, tp):
+            return value
+        raise _Bad(f"expected {_describe(tp)}")
+    return value
 
 
 def coerce_fields(cls: type, values: dict[str, Any], source: str) -> dict[str, Any]:
-    """Turn numeric strings into numbers for float/int fields.
+    """Check every value against its field's annotated type, converting unambiguous strings.
 
-    YAML 1.1 reads ``1e-5`` (no dot) as a string; accept it, and name the field when a value cannot
-    be read as the field's type. String, ``Literal`` and container fields are left alone.
+    Booleans accept YAML booleans and the words true/false/yes/no/on/off/1/0; ints and floats
+    accept numeric strings; ``Literal`` fields their choices; ``list[str]`` a list (never a bare
+    string); mappings a mapping. ``source`` names the file in the error, which also names the
+    field and the value. Unknown keys are left for the caller.
+
+    Example:
+        >>> from dyn3d.rl.config import GSPOConfig, coerce_fields
+        >>> coerce_fields(GSPOConfig, {"use_lora": "false", "learning_rate": "1e-5"}, "c.yaml")
+        {'use_lora': False, 'learning_rate': 1e-05}
+        >>> coerce_fields(GSPOConfig, {"lora_target_modules": "q_proj"}, "c.yaml")
+        Traceback (most recent call last):
+        ...
+        ValueError: c.yaml: field 'lora_target_modules' = 'q_proj': expected a list of str (a YAML list such as [q_proj, v_proj]), got str
     """
     hints = get_type_hints(cls)
     out = dict(values)
     for key, value in values.items():
-        if not isinstance(value, str) or key not in hints:
-            continue
-        kinds = _scalar_types(hints[key])
-        if str in kinds:
+        if key not in hints:
             continue
         try:
-            if float in kinds:
-                out[key] = float(value)
-            elif int in kinds:
-                out[key] = int(value)
-        except ValueError as err:
-            t = next(f.type for f in dataclasses.fields(cls) if f.name == key)
-            raise ValueError(f"{source}: field {key!r} = {value!r} is not a valid {t}") from err
+            out[key] = _coerce(hints[key], value)
+        except _Bad as err:
+            where = f"{source}.{key}" if source == cls.__name__ else f"{source}: field {key!r}"
+            raise ValueError(f"{where} = {value!r}: {err.why}") from None
     return out
 
 

@@ -6,7 +6,8 @@ optional ``sample_id``. An SFT row: ``messages`` ([user, assistant]) and ``image
 
 Image paths are kept as stored; they may contain the authors' ``__PROJECT_ROOT__`` placeholder, which
 the one image loader (:func:`dyn3d.models.images.load_images`) replaces by the dataset's
-``project_root`` (relative paths are resolved against it). Messages come from the one builder,
+``project_root`` (relative paths are resolved against it). ``project_root`` defaults to the bench root
+that ``dyn3d bench export`` recorded in ``export.json`` beside the file, else to the file's folder. Messages come from the one builder,
 :meth:`dyn3d.models.policy.HFPolicy.build_messages`.
 """
 
@@ -39,10 +40,19 @@ def read_jsonl(path: str | Path) -> list[dict[str, Any]]:
 def _load_rows(
     rows: str | Path | Iterable[Mapping[str, Any]], project_root: str | Path | None
 ) -> tuple[list[dict[str, Any]], Path | None, Path | None]:
-    """``(rows, source file or None, project root)``; a file's root defaults to its folder."""
+    """``(rows, source file or None, project root)``.
+
+    A file's root defaults to the bench root its export recorded (``export.json`` beside it, see
+    :func:`dyn3d.bench.export.export_project_root`), else to the file's folder.
+    """
     if isinstance(rows, str | Path):
+        from dyn3d.bench.export import export_project_root
+
         source = Path(rows)
-        root = Path(project_root) if project_root is not None else source.resolve().parent
+        if project_root is not None:
+            root = Path(project_root)
+        else:
+            root = export_project_root(source) or source.resolve().parent
         return read_jsonl(source), source, root
     return [dict(r) for r in rows], None, Path(project_root) if project_root is not None else None
 

@@ -1,5 +1,7 @@
 """The trainer engine: what Kinematic-GSPO and answer-only SFT share (``rl.md`` §3–§5).
 
+(A little over 500 lines: the runtime, checkpoint and resume bookkeeping that both trainers share.)
+
 :class:`BaseTrainer` owns the runtime and the bookkeeping; a trainer subclass says only what one
 optimiser step is:
 
@@ -23,8 +25,10 @@ override the other ``_``-hooks (world-size checks, extra setup, warm-up, accumul
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
+import weakref
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any, ClassVar
@@ -32,9 +36,10 @@ from typing import Any, ClassVar
 import torch
 from torch import Tensor
 
+from dyn3d.io.lock import exclusive_lock
 from dyn3d.rl.callbacks import call_callbacks
 from dyn3d.rl.checkpoint import (
-    TRAINER_STATE,
+    CheckpointError,
     checkpoint_dir,
     commit_checkpoint,
     find_latest_checkpoint,
@@ -43,6 +48,8 @@ from dyn3d.rl.checkpoint import (
     rotate_checkpoints,
     set_rng_state,
     staging_dir,
+    verify_checkpoint,
+    write_manifest,
     write_trainer_state,
 )
 from dyn3d.rl.config import TrainerConfig
@@ -179,6 +186,12 @@ class BaseTrainer:
         self.callbacks = list(callbacks or ())
         init_distributed()
         self.output_dir = Path(cfg.output_dir)
+        # One run per output folder: a second one refuses before it touches logs or checkpoints.
+        # Only the main process locks (the others share its folder); released after train().
+        self._lock = contextlib.ExitStack()
+        weakref.finalize(self, self._lock.close)
+        if os.environ.get("RANK", "0") == "0":
+            self._lock.enter_context(exclusive_lock(self.output_dir))
         self.resume_dir = self._resolve_resume(cfg.resume_from)
         resume_step = 0
         if self.resume_dir is not None:
@@ -284,13 +297,20 @@ class BaseTrainer:
         if not resume_from:
             return None
         if resume_from == "latest":
+            # the newest checkpoint that passes verify_checkpoint; newer broken ones are skipped
+            # with a warning naming them
             return find_latest_checkpoint(self.config.output_dir)
         p = Path(resume_from)
-        if not (p / TRAINER_STATE).is_file():
+        if not p.is_dir():
             raise ValueError(
-                f"{type(self.config).__name__}.resume_from = {resume_from!r}: no "
-                f"{TRAINER_STATE} in that directory"
+                f"{type(self.config).__name__}.resume_from = {resume_from!r}: no such checkpoint directory"
             )
+        try:
+            verify_checkpoint(p)
+        except CheckpointError as err:
+            raise CheckpointError(
+                f"{type(self.config).__name__}.resume_from = {resume_from!r}: {err}"
+            ) from None
         return p
 
     def _build_accelerator(self, resume_step: int) -> Any:
@@ -371,6 +391,7 @@ class BaseTrainer:
             if metrics_file.is_file():
                 plot_metrics(metrics_file, self.output_dir / "logs" / "metrics.png")
         acc.end_training()
+        self._lock.close()  # the output folder is free for the next run
         return {"step": self.step, "metrics": last}
 
     # ------------------------------------------------------------------ checkpoints
@@ -433,6 +454,8 @@ class BaseTrainer:
         torch.save(rng_state(), staging / f"rng_state_{self.rank}.pt")
         acc.wait_for_everyone()
         if acc.is_main_process:
+            # every file is flushed and listed with its hash; only then does the folder get its name
+            write_manifest(staging, step=self.step, world_size=self.world)
             commit_checkpoint(staging, final)
             rotate_checkpoints(self.output_dir, self.config.save_total_limit, keep=final)
         acc.wait_for_everyone()
@@ -443,6 +466,8 @@ class BaseTrainer:
         from safetensors.torch import load_file
 
         state = read_trainer_state(ckpt)
+        # the files (again: a resume may come long after _resolve_resume) and the world size
+        verify_checkpoint(ckpt, self.world)
         if int(state.get("world_size", self.world)) != self.world:
             raise ValueError(
                 f"{ckpt}: written by {state.get('world_size')} processes, resuming with {self.world} "
@@ -467,9 +492,10 @@ class BaseTrainer:
         self.scheduler.load_state_dict(
             torch.load(ckpt / "scheduler.pt", map_location="cpu", weights_only=True)
         )
+        # verify_checkpoint made sure one RNG file per process is there: a missing one is an error,
+        # never a silently divergent resume
         rng_file = ckpt / f"rng_state_{self.rank}.pt"
-        if rng_file.is_file():
-            set_rng_state(torch.load(rng_file, map_location="cpu", weights_only=True))
+        set_rng_state(torch.load(rng_file, map_location="cpu", weights_only=True))
         self.step = int(state["step"])
         self.data_position = int(state["data_position"])
 

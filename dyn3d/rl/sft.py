@@ -1,4 +1,8 @@
-"""Answer-only SFT with LoRA (``rl.md`` §0, §5.1), and :func:`merge_adapter`.
+"""Answer-only SFT with LoRA (``rl.md`` §0, §5.1) or full fine-tuning, and :func:`merge_adapter`.
+
+``SFTConfig(use_lora=False)`` trains every weight outside ``lora_exclude_regex`` instead of an
+adapter (a from-scratch model needs it; ``lora_exclude_regex=r"(?!)"`` trains the vision tower too),
+and the final ``output_dir/adapter`` is then a full checkpoint, loadable without ``merge_adapter``.
 
 The loss covers only the assistant turn (the option letter and the chat template's end-of-turn
 tokens, so the model learns to stop); prompt tokens and images carry no loss. The vision tower is

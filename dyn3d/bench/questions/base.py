@@ -1,5 +1,7 @@
 """Shared pieces of the question generators: config, per-video view of the metadata, drafts, RNG.
 
+(A little over 500 lines: the per-video context every generator reads.)
+
 A generator is a small function ``(ctx: VideoContext, cfg: GenerationConfig) -> list[Draft]``. A
 :class:`Draft` carries the stem, the correct option text, three distractor texts and the supporting
 facts; :mod:`dyn3d.bench.questions.generate` turns drafts into the final rows (option order, answer
@@ -49,8 +51,9 @@ __all__ = [
 
 #: The 19 benchmark types, in generation order.
 BENCHMARK_TYPES: tuple[str, ...] = tuple(f"B{i}" for i in range(1, 20))
-#: Extra training task types (not part of the benchmark's 19): appearance order.
-EXTRA_TYPES: tuple[str, ...] = ("AO",)
+#: Extra training task types (Dyn-3D-Instruct, not part of the benchmark's 19): appearance order,
+#: 4-, 3- and 2-way object-relative direction, route turn.
+EXTRA_TYPES: tuple[str, ...] = ("AO", "D4", "D3", "D2", "RT")
 #: Dimension of each type (benchmark.md §5).
 DIMENSIONS: dict[str, str] = {
     **{t: "kinematic" for t in ("B1", "B2", "B3", "B4", "B5", "B6", "B19")},
@@ -58,6 +61,10 @@ DIMENSIONS: dict[str, str] = {
     "B17": "trajectory",
     "B18": "trajectory",
     "AO": "spatial",
+    "D4": "spatial",
+    "D3": "spatial",
+    "D2": "spatial",
+    "RT": "spatial",
 }
 TRAP_TYPES: frozenset[str] = frozenset({"B4", "B5"})
 
@@ -66,7 +73,7 @@ TRAP_TYPES: frozenset[str] = frozenset({"B4", "B5"})
 DEFAULT_MAX_PER_VIDEO: dict[str, int] = {
     "B1": 1, "B2": 1, "B3": 1, "B4": 1, "B5": 1, "B6": 1, "B19": 1,
     "B7": 2, "B8": 2, "B9": 2, "B10": 2, "B11": 2, "B12": 1, "B13": 1, "B14": 1, "B15": 1,
-    "B16": 2, "B17": 1, "B18": 1, "AO": 2,
+    "B16": 2, "B17": 1, "B18": 1, "AO": 2, "D4": 2, "D3": 2, "D2": 2, "RT": 2,
 }
 
 
@@ -98,7 +105,12 @@ class GenerationConfig:
         length_margin: B17/B18 skip path lengths within this relative band of 0.5 m and 2 m, and
             rotations within it of 15°. Default 0.05.
         max_path_m, max_speed_mps, max_rotation_deg: sane-motion limits (benchmark.md §11.2); a
-            video outside them yields no question. Defaults 100 m, 5 m/s, 3,600°.
+            video outside them yields no question. Defaults 100 m, 10 m/s, 3,600°. (The speed limit
+            was 5 m/s, which dropped every fast video of the paper's 5 m Δd bucket: Δd ≥ 3.16 m over
+            7 keyframe gaps is ≥ 22 m in the fast video's 5 s, and Δd = 5 m is 35 m, 7 m/s.)
+        keep_rate: probability that a generated question of a type is kept, drawn per question from
+            ``seeded_rng(seed, scene, trajectory, type, ordinal, "keep")`` (a build profile's rates,
+            :mod:`dyn3d.bench.profiles`); missing types are always kept. Default: none.
     """
 
     seed: int = 0
@@ -114,8 +126,9 @@ class GenerationConfig:
     ratio_margin: float = 0.03
     length_margin: float = 0.05
     max_path_m: float = 100.0
-    max_speed_mps: float = 5.0
+    max_speed_mps: float = 10.0
     max_rotation_deg: float = 3600.0
+    keep_rate: Mapping[str, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         unknown = [t for t in self.types if t not in DIMENSIONS]
@@ -142,6 +155,8 @@ class GenerationConfig:
             "max_path_m": self.max_path_m,
             "max_speed_mps": self.max_speed_mps,
             "max_rotation_deg": self.max_rotation_deg,
+            # only when set: a config without rates keeps the digest of earlier builds
+            **({"keep_rate": {k: float(self.keep_rate[k]) for k in sorted(self.keep_rate)}} if self.keep_rate else {}),
         }
 
 
@@ -241,14 +256,15 @@ def make_facts(**kw: Any) -> dict[str, Any]:
 
 @dataclass(frozen=True)
 class Draft:
-    """A question before option ordering: stem, correct text, three distractors, facts.
+    """A question before option ordering: stem, correct text, one to three distractors, facts.
 
     Attributes:
-        type_id: "B1"…"B19" or "AO".
+        type_id: "B1"…"B19" or an extra type ("AO", "D4", "D3", "D2", "RT").
         ordinal: index of this question among its type's questions in the video.
         stem: question text without the options.
         correct: text of the correct option.
-        distractors: three distinct texts, all different from ``correct``.
+        distractors: distinct texts, all different from ``correct``: three for the benchmark's
+            four-option questions, two or one for the 3- and 2-way direction tasks.
         answer_value: the underlying value (a distance, an angle, a count) or None.
         facts: supporting facts (:func:`make_facts`).
     """
@@ -257,14 +273,14 @@ class Draft:
     ordinal: int
     stem: str
     correct: str
-    distractors: tuple[str, str, str]
+    distractors: tuple[str, ...]
     answer_value: float | None
     facts: dict[str, Any]
 
     def __post_init__(self) -> None:
         opts = (self.correct, *self.distractors)
-        if len(self.distractors) != 3 or len(set(opts)) != 4:
-            raise ValueError(f"{self.type_id}: options must be 4 distinct texts, got {opts}")
+        if not 1 <= len(self.distractors) <= 3 or len(set(opts)) != len(opts):
+            raise ValueError(f"{self.type_id}: options must be 2-4 distinct texts, got {opts}")
 
 
 # --------------------------------------------------------------------------------------------

@@ -30,6 +30,8 @@ from dyn3d.bench.questions import (
     object_direction,
     object_distance,
     object_properties,
+    relative_direction,
+    route,
 )
 from dyn3d.bench.questions import trajectory as traj_q
 from dyn3d.bench.questions.base import (
@@ -80,6 +82,10 @@ GENERATORS: dict[str, Generator] = {
     "B18": traj_q.b18_shape,
     "B19": kinematic.b19_path_length,
     "AO": appearance.ao_appearance_order,
+    "D4": relative_direction.d4_direction_4way,
+    "D3": relative_direction.d3_direction_3way,
+    "D2": relative_direction.d2_direction_2way,
+    "RT": route.rt_route_turn,
 }
 
 
@@ -101,7 +107,10 @@ def generate_video_drafts(
         return ctx, []
     drafts: list[Draft] = []
     for t in cfg.types:
-        drafts.extend(GENERATORS[t](ctx, cfg))
+        rate = cfg.keep_rate.get(t, 1.0)
+        for d in GENERATORS[t](ctx, cfg):
+            if rate >= 1.0 or seeded_rng(cfg.seed, ctx.scene_id, ctx.trajectory_name, t, d.ordinal, "keep").random() < rate:
+                drafts.append(d)
     return ctx, drafts
 
 
@@ -112,10 +121,13 @@ def _config_digest(cfg: GenerationConfig) -> str:
 
 def _row(ctx: VideoContext, d: Draft, pos: int, cfg: GenerationConfig, digest: str) -> dict[str, Any]:
     key = f"{cfg.seed}|{ctx.scene_id}|{ctx.trajectory_name}|{d.type_id}|{d.ordinal}|options".encode()
-    perm = _PERMS_3[hashlib.sha256(key).digest()[0] % 6]
-    others = [d.distractors[i] for i in perm]
+    byte = hashlib.sha256(key).digest()[0]
+    if len(d.distractors) == 3:
+        others = [d.distractors[i] for i in _PERMS_3[byte % 6]]
+    else:  # the 3- and 2-way tasks: the two others in one of two orders, or the single other
+        others = list(d.distractors) if byte % 2 == 0 else list(reversed(d.distractors))
     texts = others[:pos] + [d.correct] + others[pos:]
-    options = [f"{letter}. {t}" for letter, t in zip(ANSWER_LETTERS, texts, strict=True)]
+    options = [f"{letter}. {t}" for letter, t in zip(ANSWER_LETTERS[: len(texts)], texts, strict=True)]
     bucket = ctx.delta_d_bucket
     bucket = delta_d_bucket(ctx.delta_d_m) if bucket is None else float(bucket)
     return {
@@ -188,7 +200,7 @@ def generate_scene_questions(
             for d in drafts:
                 if d.type_id != t:
                     continue
-                rows.append(_row(ctx, d, counter % 4, cfg, digest))
+                rows.append(_row(ctx, d, counter % (len(d.distractors) + 1), cfg, digest))
                 counter += 1
     rows.sort(key=lambda r: str(r["id"]))
     return rows

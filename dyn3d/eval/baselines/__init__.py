@@ -1,7 +1,12 @@
 """dyn3d.eval.baselines: the reference answerers VLMs are measured against.
 
-* :class:`RandomBaseline` (chance), :class:`PriorBaseline` (answer prior of a training split),
-  :class:`OracleBaseline` (answers from metadata; must score 100 %) -- :mod:`.reference`;
+* :class:`RandomBaseline` (chance), :class:`PriorBaseline` (``type-prior``: answer prior per question
+  type, which *uses metadata*), :class:`OracleBaseline` (answers from metadata; must score 100 %) --
+  :mod:`.reference`;
+* :class:`TextPriorBaseline` (``text-prior``: answer prior per question stem, the blind baseline) --
+  :mod:`.text_prior`;
+* :class:`VisualChangeBaseline` (``visual-change``: kinematic/trajectory answers from image change
+  alone, the Kinematic-Collapse shortcut) -- :mod:`.visual_change`;
 * :class:`GeometryBaseline` -- classical monocular visual odometry on the keyframes
   (:func:`monocular_vo`, :func:`relative_motion`; :mod:`.visual_odometry`, :mod:`.geometry`).
 
@@ -20,6 +25,9 @@ _EXPORTS: dict[str, str] = {
     "OracleBaseline": "dyn3d.eval.baselines.reference",
     "normalize_option_text": "dyn3d.eval.baselines.reference",
     "GeometryBaseline": "dyn3d.eval.baselines.geometry",
+    "TextPriorBaseline": "dyn3d.eval.baselines.text_prior",
+    "VisualChangeBaseline": "dyn3d.eval.baselines.visual_change",
+    "change_features": "dyn3d.eval.baselines.visual_change",
     "PairMotion": "dyn3d.eval.baselines.visual_odometry",
     "VOResult": "dyn3d.eval.baselines.visual_odometry",
     "monocular_vo": "dyn3d.eval.baselines.visual_odometry",

@@ -2,9 +2,11 @@
 
 * :class:`RandomBaseline` — a uniformly random option letter, seeded per question id (so results do
   not depend on batch size, order, sharding or resuming).
-* :class:`PriorBaseline` — the "blind" prior: for each question type, the option whose answer text
-  was most frequent in a training split (letters are balanced by construction, benchmark.md §6, so a
-  letter prior alone would be chance).
+* :class:`PriorBaseline` (``type-prior``; alias ``prior``) — for each question type, the option whose
+  answer text was most frequent in a training split (letters are balanced by construction,
+  benchmark.md §6, so a letter prior alone would be chance). It **uses metadata** (``type_id``), which
+  no model is shown: B1, B4 and B5 share one stem, so it knows which questions are traps. The blind
+  baseline a model can be compared with is :class:`~dyn3d.eval.baselines.text_prior.TextPriorBaseline`.
 * :class:`OracleBaseline` — answers from the question's metadata (``answer_text``, else the gold
   letter's option) by locating that text among the options of the prompt actually posed. Must score
   100 %: it checks options → letters → prompt → parser → scoring end to end, including option
@@ -79,7 +81,7 @@ class PriorBaseline:
         ['B']
     """
 
-    name = "prior"
+    name = "type-prior"
 
     def __init__(
         self,

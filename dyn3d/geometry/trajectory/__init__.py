@@ -18,6 +18,8 @@ from .counterfactual import (
     heading_of,
     heading_rotation,
     rotation_in_place,
+    rotation_step_deg,
+    rotation_total_deg,
     translation,
 )
 from .paths import SmoothPath, retime, smooth_path
@@ -32,6 +34,8 @@ __all__ = [
     "heading_rotation",
     "heading_of",
     "rotation_in_place",
+    "rotation_step_deg",
+    "rotation_total_deg",
     "translation",
     "counterfactual_trajectories",
 ]

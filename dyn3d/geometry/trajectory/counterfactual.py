@@ -4,7 +4,7 @@
 fast         150  the shared smooth path (K-means over capture centres + splines), 5 s
 smooth       450  the same path, 15 s
 slow         900  the same path, 30 s
-rotation     120  a 360° in-place turn 0.1 m above the scene centre, 4 s
+rotation     120  a 360° in-place turn 0.1 m above the scene centre, 4 s (120 steps of 3°: 357°)
 translation  120  a straight move over 35 % of the scene depth toward the centre, 4 s
 ========== ====== ========================================================================
 
@@ -21,7 +21,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from dyn3d.spec import NONLINEAR_TRAJECTORIES
+from dyn3d.spec import NONLINEAR_TRAJECTORIES, ROTATION_ANGLE_BINS, ROTATION_BIN_MARGIN_DEG
 
 from ..se3 import as_array, pose_array
 from .paths import retime, smooth_path
@@ -31,6 +31,8 @@ __all__ = [
     "heading_rotation",
     "heading_of",
     "rotation_in_place",
+    "rotation_step_deg",
+    "rotation_total_deg",
     "translation",
     "counterfactual_trajectories",
 ]
@@ -97,12 +99,18 @@ def rotation_in_place(
     yaw0: float = 0.0,
     turns: float = 1.0,
 ) -> Tensor:
-    """A 360° in-place turn (spec geometry.md §5.4).
+    """A 360° in-place turn (spec geometry.md §5.4), N equal steps of 360°/N.
 
     Position ``center + (0, 0, height)``, exactly constant (SE(3)-FPS divides by D_max = 1e-6 for a
-    static camera, so even 1e-7 m of jitter would matter). Heading ``yaw0 + 2π·turns·i/(N−1)``,
-    counter-clockwise from above (positive about world +z), pitch and roll 0; the full turn is
-    completed at the last frame.
+    static camera, so even 1e-7 m of jitter would matter). Heading ``yaw0 + 2π·turns·i/N``,
+    counter-clockwise from above (positive about world +z), pitch and roll 0.
+
+    Why ``/N`` and not ``/(N−1)``: with ``/(N−1)`` the last frame repeats the first view (B7 then
+    duplicates B8 and B15 has no candidates) and the accumulated rotation lands exactly on the 360°
+    bin edge. With ``/N`` the last view is one step short of the first, so "a 360° in-place
+    rotation" holds to within one frame step (357° at N = 120) and the accumulated rotation stays
+    :data:`~dyn3d.spec.ROTATION_BIN_MARGIN_DEG` or more away from every B3 / reward bin edge
+    (checked here and again by :mod:`dyn3d.bench.qc`).
 
     Args:
         center: scene centre ``[3]`` (world, m).
@@ -114,17 +122,28 @@ def rotation_in_place(
     Returns:
         ``[N, 4, 4]`` float64.
 
+    Raises:
+        ValueError: the accumulated rotation ``360°·turns·(N−1)/N`` would lie within
+            ``ROTATION_BIN_MARGIN_DEG`` of a bin edge (e.g. N > 360 frames for one turn).
+
     Example:
         >>> from dyn3d.geometry import trajectory_stats
         >>> st = trajectory_stats(rotation_in_place([1.0, 2.0, 1.5]))
         >>> st.as_motion_truth()["rotation_angle"], st.path_length.item()
-        (360.0, 0.0)
+        (357.0, 0.0)
     """
     c = as_array(center, "center", (3,)).reshape(3)
     if isinstance(num_frames, bool) or not isinstance(num_frames, (int, np.integer)) or num_frames < 2:
         raise ValueError(f"num_frames must be an integer >= 2, got {num_frames!r}")
+    total = rotation_total_deg(int(num_frames), turns)
+    gap = min(abs(total - e) for e in ROTATION_ANGLE_BINS)
+    if gap < ROTATION_BIN_MARGIN_DEG:
+        raise ValueError(
+            f"rotation_in_place: num_frames={num_frames}, turns={turns} give {total:.3f}° of rotation, "
+            f"{gap:.3f}° from a bin edge of {list(ROTATION_ANGLE_BINS)} (need >= {ROTATION_BIN_MARGIN_DEG}°)"
+        )
     i = torch.arange(num_frames, dtype=_F64)
-    psi = yaw0 + 2.0 * math.pi * turns * i / (num_frames - 1)
+    psi = yaw0 + 2.0 * math.pi * turns * i / num_frames
     R = heading_rotation(psi)
     t = torch.tensor(c + np.array([0.0, 0.0, height]), dtype=_F64).expand(num_frames, 3)
     M = torch.zeros(num_frames, 4, 4, dtype=_F64)
@@ -132,6 +151,26 @@ def rotation_in_place(
     M[:, :3, 3] = t
     M[:, 3, 3] = 1.0
     return M
+
+
+def rotation_total_deg(num_frames: int, turns: float = 1.0) -> float:
+    """Accumulated rotation (degrees) of :func:`rotation_in_place`: ``360·turns·(N−1)/N``.
+
+    Example:
+        >>> rotation_total_deg(120), rotation_total_deg(120) + rotation_step_deg(120)
+        (357.0, 360.0)
+    """
+    return 360.0 * float(turns) * (int(num_frames) - 1) / int(num_frames)
+
+
+def rotation_step_deg(num_frames: int, turns: float = 1.0) -> float:
+    """Heading step (degrees) between consecutive frames of :func:`rotation_in_place`: ``360·turns/N``.
+
+    Example:
+        >>> rotation_step_deg(120)
+        3.0
+    """
+    return 360.0 * float(turns) / int(num_frames)
 
 
 def translation(
@@ -224,7 +263,10 @@ def counterfactual_trajectories(
     the attempt with the largest clearance wins if none passes); if the translation segment does, it
     restarts from the smooth-path pose at 10 %, 20 %, … of its length. What happened is written into
     ``info`` (if a dict is given): ``num_clusters``, ``path_clearance_m``, ``translation_start_fraction``,
-    ``translation_clearance_m``, ``depth_source``, ``seed``.
+    ``translation_clearance_m``, ``rotation_clearance_m``, ``depth_source``, ``seed``, and
+    ``infeasible``: ``{name: reason}`` for every trajectory that still comes closer than
+    ``min_clearance`` to the mesh after those retries (the poses are returned anyway; a benchmark
+    build leaves those videos out and reports the reason, :func:`dyn3d.bench.build.build`).
 
     Args:
         capture_c2w: capture poses ``[M, 4, 4]`` (OpenCV c2w, world metric, z up), capture order,
@@ -263,7 +305,8 @@ def counterfactual_trajectories(
     if frames:
         counts.update({str(k): int(v) for k, v in frames.items()})
     center = (lo + hi) / 2
-    record: dict[str, Any] = {"seed": int(seed), "depth_source": "aabb" if vertices is None else "vertices"}
+    record: dict[str, Any] = {"seed": int(seed), "depth_source": "aabb" if vertices is None else "vertices",
+                              "infeasible": {}}
     tree = None
     if vertices is not None:
         from scipy.spatial import cKDTree
@@ -284,6 +327,10 @@ def counterfactual_trajectories(
                 best = (c, cand)
         record["path_clearance_m"] = best[0]
         path = best[1]
+        if best[0] < min_clearance:
+            why = (f"the smooth path passes {best[0]:.3f} m from the mesh with every K from {num_clusters} down "
+                   f"to {kk} (needs {min_clearance} m)")
+            record["infeasible"].update({name: why for name in NONLINEAR_TRAJECTORIES})
     record["num_clusters"] = path.num_clusters
     out: dict[str, Tensor] = {name: retime(path, counts[name]) for name in NONLINEAR_TRAJECTORIES}
     first = out["fast"][0].numpy()
@@ -304,6 +351,15 @@ def counterfactual_trajectories(
             if c > best_t[0]:
                 best_t = (c, cand, float(frac))
         record["translation_clearance_m"], tr, record["translation_start_fraction"] = best_t
+        if best_t[0] < min_clearance:
+            record["infeasible"]["translation"] = (
+                f"no clearance for the translation: from every start at 0-90 % of the path it passes "
+                f"{best_t[0]:.3f} m from the mesh (needs {min_clearance} m)")
+        rc = _clearance(tree, out["rotation"][:1, :3, 3].numpy())
+        record["rotation_clearance_m"] = rc
+        if rc < min_clearance:
+            record["infeasible"]["rotation"] = (
+                f"no clearance for the rotation: its centre is {rc:.3f} m from the mesh (needs {min_clearance} m)")
     out["translation"] = tr
     if info is not None:
         info.update(record)

@@ -44,13 +44,16 @@ def float_array(value: Any, n: int) -> np.ndarray | None:
     """``value`` as a float64 ``[n]`` array, or None when it is not ``n`` numbers.
 
     Example:
-        >>> float_array([[1, 2], [3, 4]], 4).tolist(), float_array("x", 4)
-        ([1.0, 2.0, 3.0, 4.0], None)
+        >>> float_array([[1, 2], [3, 4]], 4).tolist(), float_array("x", 4), float_array(["1", 2, 3, 4], 4)
+        ([1.0, 2.0, 3.0, 4.0], None, None)
     """
     try:
-        arr = np.asarray(value, dtype=np.float64).reshape(-1)
-    except (TypeError, ValueError):
+        raw = np.asarray(value)
+    except (TypeError, ValueError):  # ragged nesting
         return None
+    if raw.dtype.kind not in "iuf":  # strings such as "1.0" or booleans are not numbers here
+        return None
+    arr = raw.astype(np.float64).reshape(-1)
     return arr if arr.shape == (n,) else None
 
 

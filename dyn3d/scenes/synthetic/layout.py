@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import colorsys
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -22,6 +23,9 @@ from dyn3d.scenes.synthetic.furniture import (
 from dyn3d.scenes.synthetic.textures import Noise, Plane
 
 __all__ = [
+    "DEFAULT_KIND_MIX",
+    "HALL_RING_FRACTION",
+    "KINDS",
     "NUM_CAPTURES",
     "OBJECT_GAP_M",
     "RING_CLEARANCE_M",
@@ -30,6 +34,7 @@ __all__ = [
     "Room",
     "RoomObject",
     "build_room",
+    "default_kind",
     "room_scene_id",
 ]
 
@@ -38,18 +43,39 @@ NUM_CAPTURES = 64
 #: Capture ring: an ellipse with semi-axes RING_FRACTION × room size, kept free of furniture.
 RING_FRACTION = 0.22
 RING_CLEARANCE_M = 0.45
+#: Capture ring of a hall (semi-axes HALL_RING_FRACTION × hall size): a longer path (the 5 m Δd
+#: bucket) that still leaves a 2–4 m band between ring and walls for the furniture.
+HALL_RING_FRACTION = 0.33
+#: Scene kinds of the generator (``make_room(kind=...)``, ``dyn3d scene make --kind``).
+KINDS: tuple[str, ...] = ("room", "apartment", "corridor", "hall")
+#: The default mix of ``bench build --synthetic N``: seed s gets DEFAULT_KIND_MIX[s % 4].
+DEFAULT_KIND_MIX: tuple[str, ...] = ("room", "apartment", "corridor", "hall")
 WALL_GAP_M = 0.03
 OBJECT_GAP_M = 0.10
 
 
-def room_scene_id(seed: int) -> str:
-    """Default scene id of the room of ``seed``: the folder name that ``make_room`` writes.
+def room_scene_id(seed: int, kind: str = "room") -> str:
+    """Default scene id of the scene of ``seed`` and ``kind``: the folder name ``make_room`` writes.
+
+    A room keeps the id it always had; the other kinds name themselves, so a folder of mixed
+    scenes never holds two scenes under one id.
 
     Example:
-        >>> room_scene_id(7)
-        'synth_00007'
+        >>> room_scene_id(7), room_scene_id(7, "hall")
+        ('synth_00007', 'synth_hall_00007')
     """
-    return f"synth_{int(seed):05d}"
+    return f"synth_{int(seed):05d}" if kind == "room" else f"synth_{kind}_{int(seed):05d}"
+
+
+def default_kind(seed: int) -> str:
+    """Kind of scene ``seed`` in the default mix of ``bench build --synthetic N``: :data:`DEFAULT_KIND_MIX`
+    cycled by seed (seeds 0–11 give three of each kind).
+
+    Example:
+        >>> [default_kind(s) for s in range(5)]
+        ['room', 'apartment', 'corridor', 'hall', 'room']
+    """
+    return DEFAULT_KIND_MIX[int(seed) % len(DEFAULT_KIND_MIX)]
 
 
 @dataclass
@@ -83,6 +109,11 @@ class Room:
     test_c2w: np.ndarray  # [T, 4, 4] OpenCV
     noise: Noise = field(repr=False)
     gaussian_spacing: float = 0.0
+    kind: str = "room"
+    #: semi-axes of the elliptic capture ring (room, hall); None for a walk (corridor, apartment)
+    ring_semi: np.ndarray | None = None
+    #: [P, 2] dense points of the capture walk (corridor, apartment), kept free of furniture
+    walk: np.ndarray | None = None
 
 
 def _footprint(centre: np.ndarray, half: np.ndarray, yaw: float) -> np.ndarray:
@@ -187,10 +218,19 @@ def _place_objects(
     size: np.ndarray,
     ring_centre: np.ndarray,
     ring_semi: np.ndarray,
+    *,
+    n_range: tuple[int, int] = (8, 16),
+    cells: list[tuple[np.ndarray, np.ndarray]] | None = None,
+    keep_clear: Callable[[np.ndarray], bool] | None = None,
 ) -> list[RoomObject]:
-    """8–15 pieces on the floor, inside the room, apart, and out of the inflated capture ring."""
-    W, D, _ = size
-    n_target = int(rng.integers(8, 16))
+    """8–15 pieces on the floor, inside the room, apart, and out of the inflated capture ring.
+
+    ``n_range`` is the half-open range of the target count. ``cells`` (floor rectangles
+    ``(lo [2], hi [2])``, default the room's own) are where pieces may stand: each try picks one
+    (a single cell draws nothing, so a room's random stream is the same as before kinds existed);
+    ``keep_clear(quad)`` replaces the ring test (a walk's corridor of free space, for example).
+    """
+    n_target = int(rng.integers(*n_range))
     n_dup = int(rng.integers(2, 4))
     labels = [str(x) for x in rng.permutation(sorted(CATEGORIES))]
     dups = [str(x) for x in rng.permutation(sorted(REPEATABLE))][:n_dup]
@@ -202,13 +242,13 @@ def _place_objects(
     queue = [lab for lab in main if lab in big] + pairs + [lab for lab in main if lab not in big]
     queue += [lab for lab in labels if lab not in queue]
     clearance = ring_semi + RING_CLEARANCE_M
+    if keep_clear is None:
+        def keep_clear(quad: np.ndarray) -> bool:
+            return _outside_ring(quad, ring_centre, clearance)
     placed: list[tuple[str, np.ndarray, RoomObject]] = []
     counts: dict[str, int] = {}
-    lo = origin[:2] + WALL_GAP_M
-    hi = origin[:2] + size[:2] - WALL_GAP_M
-    walls = [  # (outward normal yaw for local +y, fixed coordinate axis, value)
-        (-math.pi / 2, 1, lo[1]), (math.pi / 2, 1, hi[1]), (math.pi, 0, lo[0]), (0.0, 0, hi[0]),
-    ]  # fmt: skip
+    boxes = cells or [(origin[:2], origin[:2] + size[:2])]
+    areas = np.array([float(np.prod(b - a)) for a, b in boxes])
     for label in queue:
         if len(placed) >= n_target:
             break
@@ -220,6 +260,11 @@ def _place_objects(
         vmin, vmax = verts.min(0), verts.max(0)
         half = np.maximum(np.abs(vmin[:2]), np.abs(vmax[:2]))
         for _ in range(300):
+            cell = 0 if len(boxes) == 1 else int(rng.choice(len(boxes), p=areas / areas.sum()))
+            lo, hi = boxes[cell][0] + WALL_GAP_M, boxes[cell][1] - WALL_GAP_M
+            walls = [  # (outward normal yaw for local +y, fixed coordinate axis, value)
+                (-math.pi / 2, 1, lo[1]), (math.pi / 2, 1, hi[1]), (math.pi, 0, lo[0]), (0.0, 0, hi[0]),
+            ]  # fmt: skip
             if wall:
                 # local +y (the back) points to the wall: R(yaw)·(0,1) = outward wall normal
                 ny_yaw, axis, value = walls[int(rng.integers(0, 4))]
@@ -236,7 +281,7 @@ def _place_objects(
             quad = _footprint(np.append(pos, 0.0), half, yaw)
             if (quad < lo - 1e-9).any() or (quad > hi + 1e-9).any():
                 continue
-            if not _outside_ring(quad, ring_centre, clearance):
+            if not keep_clear(quad):
                 continue
             grown = _footprint(np.append(pos, 0.0), half + OBJECT_GAP_M / 2, yaw)
             if any(_rects_overlap(grown, q) for _, q, _ in placed):
@@ -283,9 +328,19 @@ def _c2w_from_heading(position: np.ndarray, yaw: float, pitch: float, roll: floa
 
 
 def _captures(
-    rng: np.random.Generator, ring_centre: np.ndarray, ring_semi: np.ndarray, n: int
+    rng: np.random.Generator,
+    ring_centre: np.ndarray,
+    ring_semi: np.ndarray,
+    n: int,
+    *,
+    inward: bool = False,
+    height: tuple[float, float] = (1.35, 1.6),
 ) -> np.ndarray:
-    """A walk once around the capture ring, looking outward with a sweeping heading."""
+    """A walk once around the capture ring, looking outward (or ``inward``) with a sweeping heading.
+
+    A hall looks inward: its furniture stands between the ring and the far walls, so a view across
+    the hall holds many objects (a room looks outward at the nearby walls and their furniture).
+    """
     theta0 = rng.uniform(-math.pi, math.pi)
     direction = 1.0 if rng.random() < 0.5 else -1.0
     sweep_phase = rng.uniform(0, 2 * math.pi)
@@ -295,34 +350,49 @@ def _captures(
         r = 1.0 + rng.uniform(-0.04, 0.04)
         p = np.array([ring_centre[0] + r * ring_semi[0] * math.cos(th),
                       ring_centre[1] + r * ring_semi[1] * math.sin(th),
-                      rng.uniform(1.35, 1.6)])  # fmt: skip
-        yaw = th + math.radians(50.0) * math.sin(3.0 * th + sweep_phase) + rng.uniform(-0.05, 0.05)
+                      rng.uniform(*height)])  # fmt: skip
+        yaw = th + (math.pi if inward else 0.0) + math.radians(50.0) * math.sin(3.0 * th + sweep_phase) + rng.uniform(-0.05, 0.05)
         pitch = math.radians(rng.uniform(-25.0, -8.0))
         roll = math.radians(rng.uniform(-2.0, 2.0))
         poses.append(_c2w_from_heading(p, yaw, pitch, roll))
     return np.stack(poses)
 
 
-def build_room(seed: int, *, scene_id: str | None = None) -> Room:
-    """Build (in memory) the room of ``seed``: shell, objects, capture poses. See ``make_room``."""
+def build_room(seed: int, *, scene_id: str | None = None, kind: str = "room") -> Room:
+    """Build (in memory) the scene of ``seed`` and ``kind``: shell, objects, capture poses.
+
+    ``kind`` is one of :data:`KINDS` (see ``make_room``); "room" is the original single room and
+    keeps its exact random stream, so its files are byte-identical to those written before kinds.
+    """
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    if kind not in KINDS:
+        raise ValueError(f"kind must be one of {list(KINDS)}, got {kind!r}")
     rng = np.random.Generator(np.random.PCG64(int(seed)))
-    size = np.array([rng.uniform(4.0, 8.0), rng.uniform(4.0, 8.0), rng.uniform(2.5, 3.0)])
-    origin = np.array([rng.uniform(-2.0, 2.0), rng.uniform(-2.0, 2.0), 0.0])
+    if kind in ("corridor", "apartment"):
+        from dyn3d.scenes.synthetic.kinds import build_walk_scene
+
+        return build_walk_scene(rng, int(seed), scene_id or room_scene_id(seed, kind), kind)
+    hall = kind == "hall"
+    if hall:  # an open hall of 15–25 m: a wider ring, more furniture, views across the floor
+        size = np.array([rng.uniform(15.0, 25.0), rng.uniform(12.0, 20.0), rng.uniform(3.5, 5.0)])
+        origin = np.array([rng.uniform(-4.0, 4.0), rng.uniform(-4.0, 4.0), 0.0])
+    else:
+        size = np.array([rng.uniform(4.0, 8.0), rng.uniform(4.0, 8.0), rng.uniform(2.5, 3.0)])
+        origin = np.array([rng.uniform(-2.0, 2.0), rng.uniform(-2.0, 2.0), 0.0])
     planes = _shell(rng, origin, size)
     noise = Noise(rng)
     centre = origin + size / 2
-    ring_semi = RING_FRACTION * size[:2]
-    capture_c2w = _captures(rng, centre, ring_semi, NUM_CAPTURES)
+    ring_semi = (HALL_RING_FRACTION if hall else RING_FRACTION) * size[:2]
+    capture_c2w = _captures(rng, centre, ring_semi, NUM_CAPTURES, inward=hall)
     # The capture ring (inflated by RING_CLEARANCE_M) is kept free of furniture. The smooth path
     # (K-means of these poses) runs along it, and the rotation and translation trajectories start
     # inside it and stay inside it (the translation covers 0.35 of the room depth from the ring
-    # toward the centre, which ends before the opposite side of the ring, geometry.md §5.5).
-    objects = _place_objects(rng, origin, size, centre, ring_semi)
+    # toward the centre: 1.6 ring semi-axes in a room, 1.06 in a hall, so it ends before the
+    # opposite side of the ring, geometry.md §5.5).
+    objects = _place_objects(rng, origin, size, centre, ring_semi, n_range=(14, 23) if hall else (8, 16))
     bad = np.zeros(NUM_CAPTURES, dtype=bool)
     bad[rng.choice(np.arange(1, NUM_CAPTURES - 1), size=2, replace=False)] = True
-    test_c2w = _captures(rng, centre, ring_semi * 0.9, 4)
-    return Room(int(seed), scene_id or room_scene_id(seed), size, origin, planes, objects,
-                capture_c2w, bad, test_c2w, noise)  # fmt: skip
-
+    test_c2w = _captures(rng, centre, ring_semi * 0.9, 4, inward=hall)
+    return Room(int(seed), scene_id or room_scene_id(seed, kind), size, origin, planes, objects,
+                capture_c2w, bad, test_c2w, noise, kind=kind, ring_semi=ring_semi)  # fmt: skip

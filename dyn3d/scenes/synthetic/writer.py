@@ -30,6 +30,7 @@ __all__ = [
     "DEFAULT_NUM_GAUSSIANS",
     "GENERATOR_NAME",
     "GENERATOR_VERSION",
+    "KIND_GAUSSIANS",
     "make_room",
 ]
 
@@ -41,6 +42,16 @@ GENERATOR_VERSION = "1"
 #: Default Gaussian budget of a room. A 6 × 6 m room then has about 7.5 cm between neighbours, enough
 #: for 160–320 px renders, and renders quickly on 2 CPU cores (docs/scenes.md).
 DEFAULT_NUM_GAUSSIANS = 32_000
+
+#: Default Gaussian budget of each kind: about the room's spacing on the larger surfaces (a hall
+#: has about 7 times a room's surface; 3 times the budget keeps its spacing near 10 cm, which its
+#: longer viewing distances hide, and keeps its renders cheap).
+KIND_GAUSSIANS: dict[str, int] = {
+    "room": DEFAULT_NUM_GAUSSIANS,
+    "apartment": 2 * DEFAULT_NUM_GAUSSIANS,
+    "corridor": 3 * DEFAULT_NUM_GAUSSIANS // 2,
+    "hall": 3 * DEFAULT_NUM_GAUSSIANS,
+}
 
 #: Capture camera (pinhole, ScanNet++ DSLR resolution); fx = 0.6·w → 79.6° horizontal field of view.
 CAPTURE_WIDTH, CAPTURE_HEIGHT = 1752, 1168
@@ -64,6 +75,15 @@ def _dump_json(path: Path, data: Any) -> None:
     # json.dumps' own defaults (ASCII escapes), not dyn3d.io.atomic.json_text (UTF-8): the exact text
     # of every room written so far, so a scene id with non-ASCII letters keeps its bytes too.
     path.write_text(json.dumps(data, indent=1, sort_keys=False) + "\n", encoding="utf-8")
+
+
+def _capture_facts(room: Room) -> dict[str, Any]:
+    """How the scene was captured; a room writes exactly the keys it always wrote (byte-identical)."""
+    if room.kind == "room":
+        return {"capture_ring_semi_axes": _r(RING_FRACTION * room.size[:2])}
+    if room.walk is None:  # a hall: a wider ring, looking inward
+        return {"kind": room.kind, "capture_ring_semi_axes": _r(room.ring_semi)}
+    return {"kind": room.kind, "capture_walk": _r(room.walk[::20], 3)}  # one point a metre
 
 
 def _object_obb(obj: RoomObject) -> dict[str, Any]:
@@ -99,16 +119,21 @@ def make_room(
     out_dir: str | Path,
     *,
     scene_id: str | None = None,
-    num_gaussians: int = DEFAULT_NUM_GAUSSIANS,
+    num_gaussians: int | None = None,
+    kind: str = "room",
 ) -> Path:
-    """Write the procedural room of ``seed`` under ``out_dir`` in the ScanNet++ + splatfacto layout.
+    """Write the procedural scene of ``seed`` under ``out_dir`` in the ScanNet++ + splatfacto layout.
 
     Args:
-        seed: non-negative integer; the same seed gives byte-identical files.
+        seed: non-negative integer; the same seed (and kind) gives byte-identical files.
         out_dir: parent folder; the scene is written to ``out_dir / scene_id``.
         scene_id: folder name (default :func:`~dyn3d.scenes.synthetic.layout.room_scene_id`,
-            e.g. ``synth_00007``).
-        num_gaussians: approximate Gaussian budget (default :data:`DEFAULT_NUM_GAUSSIANS`).
+            e.g. ``synth_00007``, ``synth_hall_00007``).
+        num_gaussians: approximate Gaussian budget; None = :data:`KIND_GAUSSIANS` of the kind
+            (a room :data:`DEFAULT_NUM_GAUSSIANS`, larger kinds proportionally more, so the
+            spacing between Gaussians stays 7–10 cm).
+        kind: "room" (one room, 4–8 m), "apartment" (two rooms and a corridor, 10.5–16.5 m),
+            "corridor" (12–28 m), "hall" (15–25 m); see docs/scenes.md.
 
     Returns:
         The scene directory, ready for :func:`dyn3d.scenes.load_scene`.
@@ -121,9 +146,13 @@ def make_room(
         ...     8 <= len(scene.objects) <= 15, scene.scene_id
         (True, 'synth_00003')
     """
-    if not isinstance(num_gaussians, int) or num_gaussians < 100:
+    if kind not in KIND_GAUSSIANS:
+        raise ValueError(f"kind must be one of {list(KIND_GAUSSIANS)}, got {kind!r}")
+    if num_gaussians is None:
+        num_gaussians = KIND_GAUSSIANS[kind]
+    if isinstance(num_gaussians, bool) or not isinstance(num_gaussians, int) or num_gaussians < 100:
         raise ValueError(f"num_gaussians must be an integer >= 100, got {num_gaussians!r}")
-    room = build_room(seed, scene_id=scene_id)
+    room = build_room(seed, scene_id=scene_id, kind=kind)
     final = Path(out_dir) / room.scene_id
     # Written into a sibling temporary folder and renamed into place, so an interrupted call never
     # leaves a half-written scene that a resuming build would take for a finished one.
@@ -200,7 +229,7 @@ def _write_room(room: Room, root: Path, num_gaussians: int) -> None:
         "num_gaussians": int(n), "gaussian_spacing_m": _r(room.gaussian_spacing),
         "objects": [{"object_id": o.object_id, "label": o.label, "colour": _r(o.colour),
                      "segments": object_segs[o.object_id]} for o in room.objects],
-        "capture_ring_semi_axes": _r(RING_FRACTION * room.size[:2]),
+        **_capture_facts(room),
     })  # fmt: skip
     # last: segments_anno.json is what marks a folder as a scene (an interrupted temp folder is not)
     _dump_json(root / "scans" / "segments_anno.json",

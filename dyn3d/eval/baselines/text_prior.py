@@ -1,0 +1,113 @@
+"""The text prior: the blind baseline that knows only what a model is shown.
+
+A model sees the prompt (the question stem and its options) and the frames. ``text-prior`` ignores
+the frames and answers from answer-text frequencies of a training split, keyed on the stem:
+
+1. the normalised stem (lower-case, whitespace collapsed);
+2. the stem with every number masked (``#``), so "between frame 1 and 8" and "… 2 and 7" share counts;
+3. the option texts' frequency as answers over the whole training split;
+4. a fixed letter (``A``).
+
+At each level the options tied at the highest count (> 0) stay candidates for the next level. It never
+reads ``type_id``, ``trajectory_name``, ``is_trap`` or any other field of the question row: at test
+time it reads only :attr:`Query.prompt` and :attr:`Query.options`, and in training only the question
+text and the gold answer. B1, B4 and B5 share one stem and one option set, so it answers them alike:
+it cannot be right on both the rotation trap B4 and the translation trap B5 of a scene.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+
+from dyn3d.bench.text_prior import StemPrior, mask_numbers
+from dyn3d.bench.text_prior import normalize_text as normalize_stem
+from dyn3d.eval.parse import question_options, split_question
+from dyn3d.eval.prompt import INSTRUCTION
+from dyn3d.io.jsonl import iter_jsonl
+from dyn3d.models.base import Query
+from dyn3d.spec import OPTION_LETTERS
+
+__all__ = ["TextPriorBaseline", "normalize_stem", "mask_numbers", "prompt_stem", "gold_text"]
+
+FALLBACK_LETTER = OPTION_LETTERS[0]
+
+
+def prompt_stem(prompt: str) -> str:
+    """The question stem of a prompt as posed (the instruction and the option lines removed).
+
+    Example:
+        >>> prompt_stem("How far?\\nA. 1 m\\nB. 2 m\\n\\nPlease answer with the option letter.")
+        'How far?'
+    """
+    text = str(prompt).rstrip()
+    if text.endswith(INSTRUCTION):
+        text = text[: -len(INSTRUCTION)]
+    return split_question(text.rstrip())[0]
+
+
+def gold_text(row: dict) -> str | None:
+    """The gold answer's text of a training row: ``answer_text``, else the ``correct_answer`` option.
+
+    Example:
+        >>> gold_text({"question": "Q?\\nA. x\\nB. y", "correct_answer": "B"})
+        'y'
+    """
+    if row.get("answer_text") is not None:
+        return str(row["answer_text"])
+    gold = str(row.get("correct_answer", "")).strip().upper()
+    opts = question_options(row)
+    i = ord(gold) - ord("A") if len(gold) == 1 else -1
+    return opts[i] if 0 <= i < len(opts) else None
+
+
+class TextPriorBaseline:
+    """Most frequent answer text per question stem (back-off: masked stem, overall, letter A).
+
+    Args:
+        training: ``(question stem, answer text)`` pairs of a training split.
+
+    Example:
+        >>> prior = TextPriorBaseline([("How far?", "1 m"), ("How far?", "1 m"), ("How far?", "2 m")])
+        >>> q = Query("q", (), "How far?\\nA. 2 m\\nB. 1 m\\n\\nPlease answer with the option letter.",
+        ...           options=("2 m", "1 m"))
+        >>> prior.answer([q])
+        ['B']
+    """
+
+    name = "text-prior"
+
+    def __init__(self, training: Iterable[tuple[str, str]]) -> None:
+        # The counting and back-off are the build statistics' stem prior (one home); this class adds
+        # only the evaluation side: reading a posed prompt and answering with a letter.
+        self.prior = StemPrior(training)
+
+    @classmethod
+    def from_jsonl(cls, path: str | Path) -> TextPriorBaseline:
+        """Fit on a questions file (benchmark.md §9.1): only ``question`` and the gold answer are read.
+
+        Raises:
+            ValueError: the file is missing or empty, a line is not JSON, or no row gives an answer.
+        """
+        path = Path(path)
+        pairs = []
+        for _, row in iter_jsonl(path, what="text-prior: training split"):
+            text = gold_text(row)
+            if text is not None:
+                pairs.append((split_question(str(row.get("question", "")))[0], text))
+        if not pairs:
+            raise ValueError(f"text-prior: {path} has no training question with an answer (empty file?)")
+        return cls(pairs)
+
+    def choose(self, prompt: str, options: Sequence[str]) -> int:
+        """Index of the option the prior picks for ``prompt`` (0 = ``A`` when nothing is known)."""
+        return self.prior.choose(prompt_stem(prompt), options)
+
+    def answer(self, queries: Sequence[Query]) -> list[str]:
+        out = []
+        for q in queries:
+            if not q.options:
+                out.append(FALLBACK_LETTER)
+                continue
+            out.append(OPTION_LETTERS[self.choose(q.prompt, q.options)])
+        return out

@@ -1,0 +1,78 @@
+"""Bootstrap CIs (dyn3d.eval.stats) and the vision-ablation table (dyn3d.eval.report.vision_ablation)."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from dyn3d.eval.report import vision_ablation, vision_ablation_markdown, write_vision_ablation
+from dyn3d.eval.stats import bootstrap_ci, paired_bootstrap_diff
+
+
+def test_bootstrap_ci_matches_the_normal_approximation():
+    rng = np.random.default_rng(1)
+    x = (rng.random(400) < 0.3).astype(float)
+    lo, hi = bootstrap_ci(x, n_boot=4000, seed=3)
+    p, se = x.mean(), math.sqrt(x.mean() * (1 - x.mean()) / x.size)
+    # independent oracle: the Wald interval p ± 1.96 se (close for n = 400)
+    assert lo == pytest.approx(p - 1.96 * se, abs=0.01) and hi == pytest.approx(p + 1.96 * se, abs=0.01)
+    assert bootstrap_ci(x, seed=3) == bootstrap_ci(x, seed=3)  # seeded
+    assert bootstrap_ci(x, seed=3) != bootstrap_ci(x, seed=4)
+
+
+def test_paired_diff_is_paired():
+    rng = np.random.default_rng(0)
+    a = (rng.random(300) < 0.6).astype(int)
+    b = a.copy()
+    b[:30] = 0  # b = a with at most 30 right answers removed: a strongly correlated pair
+    mean, lo, hi = paired_bootstrap_diff(a, b, seed=1)
+    assert mean == pytest.approx((a - b).mean())
+    # paired: the CI follows sd(a − b)/√n, far narrower than two independent accuracies would give
+    d = a - b
+    half = 1.96 * d.std() / math.sqrt(d.size)
+    assert hi - lo == pytest.approx(2 * half, rel=0.2)
+    unpaired_half = 1.96 * math.sqrt(a.var() / a.size + b.var() / b.size)
+    assert hi - lo < unpaired_half
+    assert lo > 0
+
+
+def test_bad_bootstrap_inputs():
+    with pytest.raises(ValueError, match="no values"):
+        bootstrap_ci([])
+    with pytest.raises(ValueError, match="align them by question"):
+        paired_bootstrap_diff([1, 0], [1])
+    with pytest.raises(ValueError, match="level"):
+        bootstrap_ci([1], level=95)
+
+
+def _rows(correct, dims):
+    return [{"id": f"q{i}", "dimension": d, "is_correct": bool(c), "model": "m", "predicted_answer": "A"}
+            for i, (c, d) in enumerate(zip(correct, dims))]
+
+
+def test_vision_ablation_table(tmp_path):
+    dims = ["kinematic"] * 40 + ["spatial"] * 20
+    real = _rows([1] * 30 + [0] * 10 + [1] * 10 + [0] * 10, dims)
+    swapped = _rows([1] * 10 + [0] * 30 + [1] * 10 + [0] * 10, dims)
+    blank = _rows([0] * 60, dims)[:50]  # only 50 questions answered: pairs use the common ids
+    folder = tmp_path / "swapped"
+    folder.mkdir()
+    (folder / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in swapped))
+    t = vision_ablation({"real": real, "swapped": folder, "blank": blank}, n_boot=500)
+    by = {(c["contrast"], c["dimension"]): c for c in t["contrasts"]}
+    k = by[("real − swapped", "kinematic")]
+    assert (k["n"], k["diff"]) == (40, pytest.approx(0.5)) and k["lo"] > 0
+    s = by[("real − swapped", "spatial")]
+    assert s["diff"] == 0 and s["lo"] == s["hi"] == 0  # identical answers: no gap, no spread
+    assert by[("real − blank", "overall")]["n"] == 50
+    assert not any(c["mode"] == "shuffled" for c in t["contrasts"])  # not run: left out
+    assert t["accuracy"]["real"]["kinematic"] == {"accuracy": 0.75, "n": 40}
+    md = vision_ablation_markdown(t)
+    assert "| real − swapped | reads the motion | +50.0 [" in md and "(n=40)" in md
+    paths = write_vision_ablation(t, tmp_path)
+    assert [p.name for p in paths] == ["vision_ablation.json", "vision_ablation.md"]
+    with pytest.raises(ValueError, match="frames mode 'real'"):
+        vision_ablation({"swapped": swapped})
+    with pytest.raises(ValueError, match="does not exist"):
+        vision_ablation({"real": tmp_path / "nowhere"})

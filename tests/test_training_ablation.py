@@ -1,0 +1,111 @@
+"""The training ablation (issue 11 §2): its setting, its training rows, and the quick path end to end on
+the ``micro`` setting (layout of the outputs, checkpoints loadable through ``hf:``, resume)."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import pytest
+
+from dyn3d.experiments import training_ablation as ta
+
+
+def test_settings_are_named_and_reproducible():
+    s = ta.get_setting(ta.TRAINING_SETTING)
+    assert s.types == ("B1", "B3", "B4", "B5", "B6", "B17", "B18", "B19") and len(s.seeds) >= 3
+    assert s.heldout_seed >= s.train_rooms  # held-out rooms never share a seed with training rooms
+    # build_args are arguments `dyn3d bench build` accepts, and they carry the setting's render size
+    from dyn3d.cli import build_parser
+
+    args = build_parser().parse_args(["bench", "build", *s.build_args(), "--synthetic", "2", "--out", "x"])
+    assert (args.width, args.height, args.fps, args.room_gaussians) == (s.width, s.height, s.fps, s.room_gaussians)
+    assert s.eval_args() == ["--protocol", "likelihood", "--types", "B1,B3,B4,B5,B6,B17,B18,B19"]
+    assert ta.get_setting("micro", seeds=(4,)).seeds == (4,)
+    with pytest.raises(ValueError, match="unknown training setting 'nope'; known: cpu-kinematic-v1"):
+        ta.get_setting("nope")
+
+
+def test_bench_build_trajectory_frames_flag():
+    from dyn3d.cli.bench_build import _trajectory_frames
+
+    assert _trajectory_frames("fast=30, slow=180") == {"fast": 30, "slow": 180}
+    with pytest.raises(ValueError, match="'fast:30' is not NAME=N"):
+        _trajectory_frames("fast:30")
+
+
+def test_option_orders_keep_the_answer_text():
+    row = {"id": "q1", "question": "How far?\nA. near\nB. far\nC. very far\nD. none", "correct_answer": "B",
+           "options": ["A. near", "B. far", "C. very far", "D. none"]}
+    orders = ta._option_orders(row, 4, seed=0)
+    assert len(orders) == 4 and len({tuple(o) for o, _ in orders}) == 4
+    assert orders[0] == (["near", "far", "very far", "none"], "B")
+    for opts, letter in orders:  # the letter always points at the same answer text
+        assert opts["ABCD".index(letter)] == "far"
+    assert ta._option_orders(row, 4, seed=0) == orders  # seeded
+
+
+def test_response_layout_is_read_by_both_parsers():
+    from dyn3d.rl.parse import parse_one
+    from dyn3d.rl.rewards import kinematic_reward
+    from dyn3d.rl.rewards.truth import MotionTruth
+
+    mt = {"total_distance": 6.25, "displacement_distance": 1.46, "displacement_vector": [-1.46, -0.01, 0.02],
+          "rotation_angle": 449.03, "average_speed": 1.25}
+    text = ta.response_text("translation plus rotation", "B", mt)
+    assert text.startswith("translation plus rotation\n<reasoning>\ntruth: ")
+    p = parse_one(text)
+    assert p.answer == "B" and p.reasoning is not None and p.has_answer_tag and p.cot == "translation plus rotation"
+    # the truth line is the motion truth to 2 decimals, so R_kin of it is the maximum
+    from dyn3d.rl.parse import parse_response
+
+    reward, _ = kinematic_reward(parse_response([text]), MotionTruth.from_dicts([mt]))
+    assert float(reward[0]) == pytest.approx(1.0)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(1200)
+def test_micro_run_layout_resume_and_hf_loading(tmp_path):
+    import torch
+
+    from dyn3d.eval import load_model
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        out = tmp_path / "abl"
+        table = ta.run_training_ablation_embedded(out, setting="micro", progress=False, echo=lambda _m: None)
+        assert table == out / "table.md"
+        setting = json.loads((out / "setting.json").read_text())
+        assert setting["name"] == "micro" and "--trajectory-frames" in setting["build_args"]
+        assert setting["eval_args"][:2] == ["--protocol", "likelihood"]
+        for arm in ta.ARMS:
+            assert (out / "checkpoints" / arm / "config.json").is_file(), arm
+            assert (out / "checkpoints" / arm / "seed_1" / "config.json").is_file(), arm
+        for arm in ("base_gspo", "kinematic_gspo"):
+            rows = [json.loads(x) for x in (out / "checkpoints" / arm / "logs" / "metrics.jsonl").open()]
+            assert len(rows) == 1 and "reward" in rows[0] and rows[0]["step"] == 1
+        # training and held-out rooms are disjoint builds
+        train = {json.loads(x)["scene_id"] for x in (out / "data" / "train" / "questions.jsonl").open()}
+        held = {json.loads(x)["scene_id"] for x in (out / "data" / "heldout" / "questions.jsonl").open()}
+        assert len(train) == 1 and len(held) == 1 and train.isdisjoint(held)
+        md = table.read_text()
+        for label in ta.ARM_LABELS.values():
+            assert f"| {label} | real |" in md and f"| {label} | swapped |" in md and f"| {label} | blank |" in md
+        assert "| text-prior | real |" in md and "### Targets (issue 11), as measured" in md
+        assert (out / "reward_curves.png").read_bytes()[:4] == b"\x89PNG"
+        rows = list(csv.reader((out / "table.csv").open(encoding="utf-8")))
+        assert rows[0][0] == "table" and len(rows) > 10
+        # every checkpoint loads through the hf: spec and answers
+        model = load_model(f"hf:{out / 'checkpoints' / 'kinematic_gspo'}", max_new_tokens=4)
+        q = next(json.loads(x) for x in (out / "data" / "heldout" / "questions.jsonl").open())
+        assert len(model.generate([((), q["question"])])) == 1
+        # a rerun resumes: nothing is retrained or re-evaluated
+        stamp = (out / "checkpoints" / "sft" / "model.safetensors").stat().st_mtime_ns
+        res = out / "results" / "kinematic_gspo" / "seed_1" / "likelihood_real" / "results.jsonl"
+        before = res.read_text()
+        ta.run_training_ablation_embedded(out, setting="micro", progress=False, echo=lambda _m: None)
+        assert (out / "checkpoints" / "sft" / "model.safetensors").stat().st_mtime_ns == stamp
+        assert res.read_text() == before
+    finally:
+        torch.set_num_threads(n)

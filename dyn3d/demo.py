@@ -286,7 +286,9 @@ def _findings(runs: Mapping[str, Mapping[str, list[dict[str, Any]]]], metrics: P
         f"**Collapse.** With real frames `visual-change` scores {acc('visual-change', ty='B1')} on B1 and "
         f"{acc('visual-change', ty='B4')} on the rotation trap B4 (in-place rotation: much visual change, no "
         f"displacement); `text-prior` scores {acc('text-prior', ty='B1')} and {acc('text-prior', ty='B4')}. "
-        f"Overall, `text-prior` reaches {acc('text-prior')} and `type-prior` (metadata) {acc('type-prior')}.",
+        f"Overall, `text-prior` reaches {acc('text-prior')} and `type-prior` (metadata) {acc('type-prior')}. "
+        "One held-out room holds only a few B4 questions; `python examples/table_collapse.py` measures the same "
+        "baselines per type on 3 held-out sets × 8 rooms, with CIs (docs/benchmarks.md, \"Kinematic Collapse\").",
     ]
     g = TRAINED_LABELS[-1]
     a_real, a_sw, a_bl = acc(g), acc(g, "swapped"), acc(g, "blank")

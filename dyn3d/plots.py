@@ -265,10 +265,13 @@ def plot_reward_curves(series: Mapping[str, tuple[Sequence[int], Sequence[float]
 
 
 def plot_bars(groups: Sequence[str], series: Mapping[str, Sequence[float | None]], path: str | Path, *,
-              ylabel: str = "accuracy (%)", title: str = "", chance: float | None = 25.0) -> Path:
+              ylabel: str = "accuracy (%)", title: str = "", chance: float | None = 25.0,
+              errors: Mapping[str, Sequence[tuple[float, float] | None]] | None = None) -> Path:
     """Grouped bar chart: one group per entry of ``groups``, one bar per ``series`` item (PNG).
 
     ``series``: ``{name: values}``, ``len(values) == len(groups)``; None is a missing bar.
+    ``errors``: optional ``{name: [(lo, hi) or None per group]}`` drawn as error bars (e.g. a 95 %
+    bootstrap CI, in the units of the values).
 
     Example:
         >>> import tempfile, os
@@ -283,6 +286,13 @@ def plot_bars(groups: Sequence[str], series: Mapping[str, Sequence[float | None]
     for j, (name, vals) in enumerate(series.items()):
         xs = [i - 0.4 + width * (j + 0.5) for i in range(len(groups))]
         ax.bar(xs, [float("nan") if v is None else v for v in vals], width, label=name)
+        ci = (errors or {}).get(name)
+        if ci is not None:
+            pts = [(x, v, e) for x, v, e in zip(xs, vals, ci) if v is not None and e is not None]
+            if pts:
+                ax.errorbar([x for x, _, _ in pts], [v for _, v, _ in pts],
+                            yerr=[[max(0.0, v - e[0]) for _, v, e in pts], [max(0.0, e[1] - v) for _, v, e in pts]],
+                            fmt="none", ecolor="black", elinewidth=0.8, capsize=2)
     if chance is not None:
         ax.axhline(chance, color="gray", ls="--", lw=1, label=f"chance ({chance:g} %)")
     ax.set_xticks(range(len(groups)), list(groups))

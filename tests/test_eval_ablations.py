@@ -152,7 +152,6 @@ def test_types_filter_and_frame_set_flag(bench, tmp_path, capsys):
 
 
 def test_likelihood_protocol_scores_option_texts(bench, tmp_path, tiny_vlm_dir):
-    import torch
 
     from dyn3d.eval import load_model
 
@@ -165,7 +164,8 @@ def test_likelihood_protocol_scores_option_texts(bench, tmp_path, tiny_vlm_dir):
     assert r["protocol"] == "likelihood" and len(r["option_loglik_sum"]) == 4
     assert r["predicted_answer"] == "ABCD"[int(np.argmax(r["option_loglik_sum"]))]
 
-    # independent oracle: the whole exchange through the model's forward, continuation tokens summed
+    # independent oracle: the whole exchange through the model's forward, the option text's tokens
+    # summed (not the end-of-turn tokens after it: lmms-eval's continuation is the option text)
     q = json.loads(next(x for x in (bench / "questions.jsonl").read_text().splitlines()
                         if json.loads(x)["id"] == r["id"]))
     from dyn3d.eval.parse import question_options
@@ -173,11 +173,35 @@ def test_likelihood_protocol_scores_option_texts(bench, tmp_path, tiny_vlm_dir):
 
     frames, prompt = [Path(p) for p in r["frame_paths"]], build_prompt(q["question"])
     for k, option in enumerate(question_options(q)):
-        full = policy.encode([(frames, prompt, option)])
-        n_prompt = policy.encode([(frames, prompt)])["input_ids"].shape[1]
-        with torch.no_grad():
-            logp = policy.model(**full).logits[0].float().log_softmax(-1)
-        ids = full["input_ids"][0]
-        want = sum(float(logp[i - 1, ids[i]]) for i in range(n_prompt, len(ids)))
+        want, n = _full_forward_loglik(policy, frames, prompt, option)
         assert r["option_loglik_sum"][k] == pytest.approx(want, abs=1e-3)
-        assert r["option_loglik_mean"][k] == pytest.approx(want / (len(ids) - n_prompt), abs=1e-3)
+        assert r["option_loglik_mean"][k] == pytest.approx(want / n, abs=1e-3)
+
+
+def _full_forward_loglik(policy, frames, prompt, option):
+    """Summed log-probability of ``option``'s tokens after the prompt, from one uncached forward of
+    the whole exchange, and their count."""
+    import torch
+
+    full = policy.encode([(frames, prompt, option)])
+    n_prompt = policy.encode([(frames, prompt)])["input_ids"].shape[1]
+    n = len(policy.tokenizer(option, add_special_tokens=False)["input_ids"])
+    with torch.no_grad():
+        logp = policy.model(**full).logits[0].float().log_softmax(-1)
+    ids = full["input_ids"][0]
+    assert policy.tokenizer.decode(ids[n_prompt : n_prompt + n]) == option
+    return sum(float(logp[i - 1, ids[i]]) for i in range(n_prompt, n_prompt + n)), n
+
+
+def test_cached_option_scoring_matches_full_forward(bench, tiny_vlm_any_dir):
+    """The context's key/value cache shared by the options (multimodal RoPE offsets included) gives
+    what one full forward per option gives, in all three Qwen-VL families."""
+    from dyn3d.eval import load_model
+
+    policy = load_model(f"hf:{tiny_vlm_any_dir}", max_pixels=56 * 56, device="cpu")
+    frames = sorted((bench / "frames").rglob("*.jpg"))[:3]
+    options = ["to the left", "B", "rotation plus 90 degrees", "no"]  # different token counts
+    stats = policy.option_loglikelihood_stats(frames, "Which way? Answer.", options)
+    for (got, n_got), option in zip(stats, options, strict=True):
+        want, n = _full_forward_loglik(policy, frames, "Which way? Answer.", option)
+        assert n_got == n and got == pytest.approx(want, abs=1e-4)

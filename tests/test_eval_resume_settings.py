@@ -53,6 +53,18 @@ def test_settings_are_stored_and_a_different_resume_refuses_naming_them(tmp_path
     assert m.asked == []
 
 
+def test_a_resume_with_another_model_spec_or_frames_mode_refuses(tmp_path):
+    data = write_rows(tmp_path / "d", synthetic_rows(3))
+    out = tmp_path / "o"
+    _eval(data, out, Counting())
+    before = (out / "results.jsonl").read_bytes()
+    with pytest.raises(ValueError, match=r"model='counting'.*'random:7'.*--force-new"):
+        evaluate(data, Counting(), out, model_name="random:7", progress=False, plots=False)
+    with pytest.raises(ValueError, match=r"frames_mode='real'.*'blank'.*--force-new"):
+        _eval(data, out, Counting(), frames_mode="blank")
+    assert (out / "results.jsonl").read_bytes() == before
+
+
 def test_cli_force_new_starts_over_in_a_sibling_folder(tmp_path, capsys):
     data = write_rows(tmp_path / "d", synthetic_rows(4))
     out = tmp_path / "o"

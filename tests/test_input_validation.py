@@ -214,7 +214,8 @@ def test_render_problems_names_each_bad_frame():
 
 
 @pytest.mark.slow
-def test_build_fails_a_video_that_shows_only_background(tmp_path):
+def test_build_fails_a_scene_whose_every_video_shows_only_background(tmp_path):
+    # one such video alone is left out and the others build: tests/test_build_qc_video.py
     import _build_fixtures as BF
 
     from dyn3d.bench.build import build
@@ -223,14 +224,15 @@ def test_build_fails_a_video_that_shows_only_background(tmp_path):
 
     def trajectories(scene, cfg):
         t = BF.short_trajectories(scene, cfg)
-        t["rotation"][:, :3, 3] += np.array([1e4, 0.0, 0.0])  # far outside the room: nothing in view
+        for c2w in t.values():  # 10 km ahead of each view: the room is behind every camera
+            c2w[:, :3, 3] += 1e4 * c2w[:, :3, 2]
         return t
 
     rep = build([room], tmp_path / "out", BF.tiny_config(), trajectory_fn=trajectories, progress=False,
                 merge_outputs=False)
     msg = rep.failed[room.name]
-    assert msg.startswith("QCError: QC failed for video synth_00000:rotation: frame ")
-    assert "entirely background (max alpha 0 < 0.001)" in msg
+    assert msg.startswith("QCError: QC failed for every video of synth_00000: smooth: frame "), msg
+    assert "; rotation: frame " in msg and "entirely background (max alpha 0 < 0.001)" in msg
     assert not (tmp_path / "out" / "scenes" / room.name / "questions.jsonl").exists()
     assert not (tmp_path / "out" / "scenes" / room.name / "DONE.json").exists()
 

@@ -42,6 +42,9 @@ class _Stub(BaseHTTPRequestHandler):
         action = action or _ok()
         if callable(action):
             action = action(body)
+        if action == "hangup":  # close the connection without a response (a crashed worker)
+            self.close_connection = True
+            return
         if action == "trickle":  # valid headers, then one byte every 0.2 s
             self.send_response(200)
             self.send_header("Content-Length", "1000")
@@ -102,6 +105,17 @@ def test_retries_on_429_5xx_bad_json_and_missing_choices(server):
     (out,) = _model(server, retries=4).generate([([], "Q?")])
     assert out == "Answer: C" and not isinstance(out, FailedResponse)
     assert len(_Stub.received) == 5
+
+
+def test_retries_on_a_timeout_and_a_dropped_connection(server):
+    _Stub.script = ["trickle", "hangup", _ok("Answer: D")]
+    t0 = time.perf_counter()
+    (out,) = _model(server, retries=2, timeout=0.5).generate([([], "Q?")])
+    assert out == "Answer: D" and len(_Stub.received) == 3
+    assert time.perf_counter() - t0 < 3.0  # one 0.5 s deadline, not the trickle's 200 s
+    _Stub.script, _Stub.received = ["hangup"] * 3, []
+    (out,) = _model(server, retries=1).generate([([], "Q?")])
+    assert isinstance(out, FailedResponse) and "connection failed" in out.error and len(_Stub.received) == 2
 
 
 def test_other_http_errors_are_not_retried(server):

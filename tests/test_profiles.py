@@ -30,11 +30,16 @@ def test_unknown_profile_is_one_line(tmp_path, capsys):
 
 
 def test_paper_rates_reproduce_the_papers_counts():
+    from dyn3d.bench.profiles import PAPER_FIT_GENERATED
+
     p = get_profile("paper")
     assert BuildConfig().profile == "paper"  # the default
-    assert round(167 * p.keep_rate["B4"]) == 147 and round(167 * p.keep_rate["B5"]) == 21
-    assert round(835 * p.keep_rate["B18"]) == 579 and "B17" not in p.keep_rate
-    assert round(5 * 835 * p.keep_rate["B1"]) + 168 == 3023  # kinematic: five types plus the traps
+    # rates × what the 167-scene plan generates = the paper's counts (§4.3)
+    assert round(PAPER_FIT_GENERATED["B4"] * p.keep_rate["B4"]) == 147
+    assert round(PAPER_FIT_GENERATED["B5"] * p.keep_rate["B5"]) == 21
+    assert round(PAPER_FIT_GENERATED["B18"] * p.keep_rate["B18"]) == 579 and "B17" not in p.keep_rate
+    assert round(PAPER_FIT_GENERATED["kinematic"] * p.keep_rate["B1"]) + 168 == 3023  # five types plus the traps
+    assert round(PAPER_FIT_GENERATED["spatial"] * p.keep_rate["B16"]) == 11626
 
 
 def test_keep_rates_are_seeded_per_question():
@@ -102,7 +107,15 @@ def test_plan_matches_the_rendered_build(tmp_path):
     plan = plan_questions([root], cfg, trajectory_fn=BF.short_trajectories, progress=False)
     built = {r["id"]: r["answer_text"] for r in read_jsonl(tmp_path / "b" / "questions.jsonl")}
     planned = {r["id"]: r["answer_text"] for r in plan["rows"]}
-    assert rep.built and {k: v for k, v in built.items() if ":B16:" not in k} == planned  # all but B16
+
+    def no_b16(d):
+        return {k: v for k, v in d.items() if ":B16:" not in k}
+
+    # all but B16 is the build's; B16 comes from mesh depths instead of the splat's rendered depth
+    # (an estimate: docs/benchmarks.md compares the two on rendered scenes)
+    assert rep.built and no_b16(built) == no_b16(planned)
+    plain = plan_questions([root], cfg, trajectory_fn=BF.short_trajectories, progress=False, plan_b16=False)
+    assert {r["id"]: r["answer_text"] for r in plain["rows"]} == no_b16(planned)
     write_plan(plan, tmp_path / "p")
     assert json.loads((tmp_path / "p" / "plan.json").read_text())["num_questions"] == len(planned)
     assert "question plan" in (tmp_path / "p" / "plan.md").read_text()

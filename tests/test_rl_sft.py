@@ -36,7 +36,7 @@ def _cfg(model_dir, out, **kw):
 
 def test_answer_only_labels(tiny_vlm_dir, tmp_path):
     """The loss covers exactly the assistant turn: letter + end-of-turn tokens, not the prompt."""
-    from dyn3d.rl.sft import _answer_ids
+    from dyn3d.models.policy import assistant_turn_ids
 
     sft = AnswerOnlySFT(
         _cfg(tiny_vlm_dir, tmp_path, max_steps=1), train_dataset=SFTDataset(_sft_rows(2))
@@ -46,7 +46,7 @@ def test_answer_only_labels(tiny_vlm_dir, tmp_path):
     assert tok.decode(ans) == "A<|im_end|>\n"
     assert tok.decode(enc["input_ids"][0]).endswith("<|im_start|>assistant\n")
     msgs = [{"role": "user", "content": [{"type": "text", "text": "q"}]}]
-    assert tok.decode(_answer_ids(sft.processor, msgs, "C", "row")) == "C<|im_end|>\n"
+    assert tok.decode(assistant_turn_ids(sft.processor, msgs, "C")) == "C<|im_end|>\n"
     # loss equals the mean NLL of those tokens computed by hand from the full sequence
     from dyn3d.rl.collate import collate_prompts
 

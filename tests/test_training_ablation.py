@@ -109,3 +109,48 @@ def test_micro_run_layout_resume_and_hf_loading(tmp_path):
         assert res.read_text() == before
     finally:
         torch.set_num_threads(n)
+
+
+def test_task_graph_orders_every_arm_after_its_parent():
+    st = ta.get_setting("micro", seeds=(1, 2), generate_seeds=1)
+    tasks = ta._tasks(st)
+    assert len(tasks) == 2 * 4 + 2 * 4 + 4  # train and likelihood-evaluate 4 arms per seed; generate for seed 1
+    for task, (need, _) in tasks.items():
+        assert need <= set(tasks), task
+        if task[0] == "eval":
+            assert need == {("train", task[1], task[2])}
+    assert tasks[("train", 2, "kinematic_gspo")][0] == {("train", 2, "sft")}
+    # training before evaluation, the SFT chain first: no worker waits on an arm another could unlock
+    prio = {t: p for t, (_, p) in tasks.items()}
+    assert min(p for t, p in prio.items() if t[0] == "train") > max(p for t, p in prio.items() if t[0] == "eval")
+    assert prio[("train", 1, "sft")] > prio[("train", 1, "base_gspo")]
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(1200)
+def test_parallel_workers_give_the_same_models_and_answers(tmp_path):
+    """--jobs 2 (worker processes, 1 thread each) gives byte-identical models and the same answers as
+    --jobs 1 with 1 thread: each task writes only its own files."""
+    import torch
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        outs = {}
+        for jobs in (1, 2):
+            outs[jobs] = tmp_path / f"jobs{jobs}"
+            ta.run_training_ablation_embedded(outs[jobs], setting="micro", progress=False, echo=lambda _m: None,
+                                              jobs=jobs)
+    finally:
+        torch.set_num_threads(n)
+    for arm in ta.ARMS:
+        a, b = (outs[j] / "checkpoints" / arm / "seed_1" / "model.safetensors" for j in (1, 2))
+        assert a.read_bytes() == b.read_bytes(), arm
+    for res in sorted((outs[1] / "results").rglob("results.jsonl")):
+        other = outs[2] / res.relative_to(outs[1])
+        keep = ("id", "predicted_answer", "is_correct", "option_loglik_sum", "raw_response")
+        rows = [[{k: r.get(k) for k in keep} for r in map(json.loads, f.read_text().splitlines())]
+                for f in (res, other)]
+        assert rows[0] == rows[1], res
+    with pytest.raises(ValueError, match="jobs must be >= 1, got 0"):
+        ta.run_training_ablation_embedded(tmp_path / "x", setting="micro", jobs=0)

@@ -259,7 +259,8 @@ class BuildReport:
             the scenes of other shards or earlier calls).
         failed: ``{scene: error}`` of this call.
         skipped_trajectories: ``{scene: {trajectory: reason}}``: trajectory types a scene cannot
-            hold (no clearance for the translation, say); its other types were built.
+            hold (no clearance for the translation, say) and videos whose rendered frames failed QC
+            (entirely background or non-finite); the scene's other videos were built.
         num_questions_built: benchmark questions of the scenes built by this call.
         num_questions: benchmark questions of every finished scene in the output.
         num_scenes: finished scenes in the output.
@@ -410,14 +411,22 @@ def build_scene(
         progress: tqdm bars.
 
     Raises:
-        dyn3d.bench.qc.QCError: an answer disagrees with the independent recomputation, or a
-            rendered frame is entirely background or non-finite (:func:`~dyn3d.bench.qc.render_problems`).
+        dyn3d.bench.qc.QCError: an answer disagrees with the independent recomputation, or every
+            video has a rendered frame that is entirely background or non-finite
+            (:func:`~dyn3d.bench.qc.render_problems`). One such video alone is left out: its reason
+            goes to ``DONE.json``'s ``skipped_trajectories`` and the scene's other videos are built.
     """
     import torch
     from tqdm.auto import tqdm
 
     from dyn3d.bench.metadata import build_metadata, metadata_path, save_metadata
-    from dyn3d.bench.qc import QCError, VideoEvidence, check_questions, render_problems
+    from dyn3d.bench.qc import (
+        QCError,
+        VideoEvidence,
+        check_questions,
+        render_failure,
+        render_problems,
+    )
     from dyn3d.geometry import save_poses_json
     from dyn3d.scenes import load_scene
 
@@ -496,6 +505,7 @@ def build_scene(
         clock[stage] = clock.get(stage, 0.0) + now - tick
         tick = now
     bar = tqdm(names, desc=f"{sid}", leave=False, disable=not progress)
+    render_failed: dict[str, str] = {}  # trajectory -> why its frames failed the render QC
     for name in bar:
         c2w = trajs[name]
         n = len(c2w)
@@ -506,15 +516,18 @@ def build_scene(
             lazy.expect(sampler.candidates(n))
             sets[set_name] = checked_indices(sampler(poses, cfg.k, frames=lazy), n, set_name)
         counts["rendered_low_res"] += len(lazy.rendered)
-        sets_by_video[name] = sets
         lap("flow_proxy")
         union = sorted(set().union(*sets.values()))
         rgb, dep = render(c2w, union, W, H, K, True)
         counts["rendered_full"] += len(union)
         problems = render_problems(union, health["alpha_max"], health["finite"])
-        if problems:  # no questions about frames that show nothing
-            raise QCError(f"QC failed for video {sid}:{name}: " + "; ".join(problems[:5])
-                          + (f"; ... and {len(problems) - 5} more" if len(problems) > 5 else ""))
+        if problems:  # no questions about frames that show nothing; the other videos still count
+            render_failed[name] = render_failure(problems)
+            logger.warning("scene %s: no %s video: QC failed: %s", sid, name, render_failed[name])
+            _drop_video_outputs(out, sid, name, samplers)  # a rebuild leaves no stale frames of it
+            lap("render")
+            continue
+        sets_by_video[name] = sets  # only passing videos: every later step (and row) sees these
         lap("render")
         folder = out / "frames" / sid / f"video_{name}"
         if folder.exists():
@@ -556,6 +569,13 @@ def build_scene(
                     keyframe_depths={i: dep_all[name][i] for i in idx})
         lap("metadata")
 
+    if render_failed:
+        if not metas:
+            raise QCError(f"QC failed for every video of {sid}: "
+                          + "; ".join(f"{k}: {v}" for k, v in render_failed.items()))
+        # the skip record of a type that does not fit (DONE.json, build_report.json): one mechanism
+        infeasible.update({k: f"QC failed: {v}" for k, v in render_failed.items()})
+        names = [n for n in names if n not in render_failed]
     rows = generate_scene_questions(metas, cfg.question_config(),
                                     sources=[str(metadata_path(out / "metadata", sid, m["trajectory_name"])) for m in metas])
     anno = scene_dir / "scans" / "segments_anno.json"
@@ -592,6 +612,19 @@ def build_scene(
             "timings_s": {k: round(v, 3) for k, v in clock.items()}}
     atomic_write_text(sdir / "DONE.json", json.dumps(done, indent=1) + "\n")
     return rows
+
+
+def _drop_video_outputs(out: Path, sid: str, name: str, frame_sets: Iterable[str]) -> None:
+    """Remove what an earlier build wrote for video ``name`` of scene ``sid`` (frames, poses,
+    metadata, contact sheet), for a video that this build leaves out."""
+    from dyn3d.bench.metadata import metadata_path
+
+    for folder in [out / "frames" / sid / f"video_{name}"] + [out / f"frames_{s}" / sid / f"video_{name}" for s in frame_sets]:
+        if folder.exists():
+            shutil.rmtree(folder)
+    for f in (out / "videos" / f"{sid}_hq" / f"video_{name}.json", metadata_path(out / "metadata", sid, name),
+              out / "contact_sheets" / sid / f"video_{name}.png"):
+        f.unlink(missing_ok=True)
 
 
 def _frame_set_questions(

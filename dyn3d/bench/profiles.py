@@ -2,12 +2,18 @@
 
 ``dyn3d bench build --profile NAME`` (``BuildConfig.profile``):
 
-* ``paper`` (the default): the paper's proportions. Per-video caps of
-  :data:`~dyn3d.bench.questions.base.DEFAULT_MAX_PER_VIDEO` and seeded keep rates fitted to the
-  paper's counts (§4.3, Table 2): B17 on every video (835 of 835), B18 on 579 / 835, the rotation trap
-  B4 on 147 / 167 rotation videos, the translation trap B5 on 21 / 167 translation videos, and each
-  other kinematic type (B1, B2, B3, B6, B19) on (3,023 − 168) / (5 · 835) of the videos. Spatial types
-  are kept whenever a question passes the filters (their count is set by the scenes' objects).
+* ``paper`` (the default): the paper's proportions. Its caps and keep rates are **fitted to the
+  paper's published counts** (§4.3 / benchmark.md §7) on the question plan of 167 embedded scenes of
+  the default mix (``dyn3d bench build --synthetic 167 --plan-only``, docs/benchmarks.md): they exist
+  to reproduce the paper's shares, not to say anything of their own. The paper gives six counts —
+  kinematic 3,023 (traps B4 147 and B5 21 included), spatial 11,626, trajectory 1,414 as B17 835
+  and B18 579 — so there are six rates (:func:`paper_keep_rates`): B4 on 147 of the 167 rotation
+  videos, B5 on 21 of the 167 translation videos, B17 on every video it is generated for, B18 on
+  579 of the videos it is generated for, one rate for the five other kinematic types (B1, B2, B3,
+  B6, B19) and one for the spatial types B7–B16, each the paper's count over the count the plan
+  generates at the caps (:data:`PAPER_FIT_GENERATED`). The caps are 2 questions per video of every
+  spatial type (:data:`PAPER_MAX_PER_VIDEO`; one each of B12–B15 in the defaults gave 69 % spatial
+  instead of 72.4 %), one of every other type.
 * ``balanced``: questions a blind model cannot answer from the text. Every type is kept when
   generated; fast / smooth / slow videos get per-scene frame counts drawn from overlapping ranges
   (:data:`BALANCED_FRAMES`), so a stated duration no longer names the trajectory type or its speed
@@ -15,10 +21,12 @@
   questions that share a stem — one type's, except the displacement stem of B1 and the traps B4 / B5
   (:func:`balance_rows`; the prior's two keys, the exact stem and the stem with numbers masked, are
   both capped). ``stats.md`` says how many that cost.
-* ``all``: every question that passes the filters, up to the caps (dyn3d's builds before profiles).
+* ``all``: every question that passes the filters, up to the default caps (dyn3d's builds before
+  profiles).
 
 A keep rate draws ``seeded_rng(seed, scene, trajectory, type, ordinal, "keep").random() < rate``, so a
-question's presence is a pure function of the seed and its id (shards agree).
+question's presence is a pure function of the seed and its id (shards agree). The counts are
+therefore binomial around the paper's: B5, 21 of 167, varies by about ±4 from seed to seed.
 """
 
 from __future__ import annotations
@@ -30,24 +38,66 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from dyn3d.bench.questions.base import DEFAULT_MAX_PER_VIDEO
-from dyn3d.bench.text_prior import mask_numbers, normalize_text, row_stem, split_scenes
+from dyn3d.bench.text_prior import (
+    mask_numbers,
+    normalize_text,
+    row_stem,
+    split_scenes,
+)
 
 __all__ = [
     "BALANCED_FRAMES",
     "DEFAULT_PROFILE",
     "PROFILES",
+    "PAPER_COUNTS",
+    "PAPER_FIT_GENERATED",
+    "PAPER_MAX_PER_VIDEO",
     "BuildProfile",
     "balance_rows",
     "get_profile",
+    "paper_keep_rates",
     "scene_frames",
 ]
 
-#: The paper's counts that the ``paper`` profile's keep rates come from (§4.3).
-_PAPER_VIDEOS = 835
-_PAPER_SCENES = 167
-_PAPER_KINEMATIC = 3023
-_PAPER_TRAPS = {"B4": 147, "B5": 21}
-_PAPER_B18 = 579
+#: The paper's counts that the ``paper`` profile is fitted to (§4.3, benchmark.md §7): "kinematic"
+#: is B1, B2, B3, B6 and B19 (3,023 less the 168 traps), "spatial" B7–B16.
+PAPER_COUNTS: dict[str, int] = {"kinematic": 3023 - 147 - 21, "spatial": 11626, "B4": 147, "B5": 21,
+                                "B17": 835, "B18": 579}
+_KINEMATIC_TYPES = ("B1", "B2", "B3", "B6", "B19")
+_SPATIAL_TYPES = tuple(f"B{i}" for i in range(7, 17))
+
+#: Per-video caps of the ``paper`` profile: the defaults with every spatial type at 2.
+PAPER_MAX_PER_VIDEO: dict[str, int] = {**DEFAULT_MAX_PER_VIDEO, **{t: 2 for t in _SPATIAL_TYPES}}
+
+#: What the plan generates at :data:`PAPER_MAX_PER_VIDEO` without keep rates, on the 167 embedded
+#: scenes (seeds 0–166) of the default mix, seed 0, 835 videos (measured 2026-12-16, B16 from mesh
+#: depths; docs/benchmarks.md "Paper profile at the paper's scale"). Per type: B1 501, B2 596, B3 835,
+#: B6 835, B19 835; B7 1,429, B8 1,145, B9 1,657, B10 567, B11 1,592, B12 1,364, B13 1,670,
+#: B14 1,368, B15 390, B16 872; B4 167, B5 167, B17 835, B18 739.
+PAPER_FIT_GENERATED: dict[str, int] = {"kinematic": 3602, "spatial": 12054, "B4": 167, "B5": 167,
+                                       "B17": 835, "B18": 739}
+
+
+def paper_keep_rates(generated: Mapping[str, int], counts: Mapping[str, int] = PAPER_COUNTS) -> dict[str, float]:
+    """Per-type keep rates that turn the ``generated`` counts of a plan into the paper's ``counts``.
+
+    ``generated`` has the keys of :data:`PAPER_COUNTS`: "kinematic" (B1, B2, B3, B6, B19 together),
+    "spatial" (B7–B16 together), "B4", "B5", "B17", "B18" — e.g. the ``by_type`` counts of a plan with
+    the profile's caps and no rates. A rate is ``min(1, count / generated)`` (4 decimals); a group the
+    plan never generates keeps rate 1. Refit with this on your own scenes' plan when they are not
+    the embedded mix.
+
+    Example:
+        >>> r = paper_keep_rates(PAPER_FIT_GENERATED)
+        >>> r["B4"], r["B5"], r["B18"], r["B1"] == r["B19"], r["B7"]
+        (0.8802, 0.1257, 0.7835, True, 0.9645)
+    """
+    rate = {k: round(min(1.0, counts[k] / generated[k]), 4) if generated.get(k) else 1.0 for k in counts}
+    out = {t: rate["kinematic"] for t in _KINEMATIC_TYPES}
+    out.update({t: rate["spatial"] for t in _SPATIAL_TYPES})
+    out.update({t: rate[t] for t in ("B4", "B5", "B17", "B18")})
+    return {t: v for t, v in out.items() if v < 1.0}
+
 
 #: Frame ranges (30 fps) of the balanced profile's smooth-path videos, drawn per scene: they overlap,
 #: so 8–15 s may be any of the three, where the paper's 5 / 15 / 30 s name the type.
@@ -84,14 +134,10 @@ class BuildProfile:
                 "max_answer_share": self.max_answer_share, "min_group": self.min_group}
 
 
-_KIN_RATE = round((_PAPER_KINEMATIC - sum(_PAPER_TRAPS.values())) / (5 * _PAPER_VIDEOS), 4)
-
 PROFILES: dict[str, BuildProfile] = {
     "paper": BuildProfile(
-        "paper", "the paper's proportions (Table 2, §4.3): its trap and trajectory-question rates",
-        keep_rate={"B4": round(_PAPER_TRAPS["B4"] / _PAPER_SCENES, 4), "B5": round(_PAPER_TRAPS["B5"] / _PAPER_SCENES, 4),
-                   "B18": round(_PAPER_B18 / _PAPER_VIDEOS, 4),
-                   **{t: _KIN_RATE for t in ("B1", "B2", "B3", "B6", "B19")}},
+        "paper", "the paper's proportions (Table 2, §4.3): caps and keep rates fitted to its counts",
+        max_per_video=PAPER_MAX_PER_VIDEO, keep_rate=paper_keep_rates(PAPER_FIT_GENERATED),
     ),
     "balanced": BuildProfile(
         "balanced", "no answer text above 40 % of a stem's questions of one type; varied video durations",
@@ -159,7 +205,10 @@ def balance_rows(
     With ``halves`` the cap also holds within each half of the scenes of
     :func:`dyn3d.bench.text_prior.split_scenes` (the split of ``stats.md``'s held-out prior): the
     three smooth-path videos of a scene share one path, so their answers come in threes, and a cap on
-    the whole set alone leaves a held-out half above it.
+    the whole set alone leaves a held-out half above it. A cap on answer shares does not bound the
+    prior everywhere: it picks the most frequent answer among the options *shown*, so distractors
+    that are never an answer are ruled out from the text (B2 on ``--synthetic 12``: 40 % "Front",
+    60 % for the prior; docs/benchmarks.md).
 
     Which questions go is seeded (SHA-256 of ``"{seed}|{id}|balance"``, largest first). A group with
     one answer text only is dropped whole: every one of its questions is answerable from the text.
@@ -177,6 +226,7 @@ def balance_rows(
     keep = {id(r): True for r in rows}
     stems = (lambda r: normalize_text(row_stem(r)), lambda r: mask_numbers(normalize_text(row_stem(r))))
     keys: list[Any] = list(stems)
+    fit: set[str] = set()
     if halves:
         fit = set(split_scenes(str(r["scene_id"]) for r in rows)[0])
         keys += [lambda r, f=f: (str(r["scene_id"]) in fit, f(r)) for f in stems]

@@ -60,7 +60,7 @@ from dyn3d.spec import (
 
 __all__ = [
     "Box", "QCError", "QCReport", "VideoEvidence", "check_questions", "load_boxes", "rotation_video_problems",
-    "verify_questions", "render_problems",
+    "verify_questions", "render_failure", "render_problems",
 ]
 
 # QC cuts sectors by searchsorted on explicit edges (-157.5, ..., 157.5), not by the generators'
@@ -528,7 +528,8 @@ def render_problems(
     A frame whose largest alpha is below ``min_alpha`` shows only background (the camera sees
     no Gaussian: a broken pose, scene or scale); a frame with NaN / Inf colour or depth is
     corrupt. Either would still produce questions with confident answers about frames that show
-    nothing, so the build fails the video with these reasons instead.
+    nothing, so the build leaves the video out with these reasons (:func:`render_failure`) and
+    builds the scene's other videos.
 
     Args:
         frame_indices: the video frame index of each rendered frame.
@@ -547,6 +548,19 @@ def render_problems(
         elif a < min_alpha:
             out.append(f"frame {int(i)} is entirely background (max alpha {a:.3g} < {min_alpha:g})")
     return out
+
+
+def render_failure(problems: Sequence[str], *, limit: int = 5) -> str:
+    """Why a video fails the render QC, in one line: the first ``limit`` problems of
+    :func:`render_problems`, and how many more there are (a 900-frame video of background would
+    otherwise give a 40 kB reason in ``DONE.json`` and ``build_report.json``).
+
+    Example:
+        >>> render_failure([f"frame {i} is entirely background" for i in range(7)], limit=2)
+        'frame 0 is entirely background; frame 1 is entirely background; ... and 5 more'
+    """
+    more = len(problems) - limit
+    return "; ".join(problems[:limit]) + (f"; ... and {more} more" if more > 0 else "")
 
 
 def verify_questions(

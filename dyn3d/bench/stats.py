@@ -21,7 +21,15 @@ from dyn3d.bench.text_prior import prior_report
 from dyn3d.io.atomic import atomic_write_text
 from dyn3d.spec import ANSWER_LETTERS, DELTA_D_BUCKETS, TRAJECTORY_NAMES
 
-__all__ = ["PAPER_STATS", "compute_stats", "contact_sheet", "review_sheets", "stats_markdown", "write_stats"]
+__all__ = [
+    "PAPER_STATS",
+    "compute_stats",
+    "contact_sheet",
+    "paper_targets",
+    "review_sheets",
+    "stats_markdown",
+    "write_stats",
+]
 
 _DIMS = ("kinematic", "spatial", "trajectory")
 
@@ -39,7 +47,57 @@ PAPER_STATS: dict[str, Any] = {
         "trajectory": {"0.1": 171, "0.5": 120, "1.0": 348, "2.0": 490, "5.0": 285},
     },
     "by_type": {"B17": 835, "B18": 579},
+    "per_trajectory_range": [2911, 3477],
 }
+#: Tolerances of issue 12's check of the ``paper`` profile: shares ± 2 points, counts ± 15 %.
+SHARE_TOLERANCE_POINTS = 2.0
+COUNT_TOLERANCE = 0.15
+
+
+def paper_targets(s: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """Each of the paper's named proportions beside the build's, with the tolerance and a verdict.
+
+    Shares (the three dimensions) are compared as they are, within ±2 points; counts (questions,
+    per dimension, traps, B17, B18, the least and the most questions of a trajectory type) are scaled to the
+    build's number of videos (``count × videos / 835``) and compared within ±15 %. At the paper's
+    scale (835 videos) the scaled counts are the paper's.
+
+    Example:
+        >>> s = {"num_questions": 100, "num_videos": 835, "by_dimension": {"kinematic": 19, "spatial": 72,
+        ...      "trajectory": 9}, "traps": {"B4": 147, "B5": 30}, "by_type": {"B17": 835, "B18": 579},
+        ...      "by_trajectory": {"fast": 2911, "slow": 3477}}
+        >>> [(t["item"], t["met"]) for t in paper_targets(s)][7:9]
+        [('traps B4', True), ('traps B5', False)]
+    """
+    p = PAPER_STATS
+    n = s["num_questions"] or 1
+    scale = (s.get("num_videos") or 0) / p["num_videos"]
+    out: list[dict[str, Any]] = []
+
+    def count(item: str, got: float, paper: float) -> None:
+        want = paper * scale
+        out.append({"item": item, "value": got, "paper": paper, "scaled": round(want, 1),
+                    "tolerance": f"±{100 * COUNT_TOLERANCE:.0f} %",
+                    "met": bool(want > 0 and abs(got - want) <= COUNT_TOLERANCE * want + 1e-9)})
+
+    count("questions", s["num_questions"], p["num_questions"])
+    for d in _DIMS:
+        count(d, s["by_dimension"][d], p["by_dimension"][d])
+    for d in _DIMS:
+        got, want = 100.0 * s["by_dimension"][d] / n, 100.0 * p["by_dimension"][d] / p["num_questions"]
+        out.append({"item": f"{d} %", "value": round(got, 1), "paper": round(want, 1), "scaled": round(want, 1),
+                    "tolerance": f"±{SHARE_TOLERANCE_POINTS:g} points",
+                    "met": abs(got - want) <= SHARE_TOLERANCE_POINTS + 1e-9})
+    for t in ("B4", "B5"):
+        count(f"traps {t}", s["traps"][t], p["traps"][t])
+    for t in ("B17", "B18"):
+        count(t, s["by_type"].get(t, 0), p["by_type"][t])
+    per = list(s.get("by_trajectory", {}).values())
+    lo, hi = p["per_trajectory_range"]
+    count("per trajectory type, least", min(per) if per else 0, lo)
+    count("per trajectory type, most", max(per) if per else 0, hi)
+    return out
+
 
 
 def _type_key(t: str) -> tuple[int, str]:
@@ -68,7 +126,7 @@ def compute_stats(rows: Sequence[Mapping[str, Any]], extra_rows: Sequence[Mappin
     traps = Counter(str(r["type_id"]) for r in rows if r.get("is_trap"))
     videos = {(r["scene_id"], r["trajectory_name"]) for r in rows}
     per_traj = [by_traj[t] for t in by_traj]
-    return {
+    out: dict[str, Any] = {
         "num_questions": n,
         "num_scenes": len({r["scene_id"] for r in rows}),
         "num_videos": len(videos),
@@ -85,6 +143,9 @@ def compute_stats(rows: Sequence[Mapping[str, Any]], extra_rows: Sequence[Mappin
         "text_prior": prior_report(rows),
         "paper": PAPER_STATS,
     }
+    if n:
+        out["paper_targets"] = paper_targets(out)
+    return out
 
 
 def stats_markdown(s: Mapping[str, Any]) -> str:
@@ -123,6 +184,15 @@ def stats_markdown(s: Mapping[str, Any]) -> str:
         lines.append(f"| {k} | {DIMENSIONS.get(k, '')} | {v} | {100.0 * v / n:.1f} | {p['by_type'].get(k, '—')} |")
     lines += ["", "## Per trajectory", "", "| trajectory | questions |", "|---|---|"]
     lines += [f"| {k} | {v} |" for k, v in s["by_trajectory"].items()]
+    lines.append("| (paper) | 2911 to 3477 per type |")
+    # the proportions issue 12 names, scaled to this build's videos: the ``paper`` profile should meet
+    # them at the paper's scale (167 scenes); a small build is expected to miss the small counts (B5)
+    if s.get("num_videos"):
+        lines += ["", f"## Against the paper's proportions (counts scaled to {s['num_videos']} of 835 videos)", "",
+                  "| item | this build | paper | paper, scaled | tolerance | met |", "|---|---|---|---|---|---|"]
+        for t in paper_targets(s):
+            lines.append(f"| {t['item']} | {t['value']} | {t['paper']} | {t['scaled']} | {t['tolerance']} | "
+                         f"{'yes' if t['met'] else 'no'} |")
     lines += ["", "## Answer letters", "", "| letter | questions | % |", "|---|---|---|"]
     lines += [f"| {x} | {s['answer_letters'][x]} | {s['answer_letters_pct'][x]} |" for x in ANSWER_LETTERS]
     if s.get("profile"):

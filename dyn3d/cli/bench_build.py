@@ -57,7 +57,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "(no answer text above 40 %% of a stem's questions of one type; varied durations), all")
     p.add_argument("--plan-only", action="store_true",
                    help="compute the question plan from trajectories and metadata without rendering: "
-                        "OUT/plan.json and OUT/plan.md (B16 and the flow set are left out)")
+                        "OUT/plan.json and OUT/plan.md (B16 from mesh depths; the flow set is left out)")
     p.add_argument("--no-contact-sheets", action="store_true", help="skip the per-video PNG contact sheets")
     p.add_argument("--no-progress", action="store_true", help="no tqdm bars")
     p.set_defaults(func=run_build)

@@ -105,7 +105,7 @@ def _load(args: argparse.Namespace) -> Any:
     for key in _SHORTCUTS:
         val = getattr(args, key, None)
         if val is not None:
-            if kind not in ("hf", "internvl", "openai", "py"):
+            if kind not in ("hf", "internvl", "openai", "vllm", "py"):
                 raise ValueError(f"--{key.replace('_', '-')} does not apply to {kind!r}")
             opts[key] = val
     if getattr(args, "trust_remote_code", False):

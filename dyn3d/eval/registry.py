@@ -5,6 +5,7 @@
 | ``hf:NAME_OR_PATH`` | transformers image-text-to-text checkpoint (:class:`~dyn3d.models.policy.HFPolicy`) |
 | ``internvl:NAME_OR_PATH`` | InternVL 3.5 through remote code (:class:`~dyn3d.models.internvl.InternVLChat`) |
 | ``openai:BASE_URL@MODEL`` | OpenAI-compatible chat endpoint, e.g. vLLM (:class:`~dyn3d.models.openai_compat.OpenAIChat`) |
+| ``vllm:PATH`` | checkpoint folder served by an in-process vLLM engine (:class:`~dyn3d.models.vllm.VLLMChat`; needs vllm) |
 | ``random`` / ``random:SEED`` | uniform random letter, seeded per question (:class:`~dyn3d.eval.baselines.RandomBaseline`) |
 | ``text-prior:TRAIN.jsonl`` | most frequent answer text per question stem (what a model sees; no metadata) |
 | ``type-prior:TRAIN.jsonl`` | most frequent answer text per type in a training split (**uses metadata: type_id**; alias ``prior:``) |
@@ -32,7 +33,7 @@ __all__ = [
 ]
 
 SPEC_KINDS = (
-    "hf", "internvl", "openai", "random", "text-prior", "type-prior", "prior", "visual-change", "oracle",
+    "hf", "internvl", "openai", "vllm", "random", "text-prior", "type-prior", "prior", "visual-change", "oracle",
     "geometry", "py",
 )
 #: Old spec names still accepted: ``prior`` is the metadata-keyed ``type-prior``.
@@ -160,6 +161,10 @@ def load_model(spec: str, **options: Any) -> Any:
             from dyn3d.models.internvl import InternVLChat
 
             return InternVLChat.from_pretrained(need("a checkpoint name or path"), **options)
+        if kind == "vllm":
+            from dyn3d.models.vllm import VLLMChat
+
+            return VLLMChat.from_pretrained(need("a checkpoint folder"), **options)
         if kind == "openai":
             from dyn3d.models.openai_compat import OpenAIChat
 

@@ -83,6 +83,7 @@ __all__ = [
     "hf_loader",
     "kinematic_components",
     "run_training_ablation_embedded",
+    "default_jobs",
     "main",
 ]
 
@@ -118,7 +119,8 @@ class TrainingSetting:
     Rooms: training seeds ``0 .. train_rooms-1``, held-out seeds ``heldout_seed ..
     heldout_seed+eval_rooms-1`` (disjoint, so no held-out room is ever trained on). Renders
     ``width``×``height``, videos of ``trajectory_frames`` at ``fps``, SE(3)-FPS keyframes only
-    (k = 8). Model: :func:`~dyn3d.models.build_tiny_vlm` with ``text_config`` / ``vision_config``.
+    (k = 8), build profile ``profile`` (``all``: every question that passes the filters, so the rooms
+    do not move when the ``paper`` profile's fitted keep rates do). Model: :func:`~dyn3d.models.build_tiny_vlm` with ``text_config`` / ``vision_config``.
     Training: SFT ``sft_steps`` × ``sft_batch`` rows at ``sft_lr`` (cosine), then GSPO
     ``gspo_steps`` × (``gspo_prompts`` × ``gspo_generations``) at ``gspo_lr`` (constant), β = ``gspo_beta``.
     Every training question appears ``option_orders`` times, with seeded option orders. The
@@ -140,6 +142,7 @@ class TrainingSetting:
     fps: float = 6.0
     trajectory_frames: Mapping[str, int] = field(default_factory=lambda: dict(_FRAMES))
     room_gaussians: int = 4000
+    profile: str = "all"
     types: tuple[str, ...] = KINEMATIC_TYPES
     option_orders: int = 4
     arch: str = "qwen2_5_vl"
@@ -164,7 +167,7 @@ class TrainingSetting:
         frames = ",".join(f"{k}={v}" for k, v in self.trajectory_frames.items())
         return ["--width", str(self.width), "--height", str(self.height), "--fps", f"{self.fps:g}",
                 "--trajectory-frames", frames, "--frame-sets", "se3fps", "--room-gaussians",
-                str(self.room_gaussians), "--no-contact-sheets"]
+                str(self.room_gaussians), "--profile", self.profile, "--no-contact-sheets"]
 
     def eval_args(self) -> list[str]:
         """``dyn3d bench eval`` arguments of the headline protocol."""
@@ -176,13 +179,15 @@ class TrainingSetting:
         return d
 
 
-#: The named settings. ``cpu-kinematic-v1`` is the default (about 30 min on 2 free cores);
-#: ``cpu-kinematic-v1-quick`` is ``--quick`` (a few minutes; fewer rooms and steps, same model);
-#: ``micro`` is the test suite's (seconds of training; numbers meaningless).
+#: The named settings. ``cpu-kinematic-v1`` is the default (about 30 min on 2 free cores with two
+#: worker processes): 600 SFT steps × 4 rows, then 30 GSPO steps per arm; only its first seed runs
+#: the slow ``generate`` protocol (≈ 120 generated tokens per question). ``cpu-kinematic-v1-quick`` is
+#: ``--quick`` (under 5 min: the pipeline, not a result); ``micro`` is the test suite's (seconds of
+#: training; numbers meaningless). docs/benchmarks.md records every run of them, in order.
 SETTINGS: dict[str, TrainingSetting] = {
-    TRAINING_SETTING: TrainingSetting(TRAINING_SETTING, train_rooms=16, eval_rooms=6),
+    TRAINING_SETTING: TrainingSetting(TRAINING_SETTING, train_rooms=16, eval_rooms=6, generate_seeds=1),
     f"{TRAINING_SETTING}-quick": TrainingSetting(
-        f"{TRAINING_SETTING}-quick", train_rooms=3, eval_rooms=2, sft_steps=30, sft_batch=2, gspo_steps=4,
+        f"{TRAINING_SETTING}-quick", train_rooms=2, eval_rooms=1, sft_steps=40, sft_batch=2, gspo_steps=3,
         gspo_prompts=2, option_orders=2, generate_seeds=1,
     ),
     "micro": TrainingSetting(
@@ -389,10 +394,10 @@ def _publish(src: Path, dest: Path, logs: Path | None) -> Path:
     shutil.copytree(src, tmp, ignore=shutil.ignore_patterns("seed_*", "logs"))
     if logs is not None and logs.is_dir():
         shutil.copytree(logs, tmp / "logs")
-    keep = [p for p in dest.glob("seed_*")] if dest.is_dir() else []
     dest.mkdir(parents=True, exist_ok=True)
     for p in dest.iterdir():
-        if p not in keep:
+        # the per-seed copies (and another worker's copy in flight, .seed_<s>.tmp) stay
+        if not p.name.startswith(("seed_", ".seed_")):
             shutil.rmtree(p) if p.is_dir() else p.unlink()
     for p in tmp.iterdir():
         os.replace(p, dest / p.name)
@@ -459,10 +464,141 @@ def _acc(rows: Sequence[Mapping[str, Any]]) -> list[float]:
 
 
 def _log(out: Path, key: str, seconds: float) -> None:
-    p = out / "ablation_log.json"
-    d = json.loads(p.read_text(encoding="utf-8")) if p.is_file() else {}
-    d[key] = round(d.get(key, 0.0) + seconds, 1)
-    atomic_write_json(p, d)
+    """Add ``seconds`` to ``key`` in ``ablation_log.json`` (worker processes log side by side, so the
+    read-modify-write holds an advisory lock)."""
+    import fcntl
+
+    with open(out / ".ablation_log.lock", "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        p = out / "ablation_log.json"
+        d = json.loads(p.read_text(encoding="utf-8")) if p.is_file() else {}
+        d[key] = round(d.get(key, 0.0) + seconds, 1)
+        atomic_write_json(p, d)
+
+
+#: What each arm starts from (``None``: built from the config) and its GSPO λ (``None``: no GSPO).
+_ARM_PARENT: dict[str, str | None] = {"untrained": None, "sft": "untrained", "base_gspo": "sft",
+                                      "kinematic_gspo": "sft"}
+_ARM_LAMBDA: dict[str, float | None] = {"untrained": None, "sft": None, "base_gspo": 0.0, "kinematic_gspo": 0.1}
+
+
+def _train_arm(out: Path, st: TrainingSetting, seed: int, arm: str, progress: bool) -> Path:
+    """Train one arm of one seed from its parent arm's published model (resumes, or skips when done)
+    and publish it under ``out/checkpoints/<arm>/seed_<seed>/`` (and ``<arm>/`` for the first seed)."""
+    t = time.perf_counter()
+    train, run, rows, ckpt = out / "data" / "train", out / "runs" / f"seed_{seed}", out / "rows", out / "checkpoints"
+    parent = _ARM_PARENT[arm]
+    start = ckpt / parent / f"seed_{seed}" if parent else None
+    if arm == "untrained":
+        final, logs = _build_model(run / "untrained", st, seed), None
+    elif arm == "sft":
+        final, logs = train_sft(start, rows / "sft.jsonl", train, run / arm, st, seed, progress), run / arm / "logs"
+    else:
+        final = train_gspo(start, rows / "rl.jsonl", train, run / arm, st, seed, float(_ARM_LAMBDA[arm]), progress)
+        logs = run / arm / "logs"
+    path = _publish(final, ckpt / arm / f"seed_{seed}", logs)
+    if seed == st.seeds[0]:
+        _publish(final, ckpt / arm, logs)
+    _log(out, f"train_{arm}_seed_{seed}_s", time.perf_counter() - t)
+    return path
+
+
+def _eval_arm(out: Path, st: TrainingSetting, seed: int, arm: str, protocol: str, progress: bool) -> None:
+    """Evaluate one arm of one seed on the held-out rooms: each frame mode under ``likelihood``, or
+    real frames under ``generate`` (parse rate, truth-line R_kin). Results land under ``out/results``."""
+    t = time.perf_counter()
+    label = f"{arm}/seed_{seed}"
+    load = hf_loader(out / "checkpoints" / arm / f"seed_{seed}", st.eval_max_new_tokens)
+    for m in FRAME_MODES if protocol == "likelihood" else ("real",):
+        evaluate_run(out / "data" / "heldout", load, out / "results" / label / f"{protocol}_{m}", st.types, m,
+                     protocol, progress, label)
+    _log(out, f"eval_{protocol}_seed_{seed}_s", time.perf_counter() - t)
+
+
+def _worker_init(threads: int) -> None:
+    import torch
+
+    torch.set_num_threads(threads)
+    os.environ["TOKENIZERS_PARALLELISM"] = "false"
+
+
+def _tasks(st: TrainingSetting) -> dict[tuple[Any, ...], tuple[set[tuple[Any, ...]], int]]:
+    """Every task of a run, ``{task: (the tasks it needs, priority)}``: ``("train", seed, arm)`` and
+    ``("eval", seed, arm, protocol)``. Priority (higher first) puts training, deepest chain first,
+    before evaluation, so that no worker waits on a seed that another worker could have unlocked."""
+    gen = set(st.seeds[: st.generate_seeds])
+    out: dict[tuple[Any, ...], tuple[set[tuple[Any, ...]], int]] = {}
+    for s in st.seeds:
+        for arm in ARMS:
+            parent = _ARM_PARENT[arm]
+            out[("train", s, arm)] = ({("train", s, parent)} if parent else set(), 3 if arm in ("untrained", "sft") else 2)
+            for protocol in ("likelihood", "generate") if s in gen else ("likelihood",):
+                out[("eval", s, arm, protocol)] = ({("train", s, arm)}, 1 if protocol == "generate" else 0)
+    return out
+
+
+def _run_task(out: Path, st: TrainingSetting, task: tuple[Any, ...], progress: bool) -> None:
+    if task[0] == "train":
+        _train_arm(out, st, task[1], task[2], progress)
+    else:
+        _eval_arm(out, st, task[1], task[2], task[3], progress)
+
+
+def _run_tasks(out: Path, st: TrainingSetting, jobs: int, progress: bool, echo: Callable[[str], Any]) -> None:
+    """Every arm's training and evaluation, for every seed, on ``jobs`` worker processes.
+
+    A task starts as soon as what it needs is done (an arm needs its parent arm; an evaluation its
+    arm), highest priority first (:func:`_tasks`). Each task writes only its own files, so the
+    outputs do not depend on ``jobs`` (given the same torch thread count per process). ``jobs == 1``
+    runs everything in this process, in the same order of priorities.
+    """
+    tasks = _tasks(st)
+    done: set[tuple[Any, ...]] = set()
+
+    def ready(exclude: set[tuple[Any, ...]]) -> list[tuple[Any, ...]]:
+        r = [t for t, (need, _) in tasks.items() if t not in done and t not in exclude and need <= done]
+        order = {t: i for i, t in enumerate(tasks)}
+        return sorted(r, key=lambda t: (-tasks[t][1], order[t]))
+
+    def describe(t: tuple[Any, ...]) -> str:
+        return f"seed {t[1]}: {t[2]} " + ("trained" if t[0] == "train" else f"evaluated ({t[3]})")
+
+    if jobs <= 1:
+        while len(done) < len(tasks):
+            t = ready(set())[0]
+            _run_task(out, st, t, progress)
+            done.add(t)
+            echo(f"[training ablation] {describe(t)}")
+        return
+    import concurrent.futures as cf
+    import multiprocessing as mp
+
+    import torch
+    from tqdm.auto import tqdm
+
+    threads = max(1, torch.get_num_threads() // jobs)
+    echo(f"[training ablation] {len(tasks)} tasks ({len(st.seeds)} seeds) on {jobs} worker processes "
+         f"({threads} torch thread(s) each)")
+    with cf.ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn"), initializer=_worker_init,
+                                initargs=(threads,)) as pool, \
+            tqdm(total=len(tasks), desc="training ablation tasks", disable=not progress) as bar:
+        running: dict[Any, tuple[Any, ...]] = {}
+        while len(done) < len(tasks):
+            for t in ready(set(running.values()))[: jobs - len(running)]:
+                running[pool.submit(_run_task, out, st, t, False)] = t
+            finished, _ = cf.wait(running, return_when=cf.FIRST_COMPLETED)
+            for f in finished:
+                t = running.pop(f)
+                f.result()  # a failed task stops the run (finished work stays on disk and resumes)
+                done.add(t)
+                bar.update(1)
+                echo(f"[training ablation] {describe(t)}")
+
+
+def default_jobs(st: TrainingSetting) -> int:
+    """Worker processes by default: one per seed, at most one per available CPU core."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return max(1, min(cores, len(st.seeds)))
 
 
 def run_training_ablation_embedded(
@@ -472,20 +608,33 @@ def run_training_ablation_embedded(
     progress: bool = True,
     echo: Callable[[str], Any] = print,
     paper: bool = False,
+    jobs: int | None = None,
 ) -> Path:
     """Run the training ablation of ``setting`` into ``out`` (resumable) and return ``table.md``.
 
     Every stage skips finished work: built rooms, trained arms and seeds (their final model exists),
-    answered questions. See the module docstring for the layout.
+    answered questions. ``jobs`` worker processes (default :func:`default_jobs`) train and evaluate
+    the seeds in parallel. See the module docstring for the layout.
     """
+    from dyn3d.io.lock import exclusive_lock
+
+    st = get_setting(setting) if isinstance(setting, str) else setting
+    jobs = default_jobs(st) if jobs is None else jobs
+    if jobs < 1:
+        raise ValueError(f"jobs must be >= 1, got {jobs}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    with exclusive_lock(out, name=".ablation.lock"):
+        return _run_embedded(out, st, jobs, progress, echo, paper)
+
+
+def _run_embedded(out: Path, st: TrainingSetting, jobs: int, progress: bool, echo: Callable[[str], Any],
+                  paper: bool) -> Path:
     import torch
 
     from dyn3d.experiments.report import Setting
     from dyn3d.io.jsonl import read_jsonl
 
-    st = get_setting(setting) if isinstance(setting, str) else setting
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
     torch.manual_seed(0)
     atomic_write_json(out / "setting.json", {"name": st.name, "build_args": st.build_args(),
@@ -497,37 +646,17 @@ def run_training_ablation_embedded(
     train = _build(out / "data" / "train", st, st.train_rooms, 0, progress)
     heldout = _build(out / "data" / "heldout", st, st.eval_rooms, st.heldout_seed, progress)
     sft_rows, rl_rows = training_rows(train, st)
-    sft_file = _write_jsonl(out / "rows" / "sft.jsonl", sft_rows)
-    rl_file = _write_jsonl(out / "rows" / "rl.jsonl", rl_rows)
+    _write_jsonl(out / "rows" / "sft.jsonl", sft_rows)
+    _write_jsonl(out / "rows" / "rl.jsonl", rl_rows)
     _log(out, "build_s", time.perf_counter() - t)
 
-    ckpt = out / "checkpoints"
-    models: dict[str, dict[int, Path]] = {a: {} for a in ARMS}
-    for seed in st.seeds:
-        run = out / "runs" / f"seed_{seed}"
-        t = time.perf_counter()
-        echo(f"[training ablation] seed {seed}: untrained model, SFT ({st.sft_steps} steps), "
-             f"GSPO λ = 0 and λ = 0.1 ({st.gspo_steps} steps each)")
-        stages = {
-            "untrained": (lambda s=seed, r=run: _build_model(r / "untrained", st, s), None),
-            "sft": (lambda s=seed, r=run: train_sft(models["untrained"][s], sft_file, train, r / "sft", st, s,
-                                                      progress), run / "sft" / "logs"),
-            "base_gspo": (lambda s=seed, r=run: train_gspo(models["sft"][s], rl_file, train, r / "base_gspo", st,
-                                                             s, 0.0, progress), run / "base_gspo" / "logs"),
-            "kinematic_gspo": (lambda s=seed, r=run: train_gspo(models["sft"][s], rl_file, train,
-                                                                  r / "kinematic_gspo", st, s, 0.1, progress),
-                               run / "kinematic_gspo" / "logs"),
-        }
-        for arm in ARMS:
-            make, logs = stages[arm]
-            final = make()
-            models[arm][seed] = _publish(final, ckpt / arm / f"seed_{seed}", logs)
-            if seed == st.seeds[0]:
-                _publish(final, ckpt / arm, logs)
-        _log(out, f"train_seed_{seed}_s", time.perf_counter() - t)
+    t = time.perf_counter()
+    _run_tasks(out, st, jobs, progress, echo)
+    _log(out, "train_and_evaluate_wall_s", time.perf_counter() - t)
 
-    # evaluation: every arm and seed with each frame mode (headline protocol), the generate protocol
-    # with real frames (parse rate, truth-line R_kin), and the text prior fitted on the training rooms
+    # every arm and seed with each frame mode (headline protocol), the generate protocol with real
+    # frames (parse rate, truth-line R_kin), and the text prior fitted on the training rooms; the
+    # finished runs are read back (evaluate_run skips a run whose summary exists)
     t = time.perf_counter()
     questions = {str(r["id"]): r for r in read_jsonl(heldout / "questions.jsonl")}
     res = out / "results"
@@ -538,6 +667,7 @@ def run_training_ablation_embedded(
         acc[name] = {m: {0: evaluate_run(heldout, spec, res / name / f"generate_{m}", st.types, m, "generate",
                                       progress, name)} for m in FRAME_MODES}
     gen: dict[str, dict[int, list[dict[str, Any]]]] = {}
+    models = {arm: {s: out / "checkpoints" / arm / f"seed_{s}" for s in st.seeds} for arm in ARMS}
     for arm in ARMS:
         acc[arm] = {m: {} for m in FRAME_MODES}
         gen[arm] = {}
@@ -550,7 +680,7 @@ def run_training_ablation_embedded(
             if seed in st.seeds[: st.generate_seeds]:
                 gen[arm][seed] = evaluate_run(heldout, load, res / label / "generate_real", st.types, "real",
                                               "generate", progress, label)
-    _log(out, "evaluate_s", time.perf_counter() - t)
+    _log(out, "baselines_and_tables_s", time.perf_counter() - t)
 
     from dyn3d.experiments.report import write_report
 
@@ -746,6 +876,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--model", action="append", default=None, metavar="[LABEL=]SPEC",
                    help="user setting: the four trained checkpoints, in the order (a)-(d)")
     p.add_argument("--workdir", default=None, help="user setting: where results go (default OUT/_work)")
+    p.add_argument("--jobs", type=int, default=None,
+                   help="worker processes that train and evaluate seeds in parallel (default: one per seed, at most "
+                   "one per CPU core; 1 = everything in this process)")
     p.add_argument("--paper", action="store_true", help="also print the paper's numbers, in their own section")
     p.add_argument("--no-progress", action="store_true", help="no tqdm bars")
     return p
@@ -763,7 +896,7 @@ def main(argv: Sequence[str] | None = None) -> Path:
         name = args.setting or (f"{TRAINING_SETTING}-quick" if args.quick else TRAINING_SETTING)
         over = {"seeds": tuple(int(x) for x in args.seeds.split(",") if x.strip())} if args.seeds else {}
         path = run_training_ablation_embedded(args.out, setting=get_setting(name, **over),
-                                              progress=not args.no_progress, paper=args.paper)
+                                              progress=not args.no_progress, paper=args.paper, jobs=args.jobs)
     print(path.read_text(encoding="utf-8"))
     print(f"wrote {path} and {path.with_suffix('.csv')}")
     return path

@@ -34,6 +34,7 @@ __all__ = [
     "MESSAGE_BUILDERS",
     "chat_messages",
     "chat_text",
+    "assistant_turn_ids",
     "processor_inputs",
     "default_device",
 ]
@@ -102,6 +103,48 @@ def chat_text(processor: Any, messages: list[dict[str, Any]], *, add_generation_
     return processor.apply_chat_template(
         messages, tokenize=False, add_generation_prompt=add_generation_prompt
     )
+
+
+def assistant_turn_ids(
+    processor: Any, messages: list[dict[str, Any]], response: str, *, end_of_turn: bool = True
+) -> list[int]:
+    """Token ids of ``response`` as the assistant turn that the chat template renders after the
+    generation prompt of ``messages``.
+
+    With ``end_of_turn`` (what answer-only SFT trains on) the ids run to the end of the rendered
+    turn, end-of-turn tokens included; without it they stop at the end of ``response`` (what
+    option log-likelihood scores). Anything the template puts before the response (an empty think
+    block, say) is kept: it is the same for every response.
+
+    Raises:
+        ValueError: the response renders to no tokens.
+
+    Example:
+        >>> import tempfile
+        >>> from dyn3d.models.tiny import build_tiny_vlm
+        >>> proc = HFPolicy.from_pretrained(build_tiny_vlm(tempfile.mkdtemp())).processor
+        >>> msgs = [{"role": "user", "content": [{"type": "text", "text": "Q?"}]}]
+        >>> tok = proc.tokenizer
+        >>> tok.decode(assistant_turn_ids(proc, msgs, "C")), tok.decode(assistant_turn_ids(proc, msgs, "C", end_of_turn=False))
+        ('C<|im_end|>\\n', 'C')
+    """
+    tok = getattr(processor, "tokenizer", processor)
+    prompt = chat_text(processor, messages, add_generation_prompt=True)
+    full = chat_text(
+        processor,
+        [*messages, {"role": "assistant", "content": [{"type": "text", "text": response}]}],
+        add_generation_prompt=False,
+    )
+    at = full.find(response, len(prompt)) if full.startswith(prompt) else -1
+    if at < 0:  # a template that renders the assistant turn differently from its generation prompt
+        ids = tok(response, add_special_tokens=False)["input_ids"]
+        ids = ids + [tok.eos_token_id] if end_of_turn else ids
+    else:
+        end = len(full) if end_of_turn else at + len(response)
+        ids = tok(full[len(prompt) : end], add_special_tokens=False)["input_ids"]
+    if not ids:
+        raise ValueError(f"the response {response!r} renders to no tokens")
+    return [int(i) for i in ids]
 
 
 @contextmanager
@@ -398,19 +441,9 @@ class HFPolicy:
 
     def response_ids(self, messages: list[dict[str, Any]], response: str) -> list[int]:
         """Token ids of ``response`` as the assistant turn the chat template renders after the
-        generation prompt (the text and the end-of-turn tokens; what answer-only SFT trains on)."""
-        tok = self.tokenizer
-        prompt = chat_text(self.processor, messages, add_generation_prompt=True)
-        full = chat_text(
-            self.processor,
-            [*messages, {"role": "assistant", "content": [{"type": "text", "text": response}]}],
-            add_generation_prompt=False,
-        )
-        if full.startswith(prompt):
-            ids = tok(full[len(prompt) :], add_special_tokens=False)["input_ids"]
-        else:  # a template that renders the assistant turn differently from its generation prompt
-            ids = tok(response, add_special_tokens=False)["input_ids"] + [tok.eos_token_id]
-        return [int(i) for i in ids]
+        generation prompt (the text and the end-of-turn tokens; what answer-only SFT trains on;
+        :func:`assistant_turn_ids`)."""
+        return assistant_turn_ids(self.processor, messages, response)
 
     def option_loglikelihood_stats(
         self, frames: Frames, prompt: str, options: Sequence[str]
@@ -418,8 +451,11 @@ class HFPolicy:
         """``(summed log-likelihood, token count)`` of each option text as the response to ``prompt``.
 
         lmms-eval's ``multiple_choice`` output type: the context is the evaluation prompt (frames,
-        then the prompt text, then the generation prompt); the continuation is the option text as the
-        assistant turn (:meth:`response_ids`). One forward pass scores all options of a question.
+        then the prompt text, then the generation prompt); the continuation is the option text as
+        the start of the assistant turn (:func:`assistant_turn_ids` with ``end_of_turn=False``: a
+        model may go on after the answer text, as one trained on the reasoning layout does, so the
+        end-of-turn token is not scored). The context runs once (frames included) and its key/value
+        cache is shared by the options, which run together in one batch.
 
         Raises:
             ValueError: no options.
@@ -431,36 +467,35 @@ class HFPolicy:
         imgs = load_images(frames)
         messages = self.build_messages(imgs, prompt)
         text = chat_text(self.processor, messages, add_generation_prompt=True)
-        conts = [self.response_ids(messages, str(o)) for o in options]
-        n = len(conts)
-        inputs = processor_inputs(self.processor, [text] * n, list(imgs) * n)
-        t = max(len(c) for c in conts)
+        conts = [assistant_turn_ids(self.processor, messages, str(o), end_of_turn=False) for o in options]
+        n, t = len(conts), max(len(c) for c in conts)
         pad = self.tokenizer.pad_token_id if self.tokenizer.pad_token_id is not None else 0
         ids = torch.full((n, t), int(pad), dtype=torch.long)
-        mask = torch.zeros((n, t), dtype=torch.long)
+        mask = torch.zeros((n, t), dtype=torch.float32)
         for i, c in enumerate(conts):
             ids[i, : len(c)] = torch.as_tensor(c, dtype=torch.long)
-            mask[i, : len(c)] = 1
-        feed = {k: v for k, v in inputs.items() if hasattr(v, "to")}
-        feed["input_ids"] = torch.cat([inputs["input_ids"], ids], dim=1)
-        feed["attention_mask"] = torch.cat([inputs["attention_mask"], mask.to(inputs["attention_mask"].dtype)], dim=1)
-        for key in ("mm_token_type_ids", "token_type_ids"):
-            if key in feed:
-                feed[key] = torch.cat([feed[key], feed[key].new_zeros(ids.shape)], dim=1)
+            mask[i, : len(c)] = 1.0
         dev = _model_device(self.model)
-        feed = {k: v.to(dev) for k, v in feed.items()}
+        feed = {k: v.to(dev) for k, v in processor_inputs(self.processor, [text], list(imgs)).items()
+                if hasattr(v, "to")}
+        ids, mask = ids.to(dev), mask.to(dev)
         training = bool(getattr(self.model, "training", False))
         self.model.eval()
         try:
             with torch.no_grad():
-                # the last t + 1 positions predict the t continuation tokens
-                logits = self.model(**feed, logits_to_keep=t + 1, use_cache=False).logits
+                ctx = self.model(**feed, use_cache=True, logits_to_keep=1)
+                cache = getattr(ctx, "cache", None) or getattr(ctx, "past_key_values", None)
+                cache.batch_repeat_interleave(n)
+                # Continuations are right-padded and need no mask: padding only follows real tokens,
+                # and causal attention keeps it from reaching them. Positions continue from the
+                # context's (the model's stored rope deltas give multimodal RoPE its offset).
+                rest = self.model(input_ids=ids[:, :-1], cache=cache, use_cache=True).logits if t > 1 else None
         finally:
             if training:
                 self.model.train()
-        logits = logits[:, -(t + 1) : -1, :].float()
-        logps = logits.log_softmax(-1).gather(-1, ids.to(dev).unsqueeze(-1)).squeeze(-1)
-        logps = logps * mask.to(dev)
+        first = ctx.logits[:, -1:, :].float().expand(n, 1, -1)
+        logits = first if rest is None else torch.cat([first, rest.float()], dim=1)
+        logps = logits.log_softmax(-1).gather(-1, ids.unsqueeze(-1)).squeeze(-1) * mask
         return [(float(logps[i].sum()), len(c)) for i, c in enumerate(conts)]
 
     def option_loglikelihoods(self, frames: Frames, prompt: str, options: Sequence[str]) -> list[float]:

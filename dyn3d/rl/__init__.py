@@ -10,7 +10,8 @@ are imported on first use, so ``from dyn3d.rl import KinematicReward`` stays lig
   :mod:`~dyn3d.rl.lora`, :mod:`~dyn3d.rl.optim`, :mod:`~dyn3d.rl.checkpoint`,
   :mod:`~dyn3d.rl.tracking` and :mod:`~dyn3d.rl.callbacks`;
 * :mod:`~dyn3d.rl.trainer` — :class:`KinematicGSPO` (its :mod:`~dyn3d.rl.rollout` and
-  :mod:`~dyn3d.rl.update` steps, :mod:`~dyn3d.rl.sampler`);
+  :mod:`~dyn3d.rl.update` steps, :mod:`~dyn3d.rl.sampler`; vLLM rollouts:
+  :mod:`~dyn3d.rl.vllm_sampler`);
 * :mod:`~dyn3d.rl.sft` — :class:`AnswerOnlySFT` and :func:`merge_adapter`;
 * :mod:`~dyn3d.rl.data`, :mod:`~dyn3d.rl.collate` — training rows and batches;
 * :mod:`~dyn3d.rl.trl` — the rows in TRL's conversational multimodal layout (:func:`to_trl_dataset`).
@@ -71,6 +72,7 @@ _LAZY = {
     "Sampler": "dyn3d.rl.sampler",
     "RolloutRequest": "dyn3d.rl.sampler",
     "HFGenerateSampler": "dyn3d.rl.sampler",
+    "VLLMSampler": "dyn3d.rl.vllm_sampler",
     "AnswerOnlySFT": "dyn3d.rl.sft",
     "merge_adapter": "dyn3d.rl.sft",
     "to_trl_dataset": "dyn3d.rl.trl",

@@ -2,7 +2,15 @@
 
 A checkpoint directory ``checkpoint-<step>/`` holds ``adapter/`` (PEFT, safetensors),
 ``optimizer.pt`` (``optimizer_<rank>.pt`` per process when the optimiser state is sharded),
-``scheduler.pt``, ``rng_state_<rank>.pt`` and ``trainer_state.json``. Everything ``.pt`` holds only
+``scheduler.pt``, ``rng_state_<rank>.pt`` and ``trainer_state.json``.
+
+Under FSDP2 the adapter is gathered into one full file on the main process (small for LoRA, and
+what ``from_pretrained`` / ``merge_adapter`` read), while each rank writes only its own shard of the
+optimiser state (:func:`local_optimizer_state`: the DTensors' local tensors, plain tensors that
+``weights_only`` loads); resume wraps them back into DTensors on the same mesh
+(:func:`load_local_optimizer_state`) and scatters the full adapter into the sharded parameters
+(:func:`load_full_model_state`). The shards only fit the same number of processes, which
+:func:`verify_checkpoint` checks first. Everything ``.pt`` holds only
 tensors and plain Python values, so it is read with ``torch.load(weights_only=True)``: no arbitrary
 pickle is ever executed.
 
@@ -52,6 +60,9 @@ __all__ = [
     "find_latest_checkpoint",
     "rng_state",
     "set_rng_state",
+    "local_optimizer_state",
+    "load_local_optimizer_state",
+    "load_full_model_state",
 ]
 
 CHECKPOINT_PREFIX = "checkpoint-"
@@ -299,3 +310,106 @@ def set_rng_state(state: Mapping[str, Any]) -> None:
     torch.set_rng_state(state["torch"])
     if "cuda" in state and torch.cuda.is_available():
         torch.cuda.set_rng_state_all(state["cuda"])
+
+
+# ---------------------------------------------------------------------------------------- FSDP2
+
+
+def _is_dtensor(x: Any) -> bool:
+    try:
+        from torch.distributed.tensor import DTensor
+    except ImportError:  # pragma: no cover - torch without distributed
+        return False
+    return isinstance(x, DTensor)
+
+
+def local_optimizer_state(state_dict: Mapping[str, Any]) -> dict[str, Any]:
+    """``optimizer.state_dict()`` with every DTensor replaced by this rank's local shard.
+
+    Plain tensors stay as they are, so the result loads with ``torch.load(weights_only=True)``.
+
+    Example:
+        >>> import torch
+        >>> opt = torch.optim.AdamW([torch.nn.Parameter(torch.ones(2))])
+        >>> local_optimizer_state(opt.state_dict())["param_groups"][0]["params"]
+        [0]
+    """
+    state = {
+        k: {n: (v.to_local().clone() if _is_dtensor(v) else v) for n, v in s.items()}
+        for k, s in state_dict["state"].items()
+    }
+    return {**state_dict, "state": state}
+
+
+def load_local_optimizer_state(optimizer: Any, state_dict: Mapping[str, Any], where: str) -> None:
+    """Load what :func:`local_optimizer_state` saved into ``optimizer`` (sharded parameters).
+
+    A state tensor shaped like its parameter's local shard becomes a DTensor on that parameter's
+    mesh and placements again; scalars (AdamW's ``step``) stay plain.
+
+    Raises:
+        CheckpointError: a state tensor does not match its parameter's shard (``where`` names the
+            file).
+    """
+    params = [p for g in optimizer.param_groups for p in g["params"]]
+    state: dict[Any, dict[str, Any]] = {}
+    for k, s in state_dict["state"].items():
+        p = params[int(k)]
+        out = {}
+        for n, v in s.items():
+            if _is_dtensor(p) and isinstance(v, torch.Tensor) and v.dim() > 0:
+                from torch.distributed.tensor import DTensor
+
+                local = p.to_local()
+                if v.shape != local.shape:
+                    raise CheckpointError(
+                        f"{where}: state {n!r} of parameter {k} has shape {tuple(v.shape)}, this "
+                        f"rank's shard is {tuple(local.shape)}"
+                    )
+                v = DTensor.from_local(
+                    v.to(local.device),
+                    p.device_mesh,
+                    p.placements,
+                    run_check=False,
+                    shape=p.shape,
+                    stride=p.stride(),
+                )
+            out[n] = v
+        state[k] = out
+    optimizer.load_state_dict({**state_dict, "state": state})
+
+
+def load_full_model_state(model: Any, full: Mapping[str, torch.Tensor], where: str) -> None:
+    """Copy full (unsharded) tensors into ``model``'s parameters, sharded (DTensor) or not.
+
+    Keys are the model's parameter names or PEFT's adapter names (``lora_A.weight`` for the
+    model's ``lora_A.default.weight``, as ``save_pretrained`` writes them).
+
+    Raises:
+        CheckpointError: a key matches no parameter, or a shape differs (``where`` names the file).
+    """
+    params = dict(model.named_parameters())
+    by_peft_name = {n.replace(".default.", "."): n for n in params}
+    with torch.no_grad():
+        for key, value in full.items():
+            name = key if key in params else by_peft_name.get(key)
+            if name is None:
+                raise CheckpointError(f"{where}: {key} matches no parameter of the model")
+            p = params[name]
+            if tuple(value.shape) != tuple(p.shape):
+                raise CheckpointError(
+                    f"{where}: {key} has shape {tuple(value.shape)}, the model's is {tuple(p.shape)}"
+                )
+            if _is_dtensor(p):
+                from torch.distributed.tensor import distribute_tensor
+
+                local = p.to_local()
+                value = distribute_tensor(
+                    value.to(local.device, local.dtype),
+                    p.device_mesh,
+                    p.placements,
+                    src_data_rank=None,  # cut locally, no scatter
+                )
+                local.copy_(value.to_local())
+            else:
+                p.copy_(value.to(p.device, p.dtype))

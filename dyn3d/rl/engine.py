@@ -26,6 +26,7 @@ override the other ``_``-hooks (world-size checks, extra setup, warm-up, accumul
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import shutil
 import weakref
@@ -43,6 +44,9 @@ from dyn3d.rl.checkpoint import (
     checkpoint_dir,
     commit_checkpoint,
     find_latest_checkpoint,
+    load_full_model_state,
+    load_local_optimizer_state,
+    local_optimizer_state,
     read_trainer_state,
     rng_state,
     rotate_checkpoints,
@@ -56,7 +60,13 @@ from dyn3d.rl.config import TrainerConfig
 from dyn3d.rl.lora import attach_adapter
 from dyn3d.rl.optim import Optimizers, build_optimizer, build_scheduler, check_optimizers
 
-__all__ = ["BaseTrainer", "init_distributed", "load_policy", "shuffled_positions"]
+__all__ = [
+    "BaseTrainer",
+    "enable_cpu_fsdp",
+    "init_distributed",
+    "load_policy",
+    "shuffled_positions",
+]
 
 
 def init_distributed() -> None:
@@ -70,6 +80,28 @@ def init_distributed() -> None:
         and not torch.cuda.is_available()
     ):
         dist.init_process_group(backend="gloo")
+
+
+def enable_cpu_fsdp(accelerator: Any) -> bool:
+    """Make a CPU multi-process ``Accelerator`` an FSDP one when the launch asked for FSDP.
+
+    accelerate builds its FSDP plugin only for GPU-like devices: with ``use_cpu: true`` and
+    ``distributed_type: FSDP`` it silently falls back to DDP (``MULTI_CPU``). This sets the plugin
+    (read from the launch's ``FSDP_*`` environment) and the FSDP type before ``prepare``, so
+    ``examples/configs/accelerate/cpu_fsdp2.yaml`` really shards; returns whether it did.
+    """
+    from accelerate.utils import DistributedType, FullyShardedDataParallelPlugin
+
+    wants = os.environ.get("ACCELERATE_USE_FSDP", "false").lower() == "true"
+    if not wants or accelerator.distributed_type != DistributedType.MULTI_CPU:
+        return False
+    from accelerate.state import PartialState
+
+    accelerator.state.fsdp_plugin = FullyShardedDataParallelPlugin()
+    accelerator.state.distributed_type = DistributedType.FSDP
+    # every later AcceleratorState() copies PartialState's fields over its own: set both
+    PartialState._shared_state["distributed_type"] = DistributedType.FSDP
+    return True
 
 
 def load_policy(
@@ -134,6 +166,28 @@ def shuffled_positions(n: int, seed: int, start: int, count: int) -> list[int]:
     return out
 
 
+def _unlock_on_error(init: Callable[..., None]) -> Callable[..., None]:
+    """``init`` that releases the output-folder lock it took when it raises.
+
+    Without this a constructor that fails after locking (a bad ``resume_from``, a missing dataset,
+    a model that does not load) left the folder locked for as long as the half-built trainer lived,
+    and the exception's traceback keeps it alive: the user's next run on that folder, in this
+    process or another, found it in use until a garbage collection.
+    """
+
+    @functools.wraps(init)
+    def wrapped(self: Any, *args: Any, **kwargs: Any) -> None:
+        try:
+            init(self, *args, **kwargs)
+        except BaseException:
+            lock = self.__dict__.get("_lock")
+            if lock is not None:
+                lock.close()  # idempotent: nested subclass constructors may each get here
+            raise
+
+    return wrapped
+
+
 class BaseTrainer:
     """Shared runtime, policy, LoRA, optimiser, checkpoints, logging and callbacks of dyn3d trainers.
 
@@ -167,6 +221,13 @@ class BaseTrainer:
     #: log the last step even when it is not a multiple of ``logging_steps``
     log_last_step: ClassVar[bool] = False
 
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        # a subclass constructor may raise after ``super().__init__`` took the lock, too
+        super().__init_subclass__(**kwargs)
+        if "__init__" in cls.__dict__:
+            cls.__init__ = _unlock_on_error(cls.__dict__["__init__"])  # type: ignore[method-assign]
+
+    @_unlock_on_error
     def __init__(
         self,
         config: TrainerConfig,
@@ -187,7 +248,8 @@ class BaseTrainer:
         init_distributed()
         self.output_dir = Path(cfg.output_dir)
         # One run per output folder: a second one refuses before it touches logs or checkpoints.
-        # Only the main process locks (the others share its folder); released after train().
+        # Only the main process locks (the others share its folder); released after train(), or at
+        # once when this constructor raises (_unlock_on_error).
         self._lock = contextlib.ExitStack()
         weakref.finalize(self, self._lock.close)
         if os.environ.get("RANK", "0") == "0":
@@ -322,17 +384,23 @@ class BaseTrainer:
         if "tensorboard" in self.config.log_with and _has_tensorboard():
             trackers.append("tensorboard")
         # the jsonl tracker touches files, so only the main process may build it
-        state = PartialState(cpu=not torch.cuda.is_available())
+        # a launch config's `use_cpu: true` (ACCELERATE_USE_CPU) keeps a GPU machine on gloo/CPU
+        cpu = not torch.cuda.is_available() or os.environ.get(
+            "ACCELERATE_USE_CPU", "false"
+        ).lower() in ("1", "true", "yes")
+        state = PartialState(cpu=cpu)
         if state.is_main_process:
             self._reset_logs(resume_step)
             trackers.append(
                 JsonlTracker(self.output_dir / "logs" / "metrics.jsonl", resume_step=resume_step)
             )
-        return Accelerator(
-            cpu=not torch.cuda.is_available(),
+        acc = Accelerator(
+            cpu=cpu,
             log_with=trackers or None,
             project_dir=str(self.output_dir),
         )
+        enable_cpu_fsdp(acc)
+        return acc
 
     # ------------------------------------------------------------------ training loop
 
@@ -390,7 +458,11 @@ class BaseTrainer:
             metrics_file = self.output_dir / "logs" / "metrics.jsonl"
             if metrics_file.is_file():
                 plot_metrics(metrics_file, self.output_dir / "logs" / "metrics.png")
-        acc.end_training()
+        # finish the trackers only: accelerate's end_training() would also destroy the process
+        # group, and a second trainer in the same process (SFT then GSPO, a resumed run) then
+        # hangs re-initialising it from torchrun's rendezvous store
+        for tracker in acc.trackers:
+            tracker.finish()
         self._lock.close()  # the output folder is free for the next run
         return {"step": self.step, "metrics": last}
 
@@ -399,7 +471,10 @@ class BaseTrainer:
     def save_adapter(self, path: str | Path) -> None:
         """Save the trained adapter (PEFT layout, safetensors) — or the full model without LoRA."""
         acc = self.accelerator
-        state = acc.get_state_dict(self.model)
+        if self._fsdp2 and self._is_peft:
+            self._save_sharded_adapter(Path(path))
+            return
+        state = self._full_state_dict() if self._fsdp2 else acc.get_state_dict(self.model)
         if acc.is_main_process:
             unwrapped = self._unwrapped
             if self._is_peft:
@@ -415,9 +490,49 @@ class BaseTrainer:
                 self.processor.save_pretrained(str(path))
         acc.wait_for_everyone()
 
+    def _save_sharded_adapter(self, path: Path) -> None:
+        """FSDP2 + LoRA: gather the adapter on every rank, write it (PEFT layout) on the main one.
+
+        PEFT's ``save_pretrained`` gathers the adapter's shards itself (a collective), so called on
+        the main process alone it waits forever for the other ranks; here every rank gathers the
+        same entries in the same order and only the main process writes.
+        """
+        from peft import get_peft_model_state_dict
+        from safetensors.torch import save_file
+
+        acc, unwrapped = self.accelerator, self._unwrapped
+        state = get_peft_model_state_dict(unwrapped, save_embedding_layers=False)
+        if acc.is_main_process:
+            path.mkdir(parents=True, exist_ok=True)
+            unwrapped.peft_config[unwrapped.active_adapter].save_pretrained(str(path))
+            tensors = {k: v.detach().cpu().contiguous() for k, v in state.items()}
+            save_file(tensors, str(path / "adapter_model.safetensors"), metadata={"format": "pt"})
+        acc.wait_for_everyone()
+
+    def _full_state_dict(self) -> dict[str, Tensor]:
+        """FSDP2 without LoRA, on every rank (each ``full_tensor`` is a collective): the full model."""
+        from torch.distributed.tensor import DTensor
+
+        out: dict[str, Tensor] = {}
+        for key, value in self._unwrapped.state_dict().items():
+            if isinstance(value, DTensor):
+                value = value.full_tensor()
+            out[key] = value.detach().cpu()
+        return out
+
+    @property
+    def _fsdp2(self) -> bool:
+        # from the model itself: sharded by fully_shard, whatever the accelerator reports
+        try:
+            from torch.distributed.fsdp import FSDPModule
+        except ImportError:  # pragma: no cover
+            return False
+        return isinstance(self.model, FSDPModule)
+
     @property
     def _sharded_optimizer(self) -> bool:
-        return str(self.accelerator.distributed_type).split(".")[-1] in ("FSDP", "DEEPSPEED")
+        kind = str(self.accelerator.distributed_type).split(".")[-1]
+        return self._fsdp2 or kind in ("FSDP", "DEEPSPEED")
 
     def _optimizer_file(self, ckpt: Path) -> Path:
         if self._sharded_optimizer:
@@ -445,7 +560,10 @@ class BaseTrainer:
         acc.wait_for_everyone()
         self.save_adapter(staging / "adapter")
         if self._sharded_optimizer:
-            torch.save(self.optimizer.state_dict(), self._optimizer_file(staging))
+            # FSDP2: this rank's shards as plain tensors (weights_only loads them)
+            torch.save(
+                local_optimizer_state(self.optimizer.state_dict()), self._optimizer_file(staging)
+            )
         if acc.is_main_process:
             if not self._sharded_optimizer:
                 torch.save(self.optimizer.state_dict(), self._optimizer_file(staging))
@@ -474,7 +592,13 @@ class BaseTrainer:
                 "would change the data split and sampling streams"
             )
         unwrapped = self._unwrapped
-        if self._is_peft:
+        if self._fsdp2:
+            # sharded parameters: every rank cuts its shard of the full adapter (or model)
+            full: dict[str, Tensor] = {}
+            for f in sorted((ckpt / "adapter").glob("*.safetensors")):
+                full.update(load_file(str(f)))
+            load_full_model_state(unwrapped, full, str(ckpt / "adapter"))
+        elif self._is_peft:
             from peft import set_peft_model_state_dict
 
             weights = load_file(str(ckpt / "adapter" / "adapter_model.safetensors"))
@@ -486,9 +610,11 @@ class BaseTrainer:
             for f in sorted((ckpt / "adapter").glob("*.safetensors")):
                 sd.update(load_file(str(f)))
             unwrapped.load_state_dict(sd, strict=False)
-        self.optimizer.load_state_dict(
-            torch.load(self._optimizer_file(ckpt), map_location="cpu", weights_only=True)
-        )
+        opt_state = torch.load(self._optimizer_file(ckpt), map_location="cpu", weights_only=True)
+        if self._fsdp2:
+            load_local_optimizer_state(self.optimizer, opt_state, str(self._optimizer_file(ckpt)))
+        else:
+            self.optimizer.load_state_dict(opt_state)
         self.scheduler.load_state_dict(
             torch.load(ckpt / "scheduler.pt", map_location="cpu", weights_only=True)
         )

@@ -117,6 +117,19 @@ def _gathered_for_generation(model: Any) -> Iterator[Any]:
         with FSDP.summon_full_params(model, writeback=False, recurse=True):
             yield model.module
         return
+    if _is_fsdp2(model):
+        # FSDP2 gathers a module's shards in its own forward hooks only; generate runs the vision
+        # tower (held in the root's shard group) outside the root's forward, so gather the root's
+        # parameters for the whole call (the decoder layers still gather theirs per forward).
+        # The root must be initialised first, or the vision blocks, run before any root forward,
+        # would each make themselves a root; FSDP2 has no public call for it (idempotent).
+        model._get_fsdp_state()._lazy_init()
+        model.unshard()
+        try:
+            yield _unwrap(model)
+        finally:
+            model.reshard()
+        return
     if type(model).__name__ == "DeepSpeedEngine":
         import deepspeed  # type: ignore[import-not-found]
 
@@ -125,6 +138,17 @@ def _gathered_for_generation(model: Any) -> Iterator[Any]:
             yield model.module
         return
     yield _unwrap(model)
+
+
+def _is_fsdp2(model: Any) -> bool:
+    """Whether ``model`` is sharded with FSDP2 (``fully_shard``) over more than one process."""
+    import torch.distributed as dist
+
+    try:
+        from torch.distributed.fsdp import FSDPModule
+    except ImportError:  # pragma: no cover
+        return False
+    return isinstance(model, FSDPModule) and dist.is_initialized() and dist.get_world_size() > 1
 
 
 def truncate_at_eos(ids: list[int], eos: set[int], pad: int) -> list[int]:
@@ -174,7 +198,12 @@ class HFGenerateSampler:
         was_training = getattr(model, "training", False)
         with _gathered_for_generation(model) as m, torch.no_grad():
             m.eval()
-            out = m.generate(**request.inputs, generation_config=gen, **self.generate_kwargs)
+            kwargs = dict(self.generate_kwargs)
+            if _is_fsdp2(m):
+                # every rank must run as many forwards as the slowest one (each all-gathers the
+                # shards); transformers detects only its own FSDP2 wrapping, not accelerate's
+                kwargs.setdefault("synced_gpus", True)
+            out = m.generate(**request.inputs, generation_config=gen, **kwargs)
             if was_training:
                 m.train()
         seqs = out if isinstance(out, Tensor) else out.sequences

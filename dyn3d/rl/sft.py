@@ -29,6 +29,7 @@ from typing import Any
 import torch
 
 from dyn3d.models.images import load_images
+from dyn3d.models.policy import assistant_turn_ids
 from dyn3d.rl.collate import (
     collate_prompts,
     completion_logits,
@@ -42,26 +43,6 @@ from dyn3d.rl.engine import BaseTrainer, shuffled_positions
 from dyn3d.rl.optim import Optimizers
 
 __all__ = ["SFTConfig", "AnswerOnlySFT", "merge_adapter"]
-
-
-def _answer_ids(
-    processor: Any, messages: list[dict[str, Any]], answer: str, where: str
-) -> list[int]:
-    """Token ids of the assistant turn as the chat template renders it after the generation prompt."""
-    tok = getattr(processor, "tokenizer", processor)
-    prompt = processor.apply_chat_template(messages, add_generation_prompt=True, tokenize=False)
-    full = processor.apply_chat_template(
-        [*messages, {"role": "assistant", "content": [{"type": "text", "text": answer}]}],
-        tokenize=False,
-    )
-    if not full.startswith(prompt):
-        # templates that render the assistant turn differently from the generation prompt
-        return tok(answer, add_special_tokens=False)["input_ids"] + [tok.eos_token_id]
-    suffix = full[len(prompt) :]
-    ids = tok(suffix, add_special_tokens=False)["input_ids"]
-    if not ids:
-        raise ValueError(f"{where}: the assistant answer renders to no tokens")
-    return ids
 
 
 class AnswerOnlySFT(BaseTrainer):
@@ -145,7 +126,10 @@ class AnswerOnlySFT(BaseTrainer):
             imgs, row["prompt"], system_prompt=self.config.system_prompt, where=where
         )
         enc = encode_prompt(self.processor, msgs, imgs)
-        ans = _answer_ids(self.processor, msgs, row["answer"], where)
+        try:
+            ans = assistant_turn_ids(self.processor, msgs, row["answer"])
+        except ValueError as e:
+            raise ValueError(f"{where}: {e}") from None
         if enc["input_ids"].shape[1] + len(ans) > self.config.max_length:
             raise ValueError(
                 f"{where}: {enc['input_ids'].shape[1] + len(ans)} tokens > SFTConfig.max_length = "

@@ -1,0 +1,472 @@
+"""Kinematic Collapse, measured: does the ``visual-change`` shortcut fall for the rotation trap? (issue 11 §1)
+
+``visual-change`` (:class:`~dyn3d.eval.baselines.VisualChangeBaseline`) answers the kinematic and
+trajectory questions from how much the keyframes change. That is the shortcut the paper calls
+Kinematic Collapse: reading *visual change* as *camera motion*. B1 ("how far is the final position
+from the start?") is asked on the fast / smooth / slow videos; **B4** asks the same question, with
+the same options, on the in-place **rotation** video (much image change, no displacement: the
+answer is the smallest bin); B5 asks it on the pure translation video. Whether ``visual-change``
+falls for B4 is measured here, not assumed, on enough held-out questions to read a CI: a demo's
+held-out room holds about two B4 questions, a held-out set of eight rooms about eight.
+
+The experiment:
+
+* **Rooms.** ``dyn3d bench build`` through the command line with the training ablation's room setting
+  (:func:`dyn3d.experiments.training_ablation.get_setting` ``("cpu-kinematic-v1").build_args()``):
+  training rooms at seeds ``0 .. train_rooms-1``, and ``len(heldout_sets)`` held-out sets of
+  ``rooms_per_set`` rooms each, at seeds ``s .. s+rooms_per_set-1`` for each ``s`` in ``heldout_sets``
+  (disjoint from training and from each other).
+* **Models.** ``random``; ``text-prior`` (answer frequencies per question stem: what a model sees);
+  ``type-prior`` (per ``type_id``: **uses metadata**); ``visual-change`` -- the last three fitted on
+  the training rooms only (nothing here is tuned on held-out rooms). Each with ``real``, ``swapped``
+  (the same room's keyframes of a video with other motion) and ``blank`` (grey) frames.
+* **Types.** :data:`COLLAPSE_TYPES`: B1, B3, B4, B5, B6, B17, B18, B19.
+* **Report.** Per type: accuracy with a 95 % bootstrap CI over questions (:mod:`dyn3d.eval.stats`),
+  pooled and per held-out set, the mean ± sd over the sets, the paired difference ``visual-change −
+  text-prior``, what ``visual-change`` answers on the shared B1 / B4 / B5 question, the fitted
+  thresholds, a bar chart, and a few sentences computed from those numbers.
+
+Output layout under ``out``::
+
+    data/train/, data/heldout_<seed>/       the builds (resumable: a finished build is reused)
+    results/heldout_<seed>/<model>/<frames>/  evaluation runs (resumable)
+    collapse.md, collapse.csv, collapse.png    the report; setting.json; collapse_log.json (wall times)
+
+Example:
+    >>> COLLAPSE_TYPES[:3], MODELS[-1], FRAME_MODES
+    (('B1', 'B3', 'B4'), 'visual-change', ('real', 'swapped', 'blank'))
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from collections import Counter
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from dyn3d.io.atomic import atomic_write_json
+
+__all__ = ["COLLAPSE_TYPES", "MODELS", "FRAME_MODES", "QUICK", "DEFAULT", "run_collapse", "parser", "main"]
+
+#: The kinematic and trajectory types the frames' motion decides (B2 asks for a duration the prompt
+#: does not state) -- the training ablation's types.
+COLLAPSE_TYPES: tuple[str, ...] = ("B1", "B3", "B4", "B5", "B6", "B17", "B18", "B19")
+#: Table order: chance, the blind prior, the metadata prior, the shortcut.
+MODELS: tuple[str, ...] = ("random", "text-prior", "type-prior", "visual-change")
+FRAME_MODES: tuple[str, ...] = ("real", "swapped", "blank")
+#: The default run (a few minutes on 2 cores) and ``--quick`` (the test's: the pipeline, not a result).
+DEFAULT: dict[str, Any] = {"train_rooms": 16, "heldout_sets": (2000, 3000, 4000), "rooms_per_set": 8}
+QUICK: dict[str, Any] = {"train_rooms": 2, "heldout_sets": (2000, 3000), "rooms_per_set": 1}
+#: The room setting shared with the training ablation (same renders, trajectories, Gaussians).
+ROOM_SETTING = "cpu-kinematic-v1"
+_LABEL = {"type-prior": "type-prior [uses metadata (type_id)]"}
+_SHARED_STEM = ("B1", "B4", "B5")
+
+
+def _label(model: str) -> str:
+    return _LABEL.get(model, model)
+
+
+def _loaders(train: Path) -> dict[str, Callable[[], Any]]:
+    """One zero-argument loader per model, each building its model once (fitted on ``train`` only)."""
+    train_q = train / "questions.jsonl"
+    specs = {"random": ("random", {}), "text-prior": (f"text-prior:{train_q}", {}),
+             "type-prior": (f"type-prior:{train_q}", {}),
+             "visual-change": (f"visual-change:{train_q}", {"data_root": train})}
+    cache: dict[str, Any] = {}
+
+    def make(name: str) -> Callable[[], Any]:
+        def load() -> Any:
+            if name not in cache:
+                from dyn3d.eval import load_model
+
+                spec, extra = specs[name]
+                cache[name] = load_model(spec, **extra)
+            return cache[name]
+
+        return load
+
+    return {m: make(m) for m in MODELS}
+
+
+def _check_training(train: Path) -> None:
+    """A clear error before anything is fitted on a missing or empty training file."""
+    q = train / "questions.jsonl"
+    if not q.is_file():
+        raise ValueError(f"collapse: training questions {q} do not exist (did the training build fail?)")
+    if not q.read_text(encoding="utf-8").strip():
+        raise ValueError(f"collapse: training questions {q} are empty; nothing to fit text-prior, type-prior and "
+                         "visual-change on")
+
+
+def _log(out: Path, key: str, seconds: float) -> None:
+    p = out / "collapse_log.json"
+    d = json.loads(p.read_text(encoding="utf-8")) if p.is_file() else {}
+    d[key] = round(d.get(key, 0.0) + seconds, 1)
+    atomic_write_json(p, d)
+
+
+# ---------------------------------------------------------------------------------- cells
+
+
+def _xs(rows: Sequence[Mapping[str, Any]]) -> list[float]:
+    return [1.0 if r.get("is_correct") else 0.0 for r in rows]
+
+
+def _of(rows: Sequence[Mapping[str, Any]], ty: str | None) -> list[Mapping[str, Any]]:
+    return [r for r in rows if ty is None or str(r.get("type_id")) == ty]
+
+
+def _ci(rows: Sequence[Mapping[str, Any]]) -> tuple[float, float, float, int] | None:
+    """``(acc %, lo %, hi %, n)`` with a 95 % bootstrap CI over questions; None without questions."""
+    from dyn3d.eval.stats import bootstrap_ci
+
+    xs = _xs(rows)
+    if not xs:
+        return None
+    lo, hi = bootstrap_ci(xs)
+    return 100 * statistics.fmean(xs), 100 * lo, 100 * hi, len(xs)
+
+
+def _cell(rows: Sequence[Mapping[str, Any]]) -> str:
+    """``acc [lo, hi] (n)``, or "–" without questions.
+
+    Example:
+        >>> _cell([{"is_correct": True}, {"is_correct": False}])
+        '50.0 [0, 100] (n = 2)'
+    """
+    c = _ci(rows)
+    return "–" if c is None else f"{c[0]:.1f} [{c[1]:.0f}, {c[2]:.0f}] (n = {c[3]})"
+
+
+def _paired(a: Sequence[Mapping[str, Any]], b: Sequence[Mapping[str, Any]]) -> tuple[float, float, float, int] | None:
+    """``(mean a − b, lo, hi, n)`` in points over the questions both answered (paired bootstrap)."""
+    from dyn3d.eval.stats import paired_bootstrap_diff
+
+    bi = {str(r["id"]): r for r in b}
+    pairs = [(r, bi[str(r["id"])]) for r in a if str(r["id"]) in bi]
+    if not pairs:
+        return None
+    d, lo, hi = paired_bootstrap_diff(_xs([p for p, _ in pairs]), _xs([q for _, q in pairs]))
+    return 100 * d, 100 * lo, 100 * hi, len(pairs)
+
+
+def _dcell(d: tuple[float, float, float, int] | None) -> str:
+    return "–" if d is None else f"{d[0]:+.1f} [{d[1]:+.0f}, {d[2]:+.0f}] (n = {d[3]})"
+
+
+def _verdict(d: tuple[float, float, float, int] | None) -> str:
+    """What a paired CI says, in words (only its sign is read)."""
+    if d is None:
+        return "not measurable (no question)"
+    if d[1] > 0:
+        return "the 95 % CI is above 0"
+    if d[2] < 0:
+        return "the 95 % CI is below 0"
+    return "the 95 % CI contains 0, so this is no evidence of a difference"
+
+
+def _mean_sd(values: Sequence[float]) -> str:
+    if not values:
+        return "–"
+    m = statistics.fmean(values)
+    return f"{m:.1f} ± {statistics.stdev(values):.1f} ({len(values)} sets)" if len(values) > 1 else f"{m:.1f} (1 set)"
+
+
+# ---------------------------------------------------------------------------------- the runner
+
+
+def run_collapse(
+    out: str | Path,
+    *,
+    train_rooms: int = DEFAULT["train_rooms"],
+    heldout_sets: Sequence[int] = DEFAULT["heldout_sets"],
+    rooms_per_set: int = DEFAULT["rooms_per_set"],
+    types: Sequence[str] = COLLAPSE_TYPES,
+    room_setting: str = ROOM_SETTING,
+    progress: bool = True,
+    echo: Callable[[str], None] = print,
+) -> Path:
+    """Build the rooms, evaluate every model × frame mode on every held-out set, write the report.
+
+    Resumable: finished builds and evaluation runs are reused. Returns ``out/collapse.md``.
+
+    Raises:
+        ValueError: bad sizes, held-out seeds that overlap the training seeds or each other, or an
+            empty training file (the message names it).
+    """
+    from dyn3d.experiments.training_ablation import _build, evaluate_run, get_setting
+    from dyn3d.io.jsonl import read_jsonl
+
+    out = Path(out)
+    sets = [int(s) for s in heldout_sets]
+    if train_rooms < 1 or rooms_per_set < 1 or not sets:
+        raise ValueError(f"collapse: need train_rooms >= 1, rooms_per_set >= 1 and a held-out set; got "
+                         f"{train_rooms}, {rooms_per_set}, {sets}")
+    spans = [(0, train_rooms)] + [(s, s + rooms_per_set) for s in sets]
+    for i, (a0, a1) in enumerate(spans):
+        for b0, b1 in spans[i + 1:]:
+            if a0 < b1 and b0 < a1:
+                raise ValueError(f"collapse: room seeds {a0}-{a1 - 1} and {b0}-{b1 - 1} overlap; training and "
+                                 "held-out rooms must never share a seed")
+    bad = [t for t in types if t not in COLLAPSE_TYPES]
+    if bad:
+        raise ValueError(f"collapse: types {bad} are not kinematic/trajectory types; known: {', '.join(COLLAPSE_TYPES)}")
+    st = get_setting(room_setting)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(out / "setting.json", {
+        "room_setting": st.name, "build_args": st.build_args(), "train_seeds": [0, train_rooms - 1],
+        "heldout_sets": {f"heldout_{s}": [s, s + rooms_per_set - 1] for s in sets}, "types": list(types),
+        "models": list(MODELS), "frame_modes": list(FRAME_MODES), "protocol": "generate"})
+
+    t = time.perf_counter()
+    echo(f"[collapse] building {train_rooms} training rooms and {len(sets)} held-out sets × {rooms_per_set} rooms")
+    train = _build(out / "data" / "train", st, train_rooms, 0, progress)
+    _check_training(train)
+    held = {f"heldout_{s}": _build(out / "data" / f"heldout_{s}", st, rooms_per_set, s, progress) for s in sets}
+    _log(out, "build_s", time.perf_counter() - t)
+
+    t = time.perf_counter()
+    loaders = _loaders(train)
+    # runs[set][model][frames] = result rows (type_id, is_correct, predicted_text, ...)
+    runs: dict[str, dict[str, dict[str, list[dict[str, Any]]]]] = {}
+    for name, data in held.items():
+        runs[name] = {}
+        for m in MODELS:
+            runs[name][m] = {f: evaluate_run(data, loaders[m], out / "results" / name / m / f, types, f, "generate",
+                                             progress, m) for f in FRAME_MODES}
+    _log(out, "evaluate_s", time.perf_counter() - t)
+    questions = {name: {str(r["id"]): r for r in read_jsonl(data / "questions.jsonl")} for name, data in held.items()}
+
+    tables, findings, plot = _report(out, list(types), runs, questions, loaders["visual-change"])
+    from dyn3d.experiments.report import Setting, write_report
+
+    timing = json.loads((out / "collapse_log.json").read_text(encoding="utf-8"))
+    detail = (f"Rooms of the `{st.name}` setting (`dyn3d bench build {' '.join(st.build_args())}`): {train_rooms} "
+              f"training rooms (seeds 0–{train_rooms - 1}; text-prior, type-prior and visual-change are fitted "
+              f"there) and {len(sets)} held-out sets of {rooms_per_set} rooms (seeds "
+              f"{', '.join(f'{s}–{s + rooms_per_set - 1}' for s in sets)}); types {', '.join(types)}; protocol "
+              f"`generate`; 95 % bootstrap CIs over questions. Wall time (s): {json.dumps(timing)}.")
+    setting = Setting(True, tuple(_label(m) for m in MODELS), str(out / "data"), detail)
+    extra = "\n".join(["### What the numbers show (computed from the tables above)", "", *findings])
+    return write_report(out, "collapse", "Kinematic Collapse: the visual-change shortcut on held-out rooms", setting,
+                        tables, images=[("Pooled held-out accuracy per type with 95 % bootstrap CIs", plot)],
+                        extra_markdown=extra)
+
+
+def _pooled(runs: Mapping[str, Any], model: str, frames: str) -> list[dict[str, Any]]:
+    return [r for s in runs.values() for r in s[model][frames]]
+
+
+def _report(out: Path, types: list[str], runs: Mapping[str, Any], questions: Mapping[str, Mapping[str, Any]],
+            visual_change: Callable[[], Any]) -> tuple[list[Any], list[str], Path]:
+    from dyn3d.bench.questions.bins import BINS
+    from dyn3d.eval.baselines.text_prior import gold_text, mask_numbers, normalize_stem
+    from dyn3d.eval.parse import split_question
+    from dyn3d.experiments.report import Table
+    from dyn3d.plots import plot_bars
+
+    groups: list[str | None] = [*types, None]  # None = every question of the types
+    gname = [*types, "all"]
+    sets = list(runs)
+    pooled = [[_label(m), f, *(_cell(_of(_pooled(runs, m, f), ty)) for ty in groups)]
+              for m in MODELS for f in FRAME_MODES]
+    t_pooled = Table(f"Pooled over the {len(sets)} held-out sets: accuracy % [95 % CI] (n questions) per type",
+                     ["model", "frames", *gname], pooled)
+
+    sd_rows = []
+    for m in MODELS:
+        for f in FRAME_MODES:
+            cells = []
+            for ty in groups:
+                accs = [c[0] for c in (_ci(_of(runs[s][m][f], ty)) for s in sets) if c is not None]
+                cells.append(_mean_sd(accs))
+            sd_rows.append([_label(m), f, *cells])
+    t_sd = Table("Mean ± sd over the held-out sets of the per-set accuracy % (a set without a question of a type "
+                 "is left out of that cell)", ["model", "frames", *gname], sd_rows)
+
+    per_set = [[s, _label(m), *(_cell(_of(runs[s][m]["real"], ty)) for ty in groups)] for s in sets for m in MODELS]
+    t_set = Table("Per held-out set, real frames: accuracy % [95 % CI] (n)", ["set", "model", *gname], per_set)
+
+    vc = {f: _pooled(runs, "visual-change", f) for f in FRAME_MODES}
+    tp, typ = _pooled(runs, "text-prior", "real"), _pooled(runs, "type-prior", "real")
+    diffs = {}
+    drows = []
+    for ty in groups:
+        key = ty or "all"
+        diffs[key] = {"vc-tp": _paired(_of(vc["real"], ty), _of(tp, ty)),
+                      "vc-type": _paired(_of(vc["real"], ty), _of(typ, ty)),
+                      "real-swapped": _paired(_of(vc["real"], ty), _of(vc["swapped"], ty)),
+                      "real-blank": _paired(_of(vc["real"], ty), _of(vc["blank"], ty))}
+        drows.append([key, *(_dcell(diffs[key][k]) for k in ("vc-tp", "vc-type", "real-swapped", "real-blank"))])
+    t_diff = Table("Paired differences in points, pooled (paired bootstrap over questions, 95 % CI)",
+                   ["type", "visual-change − text-prior (real)", "visual-change − type-prior [metadata] (real)",
+                    "visual-change real − swapped", "visual-change real − blank"], drows)
+
+    # what is answered on the one stem B1, B4 and B5 share (the displacement bins, smallest first)
+    def texts_of(rows: Sequence[Mapping[str, Any]], gold: bool) -> Counter:
+        if gold:
+            return Counter(str(gold_text(dict(questions[_set_of(r, questions)][str(r["id"])]))) for r in rows)
+        return Counter(str(r.get("predicted_text")) for r in rows)
+
+    shared = [ty for ty in _SHARED_STEM if ty in types]
+    options = list(BINS["displacement_distance"].labels)
+    arows = []
+    answers: dict[tuple[str, str], Counter] = {}
+    for ty in shared:
+        for who, rows, gold in (("gold answer", vc["real"], True), ("visual-change, real", vc["real"], False),
+                                ("visual-change, swapped", vc["swapped"], False),
+                                ("text-prior", tp, False)):
+            sel = _of(rows, ty)
+            c = texts_of(sel, gold)
+            answers[(ty, who)] = c
+            n = sum(c.values())
+            arows.append([ty, who, n, *(f"{100 * c[o] / n:.0f}" if n else "–" for o in options)])
+    t_ans = Table("Answers on the stem B1, B4 and B5 share, pooled: % of the type's questions per answer text "
+                  "(B4 = in-place rotation, whose gold answer is the smallest bin)", ["type", "answerer", "n", *options],
+                  arows)
+
+    model = visual_change()
+    fits = [[k if len(k) <= 70 else k[:67] + "...", v["feature"], f"{100 * v['train_accuracy']:.0f}", v["n"],
+             "; ".join(f"{t}: {m:+.2f}" for t, m in sorted(v["medians"].items(), key=lambda kv: kv[1]))]
+            for k, v in model.describe().items()]
+    t_fit = Table("visual-change as fitted on the training rooms: per masked stem, the change feature kept, its "
+                  "training accuracy and the median log-feature per answer text (thresholds at the midpoints)",
+                  ["stem", "feature", "train acc %", "n", "median log(feature) per answer"], fits)
+
+    series: dict[str, list[float | None]] = {}
+    errs: dict[str, list[tuple[float, float] | None]] = {}
+    for name, m, f in [(_label(m), m, "real") for m in MODELS] + [("visual-change (swapped frames)",
+                                                                    "visual-change", "swapped")]:
+        cs = [_ci(_of(_pooled(runs, m, f), ty)) for ty in groups]
+        series[name] = [None if c is None else c[0] for c in cs]
+        errs[name] = [None if c is None else (c[1], c[2]) for c in cs]
+    plot = plot_bars(gname, series, out / "collapse.png", errors=errs,
+                     title="Held-out accuracy per type (pooled), 95 % bootstrap CI; real frames unless named",
+                     chance=None)
+
+    # the fitted rule of the shared stem (its key as visual-change computes it from a held-out question)
+    shared_fit = None
+    for qs in questions.values():
+        q = next((q for q in qs.values() if str(q.get("type_id")) in shared), None)
+        if q is not None:
+            shared_fit = model.describe().get(mask_numbers(normalize_stem(split_question(str(q["question"]))[0])))
+            break
+    findings = _findings(runs, types, diffs, answers, options, sets, shared_fit)
+    return [t_pooled, t_diff, t_ans, t_sd, t_set, t_fit], findings, plot
+
+
+def _set_of(row: Mapping[str, Any], questions: Mapping[str, Mapping[str, Any]]) -> str:
+    for name, qs in questions.items():
+        if str(row["id"]) in qs:
+            return name
+    raise KeyError(f"collapse: result row {row['id']!r} is in no held-out questions file")
+
+
+def _findings(runs: Mapping[str, Any], types: list[str], diffs: Mapping[str, Mapping[str, Any]],
+              answers: Mapping[tuple[str, str], Counter], options: list[str], sets: list[str],
+              shared_fit: Mapping[str, Any] | None = None) -> list[str]:
+    """A few sentences, each computed from the measured numbers (nothing is assumed)."""
+    vc = {f: _pooled(runs, "visual-change", f) for f in FRAME_MODES}
+    tp = _pooled(runs, "text-prior", "real")
+    lines = []
+    if "B1" in types and "B4" in types:
+        lines.append(
+            f"- **B4 against B1.** With real frames `visual-change` scores {_cell(_of(vc['real'], 'B4'))} on the rotation "
+            f"trap B4 against {_cell(_of(vc['real'], 'B1'))} on B1; `text-prior` scores "
+            f"{_cell(_of(tp, 'B4'))} and {_cell(_of(tp, 'B1'))}. visual-change − text-prior is "
+            f"{_dcell(diffs['B4']['vc-tp'])} points on B4 ({_verdict(diffs['B4']['vc-tp'])}) and "
+            f"{_dcell(diffs['B1']['vc-tp'])} on B1 ({_verdict(diffs['B1']['vc-tp'])}).")
+        c, g = answers.get(("B4", "visual-change, real")), answers.get(("B4", "gold answer"))
+        if c and g:
+            (top, k), (gtop, gk) = c.most_common(1)[0], g.most_common(1)[0]
+            n, gn = sum(c.values()), sum(g.values())
+            small = options[0]
+            lines.append(
+                f"- **What it answers on B4.** The gold answer of B4 is '{gtop}' on {100 * gk / gn:.0f} % of the {gn} "
+                f"questions; `visual-change` answers '{top}' on {100 * k / n:.0f} % of them, and a bin above "
+                f"'{small}' on {100 * (n - c[small]) / n:.0f} % (each of those reads the rotation's image change as "
+                "displacement).")
+    if "B4" in types:
+        d4 = diffs["B4"]["real-swapped"]
+        text = (f"- **Where its B4 answers come from.** With swapped frames it scores {_cell(_of(vc['swapped'], 'B4'))} "
+                f"on B4 (real − swapped {_dcell(d4)}: {_verdict(d4)}), and with blank frames (no change at all) "
+                f"{_cell(_of(vc['blank'], 'B4'))} on B4 and {_cell(_of(vc['blank'], 'B1'))} on B1.")
+        if shared_fit:
+            med = shared_fit["medians"]
+            low = min(med, key=med.get)
+            text += (f" On the stem B1, B4 and B5 share, the rule fitted on the training rooms (feature "
+                     f"`{shared_fit['feature']}`) is right on {100 * shared_fit['train_accuracy']:.0f} % of its "
+                     f"{shared_fit['n']} training questions; its median log-features span {min(med.values()):+.2f} to "
+                     f"{max(med.values()):+.2f} and the lowest is '{low}', which is what the least image change is "
+                     "mapped to.")
+        lines.append(text)
+    d = diffs["all"]["real-swapped"]
+    lines.append(
+        f"- **Does its answer follow the frames?** Over all {len(types)} types `visual-change` scores "
+        f"{_cell(vc['real'])} with real frames, {_cell(vc['swapped'])} with swapped frames and {_cell(vc['blank'])} "
+        f"with blank ones; real − swapped is {_dcell(d)} points ({_verdict(d)}).")
+    moved = [m for m in ("random", "text-prior", "type-prior")
+             if any((d := _paired(_pooled(runs, m, "real"), _pooled(runs, m, f))) is not None and d[0] != 0
+                    for f in ("swapped", "blank"))]
+    lines.append("- **Controls.** " + (f"{', '.join(moved)} changed with the frames, which a blind model must not."
+                                       if moved else "`random`, `text-prior` and `type-prior` ignore the frames: "
+                                       "their accuracy is the same with real, swapped and blank frames."))
+    if "B4" in types and len(sets) > 1:
+        accs = [c[0] for c in (_ci(_of(runs[s]["visual-change"]["real"], "B4")) for s in sets) if c is not None]
+        lines.append(f"- **Across held-out sets.** `visual-change` on B4 (real frames): {_mean_sd(accs)}; per set "
+                     + ", ".join(f"{s}: {_cell(_of(runs[s]['visual-change']['real'], 'B4'))}" for s in sets) + ".")
+    lines.append("- The thresholds were fitted on the training rooms only; nothing was tuned on the held-out sets. A "
+                 "difference whose CI contains 0 is not evidence either way.")
+    return lines
+
+
+# ---------------------------------------------------------------------------------- command line
+
+
+def parser() -> argparse.ArgumentParser:
+    """The command line of ``examples/table_collapse.py``."""
+    p = argparse.ArgumentParser(
+        description="Kinematic Collapse: random, text-prior, type-prior (uses metadata) and visual-change on held-out "
+        "embedded rooms with real, swapped and blank frames; accuracy per kinematic/trajectory type with 95 % CIs "
+        "(does visual-change fall for the rotation trap B4?).")
+    p.add_argument("--out", default="runs/tables/table_collapse", help="output folder (resumable)")
+    p.add_argument("--quick", action="store_true",
+                   help=f"{QUICK['train_rooms']} training rooms, {len(QUICK['heldout_sets'])} held-out sets × "
+                   f"{QUICK['rooms_per_set']} room (the pipeline, not a result)")
+    p.add_argument("--train-rooms", type=int, default=None, help=f"training rooms (default {DEFAULT['train_rooms']})")
+    p.add_argument("--heldout-seeds", default=None,
+                   help="comma-separated first seeds of the held-out sets (default "
+                   f"{','.join(map(str, DEFAULT['heldout_sets']))})")
+    p.add_argument("--rooms-per-set", type=int, default=None,
+                   help=f"rooms per held-out set (default {DEFAULT['rooms_per_set']})")
+    p.add_argument("--no-progress", action="store_true", help="no tqdm bars")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> Path:
+    """Entry point of ``examples/table_collapse.py``; prints the report and returns its path.
+
+    Example:
+        >>> parser().parse_args(["--quick", "--heldout-seeds", "2000,3000"]).heldout_seeds
+        '2000,3000'
+    """
+    args = parser().parse_args(argv)
+    size = dict(QUICK if args.quick else DEFAULT)
+    if args.train_rooms is not None:
+        size["train_rooms"] = args.train_rooms
+    if args.rooms_per_set is not None:
+        size["rooms_per_set"] = args.rooms_per_set
+    if args.heldout_seeds is not None:
+        try:
+            size["heldout_sets"] = tuple(int(x) for x in args.heldout_seeds.split(",") if x.strip())
+        except ValueError:
+            raise SystemExit(f"--heldout-seeds: expected comma-separated integers, got {args.heldout_seeds!r}") from None
+    path = run_collapse(args.out, progress=not args.no_progress, **size)
+    print(path.read_text(encoding="utf-8"))
+    print(f"wrote {path} and {path.with_suffix('.csv')}")
+    return path

@@ -86,6 +86,23 @@ def link_or_copy(src: Path, dst: Path) -> None:
     os.replace(tmp, dst)
 
 
+def build_questions(out: Path) -> tuple[Path, list[dict[str, Any]]]:
+    """``(path, rows)`` of a merged build's ``questions.jsonl``, which the exporters start from.
+
+    Raises:
+        ValueError: the file is missing or holds no question (naming it).
+    """
+    from dyn3d.io.jsonl import read_jsonl
+
+    qpath = out / "questions.jsonl"
+    if not qpath.is_file():
+        raise ValueError(f"{qpath}: not found (run `dyn3d bench build` / `dyn3d bench merge` first)")
+    rows = read_jsonl(qpath)
+    if not rows:
+        raise ValueError(f"{qpath}: no questions")
+    return qpath, rows
+
+
 def frame_set_indices(row: Mapping[str, Any], frame_set: str) -> list[int] | None:
     """The sorted frame indices of ``frame_set`` for a question row (``None`` if it has none)."""
     sets = row.get("frame_sets")
@@ -196,16 +213,9 @@ def export_hf(out: str | Path, dest: str | Path | None = None, *,
         ValueError: no ``questions.jsonl``, a requested frame set a question lacks, or a missing
             frame (naming the question and the file).
     """
-    from dyn3d.io.jsonl import read_jsonl
-
     out = Path(out)
     dest = Path(dest) if dest is not None else out / "export" / "hf"
-    qpath = out / "questions.jsonl"
-    if not qpath.is_file():
-        raise ValueError(f"{qpath}: not found (run `dyn3d bench build` / `dyn3d bench merge` first)")
-    rows = read_jsonl(qpath)
-    if not rows:
-        raise ValueError(f"{qpath}: no questions")
+    qpath, rows = build_questions(out)
     if frame_sets is None:
         common = set.intersection(*({s for s in FRAME_SETS if frame_set_indices(r, s) is not None}
                                     | set((r.get("frame_sets") or {}).keys()) for r in rows))

@@ -38,7 +38,7 @@ from pathlib import Path
 from typing import Any
 
 from dyn3d.bench.export import relative_root
-from dyn3d.bench.export_hf import frame_set_indices, question_record
+from dyn3d.bench.export_hf import build_questions, frame_set_indices, question_record
 from dyn3d.io.atomic import atomic_write_text
 from dyn3d.spec import DEFAULT_FRAME_SET, FRAME_SETS
 
@@ -176,16 +176,9 @@ def export_lmms_eval(out: str | Path, dest: str | Path | None = None, *,
     Raises:
         ValueError: no ``questions.jsonl``, or a question without SE(3)-FPS frames.
     """
-    from dyn3d.io.jsonl import read_jsonl
-
     out = Path(out)
     dest = Path(dest) if dest is not None else out / "export" / "lmms-eval"
-    qpath = out / "questions.jsonl"
-    if not qpath.is_file():
-        raise ValueError(f"{qpath}: not found (run `dyn3d bench build` / `dyn3d bench merge` first)")
-    rows = read_jsonl(qpath)
-    if not rows:
-        raise ValueError(f"{qpath}: no questions")
+    qpath, rows = build_questions(out)
     if frame_sets is None:
         frame_sets = [s for s in FRAME_SETS if all(frame_set_indices(r, s) is not None for r in rows)]
     if DEFAULT_FRAME_SET not in frame_sets:

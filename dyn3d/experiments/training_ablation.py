@@ -553,11 +553,11 @@ def _run_tasks(out: Path, st: TrainingSetting, jobs: int, progress: bool, echo: 
     runs everything in this process, in the same order of priorities.
     """
     tasks = _tasks(st)
+    order = {t: i for i, t in enumerate(tasks)}
     done: set[tuple[Any, ...]] = set()
 
     def ready(exclude: set[tuple[Any, ...]]) -> list[tuple[Any, ...]]:
         r = [t for t, (need, _) in tasks.items() if t not in done and t not in exclude and need <= done]
-        order = {t: i for i, t in enumerate(tasks)}
         return sorted(r, key=lambda t: (-tasks[t][1], order[t]))
 
     def describe(t: tuple[Any, ...]) -> str:

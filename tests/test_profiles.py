@@ -13,7 +13,13 @@ import numpy as np
 import pytest
 
 from dyn3d.bench.build import BuildConfig, build
-from dyn3d.bench.profiles import PROFILES, balance_rows, get_profile, scene_frames
+from dyn3d.bench.profiles import (
+    PROFILES,
+    balance_rows,
+    get_profile,
+    scene_frames,
+    scene_translation_view,
+)
 from dyn3d.bench.questions import BENCHMARK_TYPES, GenerationConfig, generate_questions
 from dyn3d.bench.text_prior import prior_report
 from dyn3d.cli import main
@@ -76,6 +82,63 @@ def test_balanced_durations_do_not_name_the_trajectory():
     fast, slow = {f["fast"] for f in frames}, {f["slow"] for f in frames}
     assert len(fast) > 30 and max(fast) > min(slow)  # the ranges overlap: 12 s may be fast or slow
     assert scene_frames(get_profile("paper"), "scene_0") is None and set(PROFILES) == {"paper", "balanced", "all"}
+
+
+def test_balanced_translation_looks_along_every_sector():
+    """The balanced profile's translation video looks sideways or back (B2 then is not always
+    "Front"); the motion itself, the stable view and the paper profile's forward view are unchanged."""
+    import math
+
+    from dyn3d.bench.questions.base import azimuth_deg, direction_label, direction_margin_deg
+    from dyn3d.geometry import counterfactual_trajectories, heading_of, trajectory_stats
+
+    views = Counter(round(math.degrees(scene_translation_view(get_profile("balanced"), f"s{i}"))) for i in range(400))
+    assert set(views) == {0, 45, 90, 135, 180, 225, 270, 315} and min(views.values()) > 30
+    assert scene_translation_view(get_profile("paper"), "s0") == 0.0 == scene_translation_view(get_profile("all"), "s0")
+    a = np.linspace(0, np.pi, 60)
+    cap = np.tile(np.eye(4), (60, 1, 1))
+    from dyn3d.geometry.trajectory.counterfactual import heading_rotation
+
+    cap[:, :3, :3] = heading_rotation(a).numpy()
+    cap[:, :3, 3] = np.stack([2 + np.cos(a), 2 + np.sin(a), np.full(60, 1.4)], -1)
+    fwd = counterfactual_trajectories(cap, [0, 0, 0], [4, 4, 2.8])["translation"].numpy()
+    labels = set()
+    for deg in range(0, 360, 45):
+        tr = counterfactual_trajectories(cap, [0, 0, 0], [4, 4, 2.8], translation_view_offset=math.radians(deg))
+        tr = tr["translation"].numpy()
+        np.testing.assert_allclose(tr[:, :3, 3], fwd[:, :3, 3], atol=1e-12)  # the same motion
+        assert np.allclose(tr[:, :3, :3], tr[:1, :3, :3])  # a stable view
+        st = trajectory_stats(tr).as_motion_truth()
+        assert st["rotation_angle"] < 1e-6
+        turn = math.degrees(heading_of(tr[0, :3, :3]) - heading_of(fwd[0, :3, :3])) % 360
+        assert abs(turn - deg) < 1e-6 or abs(turn - deg) > 359.999
+        d = np.linalg.inv(tr[0]) @ np.append(tr[-1, :3, 3], 1.0)  # the end in the first camera's frame
+        phi = azimuth_deg(float(d[0]), float(d[2]))
+        assert direction_margin_deg(phi, "8") == pytest.approx(22.5)  # a sector centre: far from its edges
+        labels.add(direction_label(phi, "8"))
+    assert len(labels) == 8
+    with pytest.raises(ValueError, match="view_offset must be finite"):
+        counterfactual_trajectories(cap, [0, 0, 0], [4, 4, 2.8], translation_view_offset=float("nan"))
+
+
+@pytest.mark.slow
+def test_balanced_profile_leaves_the_text_prior_at_most_45_percent(tmp_path):
+    """Issue 12's target: on the 12 scenes of ``--synthetic 12`` (seeds 0–11) with ``--profile
+    balanced``, the held-out stem-keyed text prior scores at most 45 % on every kinematic and
+    trajectory type with at least 10 questions. docs/benchmarks.md has it on four other room sets."""
+    from dyn3d.bench.plan import plan_questions
+    from dyn3d.scenes.synthetic import make_synthetic_scenes
+
+    scenes = make_synthetic_scenes(12, tmp_path / "rooms", num_gaussians=100)
+    plan = plan_questions(scenes, BuildConfig(profile="balanced"), progress=False)
+    prior = plan["stats"]["text_prior"]["by_type"]
+    judged = {t: v for t, v in prior.items()
+              if t in ("B1", "B2", "B3", "B4", "B5", "B6", "B19", "B17", "B18") and v["n"] >= 10}
+    assert {"B2", "B3", "B6", "B17", "B19"} <= set(judged)
+    assert all(v["accuracy"] <= 45.0 for v in judged.values()), judged
+    # the translation videos' B2 answers are no longer all "Front"
+    tr = {r["answer_text"] for r in plan["rows"] if r["type_id"] == "B2" and r["trajectory_name"] == "translation"}
+    assert len(tr) >= 3, tr
 
 
 def test_text_prior_report_is_held_out():

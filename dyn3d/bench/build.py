@@ -80,7 +80,13 @@ from dyn3d.bench.frame_sets import (
     parse_frame_sets,
     scene_samplers,
 )
-from dyn3d.bench.profiles import DEFAULT_PROFILE, balance_rows, get_profile, scene_frames
+from dyn3d.bench.profiles import (
+    DEFAULT_PROFILE,
+    balance_rows,
+    get_profile,
+    scene_frames,
+    scene_translation_view,
+)
 from dyn3d.bench.questions import EXTRA_TYPES, GenerationConfig, generate_scene_questions
 from dyn3d.bench.questions.base import DEFAULT_MAX_PER_VIDEO
 from dyn3d.io.atomic import atomic_write_text
@@ -173,7 +179,7 @@ class BuildConfig:
         device: torch device for rendering ("cpu").
         profile: build profile (:mod:`dyn3d.bench.profiles`): "paper" (default; the paper's
             proportions), "balanced" (no answer text above 40 % of a stem's questions of one type,
-            varied durations) or "all" (every question that passes the filters).
+            varied durations and translation views) or "all" (every question that passes the filters).
     """
 
     width: int | None = None
@@ -367,6 +373,8 @@ def _default_trajectories(
     varied = scene_frames(get_profile(cfg.profile), scene.scene_id, cfg.seed)
     if varied and "frames" not in kw:  # the balanced profile: durations that do not name the type
         kw["frames"] = varied
+    if "translation_view_offset" not in kw:
+        kw["translation_view_offset"] = scene_translation_view(get_profile(cfg.profile), scene.scene_id, cfg.seed)
     if "vertices" not in kw:
         try:  # exact scene depth along the translation direction (geometry.md §5.5)
             kw["vertices"] = np.asarray(scene.mesh.vertices, dtype=np.float64)

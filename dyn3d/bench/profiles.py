@@ -17,7 +17,10 @@
 * ``balanced``: questions a blind model cannot answer from the text. Every type is kept when
   generated; fast / smooth / slow videos get per-scene frame counts drawn from overlapping ranges
   (:data:`BALANCED_FRAMES`), so a stated duration no longer names the trajectory type or its speed
-  bin; and the merge drops questions (seeded) until no answer text holds more than 40 % of the
+  bin; the translation video looks, per scene, along one of the 8 sector centres relative to its
+  motion (:data:`BALANCED_TRANSLATION_VIEWS_DEG`), so its B2 answer is not always "Front" (with the
+  paper's forward-looking translation a blind prior ruled out the sectors no camera ever took:
+  60 % on B2 in 12 scenes); and the merge drops questions (seeded) until no answer text holds more than 40 % of the
   questions that share a stem — one type's, except the displacement stem of B1 and the traps B4 / B5
   (:func:`balance_rows`; the prior's two keys, the exact stem and the stem with numbers masked, are
   both capped). ``stats.md`` says how many that cost.
@@ -32,6 +35,7 @@ therefore binomial around the paper's: B5, 21 of 167, varies by about ±4 from s
 from __future__ import annotations
 
 import hashlib
+import math
 from collections import Counter, defaultdict
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -47,6 +51,7 @@ from dyn3d.bench.text_prior import (
 
 __all__ = [
     "BALANCED_FRAMES",
+    "BALANCED_TRANSLATION_VIEWS_DEG",
     "DEFAULT_PROFILE",
     "PROFILES",
     "PAPER_COUNTS",
@@ -57,6 +62,7 @@ __all__ = [
     "get_profile",
     "paper_keep_rates",
     "scene_frames",
+    "scene_translation_view",
 ]
 
 #: The paper's counts that the ``paper`` profile is fitted to (§4.3, benchmark.md §7): "kinematic"
@@ -103,6 +109,11 @@ def paper_keep_rates(generated: Mapping[str, int], counts: Mapping[str, int] = P
 #: so 8–15 s may be any of the three, where the paper's 5 / 15 / 30 s name the type.
 BALANCED_FRAMES: dict[str, tuple[int, int]] = {"fast": (120, 450), "smooth": (240, 660), "slow": (360, 900)}
 
+#: View headings of the balanced profile's translation video relative to its motion (degrees,
+#: counter-clockwise from above), one drawn per scene: the 8 sector centres, so B2's answer is any
+#: sector with equal chance and lies 22.5° from every sector edge.
+BALANCED_TRANSLATION_VIEWS_DEG: tuple[float, ...] = tuple(45.0 * i for i in range(8))
+
 
 @dataclass(frozen=True)
 class BuildProfile:
@@ -114,6 +125,8 @@ class BuildProfile:
         max_per_video: most questions of each type per video.
         keep_rate: probability that a generated question of a type is kept (missing = 1).
         frames: per-scene frame-count ranges of trajectory types (None = the paper's fixed counts).
+        translation_views_deg: view headings of the translation video relative to its motion, one
+            drawn per scene (None = looking where it goes, the paper's).
         max_answer_share: at merge, the largest share one answer text may hold among a type's
             questions with one stem (None = no balancing).
         min_group: stem groups smaller than this are left alone (a share of 2 questions says little).
@@ -124,6 +137,7 @@ class BuildProfile:
     max_per_video: Mapping[str, int] = field(default_factory=lambda: dict(DEFAULT_MAX_PER_VIDEO))
     keep_rate: Mapping[str, float] = field(default_factory=dict)
     frames: Mapping[str, tuple[int, int]] | None = None
+    translation_views_deg: tuple[float, ...] | None = None
     max_answer_share: float | None = None
     min_group: int = 5
 
@@ -131,6 +145,8 @@ class BuildProfile:
         return {"name": self.name, "max_per_video": dict(sorted(self.max_per_video.items())),
                 "keep_rate": dict(sorted(self.keep_rate.items())),
                 "frames": None if self.frames is None else {k: list(v) for k, v in sorted(self.frames.items())},
+                "translation_views_deg": None if self.translation_views_deg is None
+                else list(self.translation_views_deg),
                 "max_answer_share": self.max_answer_share, "min_group": self.min_group}
 
 
@@ -140,8 +156,8 @@ PROFILES: dict[str, BuildProfile] = {
         max_per_video=PAPER_MAX_PER_VIDEO, keep_rate=paper_keep_rates(PAPER_FIT_GENERATED),
     ),
     "balanced": BuildProfile(
-        "balanced", "no answer text above 40 % of a stem's questions of one type; varied video durations",
-        frames=BALANCED_FRAMES, max_answer_share=0.4,
+        "balanced", "no answer text above 40 % of a stem's questions of one type; varied video durations and translation views",
+        frames=BALANCED_FRAMES, translation_views_deg=BALANCED_TRANSLATION_VIEWS_DEG, max_answer_share=0.4,
     ),
     "all": BuildProfile("all", "every question that passes the filters, up to the caps (dyn3d before profiles)"),
 }
@@ -184,6 +200,25 @@ def scene_frames(profile: BuildProfile, scene_id: str, seed: int = 0) -> dict[st
         h = int.from_bytes(hashlib.sha256(f"{seed}|{scene_id}|{name}|frames".encode()).digest()[:8], "little")
         out[name] = lo + h % (hi - lo + 1)
     return out
+
+
+def scene_translation_view(profile: BuildProfile, scene_id: str, seed: int = 0) -> float:
+    """The translation video's view heading relative to its motion in ``scene_id`` (radians; 0.0
+    when the profile keeps the paper's forward view).
+
+    Example:
+        >>> scene_translation_view(get_profile("paper"), "scene_a")
+        0.0
+        >>> import math
+        >>> v = scene_translation_view(get_profile("balanced"), "scene_a")
+        >>> round(math.degrees(v)) % 45 == 0 and v == scene_translation_view(get_profile("balanced"), "scene_a")
+        True
+    """
+    views = profile.translation_views_deg
+    if not views:
+        return 0.0
+    h = int.from_bytes(hashlib.sha256(f"{seed}|{scene_id}|translation|view".encode()).digest()[:8], "little")
+    return math.radians(float(views[h % len(views)]))
 
 
 def _drop_key(row: Mapping[str, Any], seed: int) -> str:

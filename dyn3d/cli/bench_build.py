@@ -54,7 +54,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--device", default="cpu", help="torch device for rendering (cpu)")
     p.add_argument("--profile", default="paper", metavar="NAME",
                    help="question proportions: paper (default; the paper's trap and per-type rates), balanced "
-                        "(no answer text above 40 %% of a stem's questions of one type; varied durations), all")
+                        "(no answer text above 40 %% of a stem's questions of one type; varied durations and translation views), all")
     p.add_argument("--plan-only", action="store_true",
                    help="compute the question plan from trajectories and metadata without rendering: "
                         "OUT/plan.json and OUT/plan.md (B16 from mesh depths; the flow set is left out)")

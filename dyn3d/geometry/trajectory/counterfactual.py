@@ -182,19 +182,24 @@ def translation(
     fraction: float = 0.35,
     fallback_heading: float = 0.0,
     min_offset: float = 0.1,
+    view_offset: float = 0.0,
 ) -> Tensor:
     """A straight translation toward the scene centre with a fixed view (spec geometry.md §5.5).
 
     Direction ``d`` = horizontal unit vector from ``start`` toward ``center`` (``fallback_heading`` if
     they are closer than ``min_offset`` horizontally). Spatial depth ``D`` = extent of
     ``scene_points`` along ``d`` (``max(v·d) − min(v·d)``); length ``L = fraction·D``. Positions
-    ``start + L·(i/(N−1))·d``; orientation constant, optical axis along ``d``, pitch and roll 0.
+    ``start + L·(i/(N−1))·d``; orientation constant, pitch and roll 0, optical axis at heading
+    ``heading(d) + view_offset`` — along ``d`` by default (the paper's), sideways or backwards with
+    an offset (the ``balanced`` profile's way to vary B2's answer; the motion is the same).
 
     Args:
         start: first position ``[3]`` (the smooth path's first position).
         center: scene centre ``[3]``.
         scene_points: mesh vertices ``[P, 3]``, or the 8 corners of the scene's bounding box.
         num_frames: N (120). fraction: 0.35. fallback_heading: radians. min_offset: 0.1 m.
+        view_offset: heading of the optical axis relative to ``d`` (radians, counter-clockwise
+            from above; 0).
 
     Returns:
         ``[N, 4, 4]`` float64.
@@ -204,6 +209,9 @@ def translation(
         >>> c2w = translation([0.0, 1.0, 1.5], [2.0, 1.0, 1.5], box)
         >>> c2w[-1, :3, 3].tolist(), c2w[0, :3, 2].tolist()
         ([1.4, 1.0, 1.5], [1.0, 0.0, 0.0])
+        >>> side = translation([0.0, 1.0, 1.5], [2.0, 1.0, 1.5], box, view_offset=math.pi / 2)
+        >>> side[-1, :3, 3].tolist(), side[0, :3, 2].round(decimals=12).tolist()  # moves +x, looks +y
+        ([1.4, 1.0, 1.5], [0.0, 1.0, 0.0])
     """
     p0 = as_array(start, "start", (3,)).reshape(3)
     c = as_array(center, "center", (3,)).reshape(3)
@@ -224,7 +232,9 @@ def translation(
     L = fraction * float(proj.max() - proj.min())
     s = np.arange(num_frames, dtype=np.float64) / (num_frames - 1)
     pos = p0 + (L * s)[:, None] * d
-    R = heading_rotation(torch.tensor(psi, dtype=_F64)).numpy()
+    if not math.isfinite(float(view_offset)):
+        raise ValueError(f"view_offset must be finite, got {view_offset!r}")
+    R = heading_rotation(torch.tensor(psi + float(view_offset), dtype=_F64)).numpy()
     return torch.from_numpy(pose_array(np.broadcast_to(R, (num_frames, 3, 3)), pos))
 
 
@@ -247,6 +257,7 @@ def counterfactual_trajectories(
     vertices: Any = None,
     min_clearance: float = 0.2,
     frames: Mapping[str, int] | None = None,
+    translation_view_offset: float = 0.0,
     info: dict[str, Any] | None = None,
 ) -> dict[str, Tensor]:
     """The five counterfactual trajectories of a scene: fast, smooth, slow, rotation, translation.
@@ -281,6 +292,8 @@ def counterfactual_trajectories(
             overestimate for rotated rooms) and no clearance check runs.
         min_clearance: metres (0.2).
         frames: override of :data:`TRAJECTORY_FRAMES`.
+        translation_view_offset: the translation's view heading relative to its motion (radians, 0 =
+            looking where it goes, the paper's; :func:`translation`).
         info: optional dict that receives the construction record.
 
     Returns:
@@ -337,7 +350,8 @@ def counterfactual_trajectories(
     psi0 = heading_of(first[:3, :3])
     out["rotation"] = rotation_in_place(center, num_frames=counts["rotation"], yaw0=psi0)
     pts = _aabb_corners(lo, hi) if vertices is None else V
-    tr = translation(first[:3, 3], center, pts, num_frames=counts["translation"], fallback_heading=psi0)
+    tr = translation(first[:3, 3], center, pts, num_frames=counts["translation"], fallback_heading=psi0,
+                     view_offset=translation_view_offset)
     record["translation_start_fraction"] = 0.0
     if tree is not None:
         best_t = (_clearance(tree, tr[:, :3, 3].numpy()), tr, 0.0)
@@ -346,7 +360,8 @@ def counterfactual_trajectories(
                 break
             start = path.poses(path.u_at_arclength(np.array([frac * path.length])))[0]
             cand = translation(start[:3, 3], center, pts, num_frames=counts["translation"],
-                               fallback_heading=heading_of(start[:3, :3]))  # fmt: skip
+                               fallback_heading=heading_of(start[:3, :3]),
+                               view_offset=translation_view_offset)  # fmt: skip
             c = _clearance(tree, cand[:, :3, 3].numpy())
             if c > best_t[0]:
                 best_t = (c, cand, float(frac))

@@ -117,3 +117,31 @@ def test_exported_files(task_dir):
     assert "task: dyn3d\n" in yml and "process_results: !function utils.process_results" in yml
     rec = json.loads((dest / "dyn3d_questions.jsonl").read_text().splitlines()[0])
     assert {"id", "question", "correct_answer", "type_id", "dimension", "row"} <= set(rec)
+
+
+def test_user_frame_set_gets_a_task_as_in_the_hf_export(task_dir, tmp_path, monkeypatch):
+    """A frame set of a user's sampler (here named ``my-set``, copied from ``uniform``) is exported by
+    default, as the hf export does: a task ``dyn3d_my-set`` whose visual function is an identifier."""
+    import shutil
+
+    from dyn3d.bench.export_hf import shared_frame_sets
+    from dyn3d.bench.export_lmms import export_lmms_eval
+
+    bench, _ = task_dir
+    mine = tmp_path / "bench"
+    shutil.copytree(bench, mine, ignore=shutil.ignore_patterns("export"))
+    rows = read_jsonl(mine / "questions.jsonl")
+    for r in rows:
+        r["frame_sets"]["my-set"] = r["frame_sets"]["uniform"]
+    (mine / "questions.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    assert shared_frame_sets(rows) == ["se3fps", "uniform", "flow", "my-set"]
+    res = export_lmms_eval(mine)
+    assert res["tasks"] == ["dyn3d", "dyn3d_uniform", "dyn3d_flow", "dyn3d_my-set"]
+    dest = mine / "export" / "lmms-eval"
+    assert "def doc_to_visual_my_set(doc):" in (dest / "utils.py").read_text()
+    from lmms_eval.tasks import TaskManager, get_task_dict
+
+    monkeypatch.setenv("HF_DATASETS_CACHE", str(tmp_path / "cache"))
+    task = get_task_dict(["dyn3d_my-set"], TaskManager(include_path=str(dest), include_defaults=False))["dyn3d_my-set"]
+    d0 = next(iter(task.test_docs()))
+    assert len(task.doc_to_visual(d0)) == len(next(r for r in rows if str(r["id"]) == d0["id"])["frame_sets"]["my-set"])

@@ -37,7 +37,8 @@ from dyn3d.io.atomic import atomic_write_text
 from dyn3d.spec import DEFAULT_FRAME_SET, FRAME_SETS
 
 __all__ = [
-    "HF_FEATURES", "HF_SPLIT", "card_yaml", "export_hf", "frame_set_indices", "link_or_copy", "question_record",
+    "HF_FEATURES", "HF_SPLIT", "build_questions", "card_yaml", "check_frame_set_name", "export_hf",
+    "frame_set_indices", "link_or_copy", "question_record", "shared_frame_sets",
 ]
 
 #: The split every config holds (the benchmark is an evaluation set).
@@ -89,10 +90,17 @@ def link_or_copy(src: Path, dst: Path) -> None:
 def build_questions(out: Path) -> tuple[Path, list[dict[str, Any]]]:
     """``(path, rows)`` of a merged build's ``questions.jsonl``, which the exporters start from.
 
+    The file is untrusted: the fields that become paths or code names are checked here, in the one
+    reader both exporters use — ``scene_id`` and ``trajectory_name`` are single safe path components
+    (:func:`dyn3d.io.paths.safe_component`), every ``frame_sets`` name is a frame-set name
+    (:data:`dyn3d.bench.frame_sets.FRAME_SET_NAME`) and its indices are integers >= 0.
+
     Raises:
-        ValueError: the file is missing or holds no question (naming it).
+        ValueError: the file is missing or holds no question, or a field above is bad (naming the
+            file, line, field and value).
     """
     from dyn3d.io.jsonl import read_jsonl
+    from dyn3d.io.paths import safe_component
 
     qpath = out / "questions.jsonl"
     if not qpath.is_file():
@@ -100,7 +108,52 @@ def build_questions(out: Path) -> tuple[Path, list[dict[str, Any]]]:
     rows = read_jsonl(qpath)
     if not rows:
         raise ValueError(f"{qpath}: no questions")
+    for line, r in enumerate(rows, 1):
+        for key in ("scene_id", "trajectory_name"):
+            safe_component(r.get(key), source=str(qpath), field=key, line=line)
+        sets = r.get("frame_sets")
+        if sets is None:
+            continue
+        if not isinstance(sets, Mapping):
+            raise ValueError(f"{qpath}:{line}: field 'frame_sets' = {sets!r}: expected an object")
+        for name, idx in sets.items():
+            check_frame_set_name(name, f"{qpath}:{line}: field 'frame_sets'")
+            if not isinstance(idx, list) or not all(
+                    isinstance(i, int) and not isinstance(i, bool) and i >= 0 for i in idx):
+                raise ValueError(f"{qpath}:{line}: field 'frame_sets.{name}' = {idx!r}: expected integers >= 0")
     return qpath, rows
+
+
+def check_frame_set_name(name: object, where: str) -> str:
+    """``name`` when it is a frame-set name (letters, digits, ``_``, ``-``), else a one-line
+    ``ValueError`` that starts with ``where``: the exporters make folder and function names of it.
+
+    Example:
+        >>> check_frame_set_name("uniform", "x")
+        'uniform'
+    """
+    from dyn3d.bench.frame_sets import FRAME_SET_NAME
+
+    if not isinstance(name, str) or not FRAME_SET_NAME.fullmatch(name):
+        raise ValueError(f"{where}: frame-set name {name!r} must be letters, digits, '_' or '-'")
+    return name
+
+
+def shared_frame_sets(rows: Sequence[Mapping[str, Any]]) -> list[str]:
+    """The frame sets every question carries: the built-in ones in the order of
+    :data:`dyn3d.spec.FRAME_SETS`, then the others (a user's samplers) by name. The default of both
+    exporters.
+
+    Example:
+        >>> shared_frame_sets([{"keyframe_indices": [0], "frame_sets": {"mine": [1], "uniform": [2]}},
+        ...                    {"frame_sets": {"se3fps": [0], "uniform": [3], "mine": [4]}}])
+        ['se3fps', 'uniform', 'mine']
+    """
+    if not rows:
+        return []
+    common = set.intersection(*({s for s in FRAME_SETS if frame_set_indices(r, s) is not None}
+                                | set((r.get("frame_sets") or {}).keys()) for r in rows))
+    return [s for s in FRAME_SETS if s in common] + sorted(common - set(FRAME_SETS))
 
 
 def frame_set_indices(row: Mapping[str, Any], frame_set: str) -> list[int] | None:
@@ -216,10 +269,8 @@ def export_hf(out: str | Path, dest: str | Path | None = None, *,
     out = Path(out)
     dest = Path(dest) if dest is not None else out / "export" / "hf"
     qpath, rows = build_questions(out)
-    if frame_sets is None:
-        common = set.intersection(*({s for s in FRAME_SETS if frame_set_indices(r, s) is not None}
-                                    | set((r.get("frame_sets") or {}).keys()) for r in rows))
-        frame_sets = [s for s in FRAME_SETS if s in common] + sorted(common - set(FRAME_SETS))
+    frame_sets = shared_frame_sets(rows) if frame_sets is None else [
+        check_frame_set_name(s, "export_hf: frame_sets") for s in frame_sets]
     if not frame_sets:
         raise ValueError(f"{qpath}: the questions share no frame set")
     counts: dict[str, int] = {}

@@ -38,11 +38,16 @@ from pathlib import Path
 from typing import Any
 
 from dyn3d.bench.export import relative_root
-from dyn3d.bench.export_hf import build_questions, frame_set_indices, question_record
+from dyn3d.bench.export_hf import (
+    build_questions,
+    check_frame_set_name,
+    question_record,
+    shared_frame_sets,
+)
 from dyn3d.io.atomic import atomic_write_text
-from dyn3d.spec import DEFAULT_FRAME_SET, FRAME_SETS
+from dyn3d.spec import DEFAULT_FRAME_SET
 
-__all__ = ["LMMS_QUESTIONS", "LMMS_TASK", "export_lmms_eval", "task_yaml"]
+__all__ = ["LMMS_QUESTIONS", "LMMS_TASK", "export_lmms_eval", "task_yaml", "visual_function"]
 
 #: The task name of the default (SE(3)-FPS) task; other frame sets are ``dyn3d_<set>``.
 LMMS_TASK = "dyn3d"
@@ -128,9 +133,19 @@ def _metric_names(types: Sequence[str], dims: Sequence[str]) -> list[tuple[str, 
             + [(f"dyn3d_{t}", f"aggregate_type_{t}") for t in types])
 
 
+def visual_function(frame_set: str) -> str:
+    """The name of ``utils.py``'s ``doc_to_visual`` function of a frame set (a Python identifier).
+
+    Example:
+        >>> visual_function("se3fps"), visual_function("my-set")
+        ('doc_to_visual', 'doc_to_visual_my_set')
+    """
+    return "doc_to_visual" if frame_set == DEFAULT_FRAME_SET else "doc_to_visual_" + frame_set.replace("-", "_")
+
+
 def task_yaml(task: str, frame_set: str, task_dir: Path, types: Sequence[str], dims: Sequence[str]) -> str:
     """The YAML of one lmms-eval task over the questions of ``task_dir``."""
-    visual = "doc_to_visual" if frame_set == DEFAULT_FRAME_SET else f"doc_to_visual_{frame_set}"
+    visual = visual_function(frame_set)
     metrics = "".join(
         f"  - metric: {m}\n    aggregation: !function utils.{fn}\n    higher_is_better: true\n"
         for m, fn in _metric_names(types, dims)
@@ -167,8 +182,9 @@ def export_lmms_eval(out: str | Path, dest: str | Path | None = None, *,
     Args:
         out: a merged build (``questions.jsonl``, ``frames/``).
         dest: the task folder (pass it to ``lmms-eval --include_path``).
-        frame_sets: one task per frame set (default: those every question carries; SE(3)-FPS is
-            the task ``dyn3d``, another set ``s`` the task ``dyn3d_s``).
+        frame_sets: one task per frame set (default: those every question carries, a user's
+            samplers included, as for the ``hf`` export; SE(3)-FPS is the task ``dyn3d``, another
+            set ``s`` the task ``dyn3d_s``).
 
     Returns:
         ``{task, tasks, rows, dest}``.
@@ -179,10 +195,14 @@ def export_lmms_eval(out: str | Path, dest: str | Path | None = None, *,
     out = Path(out)
     dest = Path(dest) if dest is not None else out / "export" / "lmms-eval"
     qpath, rows = build_questions(out)
-    if frame_sets is None:
-        frame_sets = [s for s in FRAME_SETS if all(frame_set_indices(r, s) is not None for r in rows)]
+    frame_sets = shared_frame_sets(rows) if frame_sets is None else [
+        check_frame_set_name(s, "export_lmms_eval: frame_sets") for s in frame_sets]
     if DEFAULT_FRAME_SET not in frame_sets:
         raise ValueError(f"{qpath}: every question needs its {DEFAULT_FRAME_SET!r} frames (field 'frame_sets')")
+    fns = {s: visual_function(s) for s in frame_sets}
+    if len(set(fns.values())) < len(fns):
+        raise ValueError(f"{qpath}: frame sets {sorted(fns)} give one lmms-eval function name twice "
+                         "('-' becomes '_'); rename one")
     dest.mkdir(parents=True, exist_ok=True)
     types = sorted({str(r.get("type_id", "")) for r in rows if r.get("type_id")},
                    key=lambda t: (t[:1], int(t[1:]) if t[1:].isdigit() else 0, t))
@@ -194,11 +214,7 @@ def export_lmms_eval(out: str | Path, dest: str | Path | None = None, *,
         del rec["file_names"]
         records.append(json.dumps(rec, ensure_ascii=False) + "\n")
     atomic_write_text(dest / LMMS_QUESTIONS, "".join(records))
-    visual_fns = "\n".join(
-        f"def {'doc_to_visual' if s == DEFAULT_FRAME_SET else 'doc_to_visual_' + s}(doc):\n"
-        f"    return _visual(doc, {s!r})\n\n"
-        for s in frame_sets
-    )
+    visual_fns = "\n".join(f"def {fns[s]}(doc):\n    return _visual(doc, {s!r})\n\n" for s in frame_sets)
     agg_fns = "\n".join(
         [f"def aggregate_dimension_{d}(results):\n    return _accuracy(results, 'dimension', {d!r})\n\n"
          for d in dims]

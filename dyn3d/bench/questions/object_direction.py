@@ -11,6 +11,7 @@ within ``min_horizontal_m`` of the origin or within ``angle_margin_deg`` of an e
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -26,7 +27,8 @@ from dyn3d.bench.questions.base import (
     sequential,
 )
 
-__all__ = ["b7_direction_first", "b8_direction_last", "b11_reanchored_direction", "b15_causal_direction"]
+__all__ = ["b7_direction_first", "b8_direction_last", "b11_reanchored_direction", "b15_causal_direction",
+           "reanchored_azimuth", "reanchored_questions"]
 
 
 def _camera_direction(
@@ -96,8 +98,14 @@ def reanchored_azimuth(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[flo
     return azimuth_deg(float(x_axis @ ac), float(y_axis @ ac)), nab, nac
 
 
-def b11_reanchored_direction(ctx: VideoContext, cfg: GenerationConfig) -> list[Draft]:
-    """B11: direction of object C in the floor frame anchored at A and oriented toward B."""
+def reanchored_questions(
+    ctx: VideoContext, cfg: GenerationConfig, type_id: str,
+    make: Callable[[ObjectView, ObjectView, ObjectView, float, int, Any], Draft | None],
+) -> list[Draft]:
+    """Questions about object C as seen from object A facing object B (B11 and the instruct types
+    D2–D4): the ordered triples of distinct nameable objects in :func:`sequential` order, kept when
+    A→B and A→C are both at least ``min_horizontal_m`` long on the floor; ``make(a, b, c, phi,
+    ordinal, rng)`` drafts the question from C's azimuth ``phi`` in that frame (or returns None)."""
     objs = ctx.nameable()
     pool = [(a, b, c) for a in objs for b in objs for c in objs if len({id(a), id(b), id(c)}) == 3]
 
@@ -109,6 +117,15 @@ def b11_reanchored_direction(ctx: VideoContext, cfg: GenerationConfig) -> list[D
         phi, nab, nac = r
         if nab < cfg.min_horizontal_m or nac < cfg.min_horizontal_m:
             return None
+        return make(a, b, c, phi, ordinal, rng)
+
+    return sequential(ctx, cfg, type_id, pool, build)
+
+
+def b11_reanchored_direction(ctx: VideoContext, cfg: GenerationConfig) -> list[Draft]:
+    """B11: direction of object C in the floor frame anchored at A and oriented toward B."""
+
+    def make(a: ObjectView, b: ObjectView, c: ObjectView, phi: float, ordinal: int, rng: Any) -> Draft | None:
         opt = direction_options(phi, ordinal, rng, cfg)
         if opt is None:
             return None
@@ -124,4 +141,4 @@ def b11_reanchored_direction(ctx: VideoContext, cfg: GenerationConfig) -> list[D
         )
         return Draft("B11", ordinal, stem, correct, others, None, facts)
 
-    return sequential(ctx, cfg, "B11", pool, build)
+    return reanchored_questions(ctx, cfg, "B11", make)

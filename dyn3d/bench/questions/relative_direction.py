@@ -26,9 +26,8 @@ from dyn3d.bench.questions.base import (
     ObjectView,
     VideoContext,
     make_facts,
-    sequential,
 )
-from dyn3d.bench.questions.object_direction import reanchored_azimuth
+from dyn3d.bench.questions.object_direction import reanchored_questions
 from dyn3d.spec import DIRECTION_3WAY_BACK_DEG, DIRECTIONS_2, DIRECTIONS_3, DIRECTIONS_4
 
 __all__ = ["d2_direction_2way", "d3_direction_3way", "d4_direction_4way", "relative_direction_label"]
@@ -70,17 +69,7 @@ _STEMS = {
 
 
 def _relative(ctx: VideoContext, cfg: GenerationConfig, type_id: str, ways: str) -> list[Draft]:
-    objs = ctx.nameable()
-    pool = [(a, b, c) for a in objs for b in objs for c in objs if len({id(a), id(b), id(c)}) == 3]
-
-    def build(t: tuple[ObjectView, ObjectView, ObjectView], ordinal: int, rng: Any) -> Draft | None:
-        a, b, c = t
-        r = reanchored_azimuth(a.centroid, b.centroid, c.centroid)
-        if r is None:
-            return None
-        phi, nab, nac = r
-        if nab < cfg.min_horizontal_m or nac < cfg.min_horizontal_m:
-            return None
+    def make(a: ObjectView, b: ObjectView, c: ObjectView, phi: float, ordinal: int, rng: Any) -> Draft | None:
         correct = relative_direction_label(phi, ways, cfg.angle_margin_deg)
         if correct is None:
             return None
@@ -89,7 +78,7 @@ def _relative(ctx: VideoContext, cfg: GenerationConfig, type_id: str, ways: str)
                            reference_object_ids=[a.object_id, b.object_id], direction_mode=ways, azimuth_deg=phi)
         return Draft(type_id, ordinal, _STEMS[ways].format(a=a.name, b=b.name, c=c.name), correct, others, None, facts)
 
-    return sequential(ctx, cfg, type_id, pool, build)
+    return reanchored_questions(ctx, cfg, type_id, make)
 
 
 def d4_direction_4way(ctx: VideoContext, cfg: GenerationConfig) -> list[Draft]:

@@ -46,3 +46,15 @@ def tiny_vlm_dir(tiny_vlm_factory) -> Path:
 def tiny_vlm_any_dir(request, tiny_vlm_factory) -> Path:
     """Parametrised over the three tiny Qwen-VL families."""
     return tiny_vlm_factory(request.param)
+
+
+@pytest.fixture
+def one_thread():
+    """Torch on one intra-op thread for the test: tiny matmuls on a shared 2-core machine run several
+    times slower oversubscribed. A module takes it with ``pytestmark = pytest.mark.usefixtures("one_thread")``."""
+    import torch
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)

@@ -8,7 +8,6 @@ import json
 import warnings
 
 import pytest
-import torch
 from _rl_fixtures import make_rows
 
 from dyn3d.rl import AnswerOnlySFT, SFTConfig, SFTDataset
@@ -22,13 +21,7 @@ from dyn3d.rl.checkpoint import (
     write_manifest,
 )
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def _fake_ckpt(root, step, world=1):

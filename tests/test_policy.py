@@ -55,13 +55,7 @@ GOLDEN_IDS = [1, 91, 89, 268, 205, 3, 5, 5, 5, 5, 4, 3, 5, 5, 5, 5, 4, 55, 37, 2
               79, 89, 276, 90, 205]  # fmt: skip
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    # the test machine is shared; oversubscribed threads make tiny matmuls much slower
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 @pytest.fixture(scope="module")

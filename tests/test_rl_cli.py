@@ -6,7 +6,6 @@ import json
 from pathlib import Path
 
 import pytest
-import torch
 import yaml
 from _rl_fixtures import make_rows
 
@@ -16,12 +15,7 @@ from dyn3d.rl import GSPOConfig, SFTConfig
 CONFIGS = Path(__file__).resolve().parents[1] / "examples" / "configs"
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 @pytest.mark.parametrize("name", ["gspo_qwen3vl_8b", "gspo_internvl3_5_8b"])

@@ -32,13 +32,7 @@ from dyn3d.rl.checkpoint import (
 )
 from dyn3d.rl.rollout import Rollout
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def _cfg(model_dir, out, **kw) -> GSPOConfig:

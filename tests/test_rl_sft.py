@@ -8,13 +8,7 @@ from _rl_fixtures import make_rows
 
 from dyn3d.rl import AnswerOnlySFT, SFTConfig, SFTDataset, merge_adapter
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def _sft_rows(n=6):

@@ -20,13 +20,7 @@ from dyn3d.rl.tracking import read_metrics
 HERE = Path(__file__).resolve().parent
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    # the test machine is shared; oversubscribed threads make tiny matmuls ~7x slower
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def _cfg(model_dir, out, **kw) -> GSPOConfig:

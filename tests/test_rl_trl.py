@@ -5,20 +5,11 @@ from __future__ import annotations
 import json
 
 import pytest
-import torch
 from _rl_fixtures import MOTION, make_rows
 
 
-@pytest.fixture
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 @pytest.mark.slow
-def test_trl_grpo_gspo_with_dyn3d_reward(tiny_vlm_dir, tmp_path, _one_thread):
+def test_trl_grpo_gspo_with_dyn3d_reward(tiny_vlm_dir, tmp_path, one_thread):
     trl = pytest.importorskip("trl", reason="optional oracle: pip install 'trl==1.20.*'")
     if not trl.__version__.startswith("1.20"):
         pytest.skip(f"pinned to trl 1.20, found {trl.__version__}")

@@ -134,6 +134,22 @@ def test_vsi_frames_refuse_crafted_scene(tmp_path):
         vsi_frames(tmp_path, {"id": 3, "dataset": "scannet", "scene_name": "../../etc"})
 
 
+def test_vsi_from_benchmark_refuses_crafted_rows(tmp_path):
+    from dyn3d.experiments.vsi import vsi_from_benchmark
+
+    bench = tmp_path / "bench"
+    bench.mkdir()
+    (bench / "split.json").write_text(json.dumps({"version": 1, "seed": 0, "train": [], "eval": ["../../x"],
+                                                  "reserve": []}))
+    row = {"id": "q", "scene_id": "../../x", "trajectory_name": "fast", "type_id": "B12", "question": "Q?",
+           "options": ["a", "b"], "correct_answer": "A", "frame_sets": {"uniform": [0]}}
+    (bench / "questions.jsonl").write_text(json.dumps(row) + "\n")
+    (bench / "extra_questions.jsonl").write_text("")
+    with pytest.raises(UnsafePathError, match=r"questions\.jsonl.*field 'scene_id'.*'\.\./\.\./x'"):
+        vsi_from_benchmark(bench, tmp_path / "dest")
+    assert not (tmp_path / "dest").exists()
+
+
 # ---------------------------------------------------------------------- review writes inside OUT
 
 

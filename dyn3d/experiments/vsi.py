@@ -26,6 +26,7 @@ def vsi_from_benchmark(bench: str | Path, dest: str | Path, *, split: str = "eva
     """
     from dyn3d.bench.export import load_split
     from dyn3d.io.jsonl import read_jsonl
+    from dyn3d.io.paths import safe_component
 
     bench, dest = Path(bench), Path(dest)
     if (dest / "test.jsonl").is_file():
@@ -36,13 +37,19 @@ def vsi_from_benchmark(bench: str | Path, dest: str | Path, *, split: str = "eva
     if not rows:
         raise ValueError(f"{bench}: no question of types {sorted(_VSI_TYPES)} in the {split} scenes")
     out = []
+    src = str(bench / "questions.jsonl")
     for r in rows:
-        video = f"{r['scene_id']}_{r['trajectory_name']}"
+        # the rows become paths: one safe component each (the build's file is untrusted input)
+        scene = safe_component(r.get("scene_id"), source=src, field="scene_id")
+        traj = safe_component(r.get("trajectory_name"), source=src, field="trajectory_name")
+        video = f"{scene}_{traj}"
         cache = dest / "frame_cache" / "dyn3d" / video / "8f"
         if not cache.is_dir():
             cache.mkdir(parents=True)
-            for j, i in enumerate(sorted(r["frame_sets"]["uniform"])):
-                shutil.copy2(bench / "frames" / str(r["scene_id"]) / f"video_{r['trajectory_name']}" / f"frame_{int(i):04d}.jpg",
+            for j, i in enumerate(sorted(int(i) for i in r["frame_sets"]["uniform"])):
+                if i < 0:
+                    raise ValueError(f"{src}: question {r['id']!r}: field 'frame_sets.uniform' holds {i}")
+                shutil.copy2(bench / "frames" / scene / f"video_{traj}" / f"frame_{i:04d}.jpg",
                              cache / f"frame_{j:04d}.jpg")
         out.append({"id": str(r["id"]), "dataset": "dyn3d", "scene_name": video,
                     "question_type": _VSI_TYPES[str(r["type_id"])],

@@ -108,6 +108,21 @@ def test_bad_sizes_and_types(tmp_path, kw, msg):
     assert not (tmp_path / "data").exists()
 
 
+def test_train_seed_moves_the_training_rooms_and_guards_resume(tmp_path):
+    # another training sample must still never share a seed with the held-out rooms
+    with pytest.raises(ValueError, match="room seeds 1990-2005 and 2000-2007 overlap"):
+        collapse.run_collapse(tmp_path, train_seed=1990, progress=False)
+    with pytest.raises(ValueError, match="train_seed -1"):
+        collapse.run_collapse(tmp_path, train_seed=-1, progress=False)
+    assert not (tmp_path / "data").exists()
+    # a folder of another training sample is not resumed as if it were this one's
+    (tmp_path / "setting.json").write_text(json.dumps({"room_setting": "cpu-kinematic-v1", "train_seeds": [0, 15],
+                                                       "heldout_sets": {"heldout_2000": [2000, 2007]}}))
+    with pytest.raises(SystemExit, match=r"^table_collapse: error: .*setting\.json: field 'train_seeds' is \[0, 15\], this run's is \[500, 515\]"):
+        collapse.main(["--out", str(tmp_path), "--train-seed", "500", "--heldout-seeds", "2000", "--no-progress"])
+    assert not (tmp_path / "data").exists()
+
+
 def test_bad_heldout_seeds_flag(tmp_path):
     with pytest.raises(SystemExit, match="--heldout-seeds: expected comma-separated integers, got '2000,x'"):
         collapse.main(["--out", str(tmp_path), "--heldout-seeds", "2000,x"])

@@ -111,6 +111,21 @@ def test_micro_run_layout_resume_and_hf_loading(tmp_path):
         torch.set_num_threads(n)
 
 
+def test_an_out_of_another_setting_is_not_resumed(tmp_path, capsys):
+    """OUT/setting.json of v1 and a run of v1-long: the models there would be reused as the long
+    setting's, so the run stops with one line before it writes anything."""
+    v1 = ta.get_setting("cpu-kinematic-v1")
+    long = ta.get_setting("cpu-kinematic-v1-long")
+    assert {k for k, v in long.to_dict().items() if v1.to_dict()[k] != v} == {"name", "gspo_steps"}
+    (tmp_path / "setting.json").write_text(json.dumps({"name": v1.name, "setting": v1.to_dict()}))
+    with pytest.raises(SystemExit, match=r"^table_training_ablation: error: .*setting\.json: field 'setting' "
+                                         r"differs from 'cpu-kinematic-v1-long' in gspo_steps, name; use a new OUT"):
+        ta.main(["--out", str(tmp_path), "--setting", "cpu-kinematic-v1-long", "--no-progress"])
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".ablation.lock", "setting.json"] or \
+        sorted(p.name for p in tmp_path.iterdir()) == ["setting.json"]
+    assert json.loads((tmp_path / "setting.json").read_text())["name"] == v1.name  # not overwritten
+
+
 def test_task_graph_orders_every_arm_after_its_parent():
     st = ta.get_setting("micro", seeds=(1, 2), generate_seeds=1)
     tasks = ta._tasks(st)

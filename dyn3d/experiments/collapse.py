@@ -13,7 +13,7 @@ The experiment:
 
 * **Rooms.** ``dyn3d bench build`` through the command line with the training ablation's room setting
   (:func:`dyn3d.experiments.training_ablation.get_setting` ``("cpu-kinematic-v1").build_args()``):
-  training rooms at seeds ``0 .. train_rooms-1``, and ``len(heldout_sets)`` held-out sets of
+  training rooms at seeds ``train_seed .. train_seed+train_rooms-1`` (``train_seed`` 0), and ``len(heldout_sets)`` held-out sets of
   ``rooms_per_set`` rooms each, at seeds ``s .. s+rooms_per_set-1`` for each ``s`` in ``heldout_sets``
   (disjoint from training and from each other).
 * **Models.** ``random``; ``text-prior`` (answer frequencies per question stem: what a model sees);
@@ -59,8 +59,8 @@ COLLAPSE_TYPES: tuple[str, ...] = ("B1", "B3", "B4", "B5", "B6", "B17", "B18", "
 MODELS: tuple[str, ...] = ("random", "text-prior", "type-prior", "visual-change")
 FRAME_MODES: tuple[str, ...] = ("real", "swapped", "blank")
 #: The default run (a few minutes on 2 cores) and ``--quick`` (the test's: the pipeline, not a result).
-DEFAULT: dict[str, Any] = {"train_rooms": 16, "heldout_sets": (2000, 3000, 4000), "rooms_per_set": 8}
-QUICK: dict[str, Any] = {"train_rooms": 2, "heldout_sets": (2000, 3000), "rooms_per_set": 1}
+DEFAULT: dict[str, Any] = {"train_rooms": 16, "heldout_sets": (2000, 3000, 4000), "rooms_per_set": 8, "train_seed": 0}
+QUICK: dict[str, Any] = {"train_rooms": 2, "heldout_sets": (2000, 3000), "rooms_per_set": 1, "train_seed": 0}
 #: The room setting shared with the training ablation (same renders, trajectories, Gaussians).
 ROOM_SETTING = "cpu-kinematic-v1"
 _LABEL = {"type-prior": "type-prior [uses metadata (type_id)]"}
@@ -101,6 +101,21 @@ def _check_training(train: Path) -> None:
     if not q.read_text(encoding="utf-8").strip():
         raise ValueError(f"collapse: training questions {q} are empty; nothing to fit text-prior, type-prior and "
                          "visual-change on")
+
+
+def _check_resume(path: Path, record: Mapping[str, Any]) -> None:
+    """Refuse to resume into ``path``'s folder when its rooms were another setting's: the builds and
+    results there would be reused as if they were this one's."""
+    if not path.is_file():
+        return
+    try:
+        old = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as e:
+        raise ValueError(f"{path}: unreadable ({e}); use a new --out") from None
+    for key in ("room_setting", "train_seeds", "heldout_sets"):
+        if isinstance(old, dict) and old.get(key) != json.loads(json.dumps(record[key])):
+            raise ValueError(f"{path}: field {key!r} is {old.get(key)!r}, this run's is {record[key]!r}; "
+                             "use a new --out (the rooms there belong to the other run)")
 
 
 def _log(out: Path, key: str, seconds: float) -> None:
@@ -186,6 +201,7 @@ def run_collapse(
     train_rooms: int = DEFAULT["train_rooms"],
     heldout_sets: Sequence[int] = DEFAULT["heldout_sets"],
     rooms_per_set: int = DEFAULT["rooms_per_set"],
+    train_seed: int = DEFAULT["train_seed"],
     types: Sequence[str] = COLLAPSE_TYPES,
     room_setting: str = ROOM_SETTING,
     progress: bool = True,
@@ -194,6 +210,8 @@ def run_collapse(
     """Build the rooms, evaluate every model × frame mode on every held-out set, write the report.
 
     Resumable: finished builds and evaluation runs are reused. Returns ``out/collapse.md``.
+    ``train_seed`` is the first training room's seed: another value draws another training sample
+    (the thresholds and priors are fitted on it), so the result can be checked across samples.
 
     Raises:
         ValueError: bad sizes, held-out seeds that overlap the training seeds or each other, or an
@@ -204,10 +222,10 @@ def run_collapse(
 
     out = Path(out)
     sets = [int(s) for s in heldout_sets]
-    if train_rooms < 1 or rooms_per_set < 1 or not sets:
+    if train_rooms < 1 or rooms_per_set < 1 or not sets or train_seed < 0:
         raise ValueError(f"collapse: need train_rooms >= 1, rooms_per_set >= 1 and a held-out set; got "
-                         f"{train_rooms}, {rooms_per_set}, {sets}")
-    spans = [(0, train_rooms)] + [(s, s + rooms_per_set) for s in sets]
+                         f"{train_rooms}, {rooms_per_set}, {sets}, train_seed {train_seed}")
+    spans = [(train_seed, train_seed + train_rooms)] + [(s, s + rooms_per_set) for s in sets]
     for i, (a0, a1) in enumerate(spans):
         for b0, b1 in spans[i + 1:]:
             if a0 < b1 and b0 < a1:
@@ -217,15 +235,17 @@ def run_collapse(
     if bad:
         raise ValueError(f"collapse: types {bad} are not kinematic/trajectory types; known: {', '.join(COLLAPSE_TYPES)}")
     st = get_setting(room_setting)
-    out.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(out / "setting.json", {
-        "room_setting": st.name, "build_args": st.build_args(), "train_seeds": [0, train_rooms - 1],
+    setting_record = {
+        "room_setting": st.name, "build_args": st.build_args(), "train_seeds": [train_seed, train_seed + train_rooms - 1],
         "heldout_sets": {f"heldout_{s}": [s, s + rooms_per_set - 1] for s in sets}, "types": list(types),
-        "models": list(MODELS), "frame_modes": list(FRAME_MODES), "protocol": "generate"})
+        "models": list(MODELS), "frame_modes": list(FRAME_MODES), "protocol": "generate"}
+    _check_resume(out / "setting.json", setting_record)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(out / "setting.json", setting_record)
 
     t = time.perf_counter()
     echo(f"[collapse] building {train_rooms} training rooms and {len(sets)} held-out sets × {rooms_per_set} rooms")
-    train = _build(out / "data" / "train", st, train_rooms, 0, progress)
+    train = _build(out / "data" / "train", st, train_rooms, train_seed, progress)
     _check_training(train)
     held = {f"heldout_{s}": _build(out / "data" / f"heldout_{s}", st, rooms_per_set, s, progress) for s in sets}
     _log(out, "build_s", time.perf_counter() - t)
@@ -247,7 +267,7 @@ def run_collapse(
 
     timing = json.loads((out / "collapse_log.json").read_text(encoding="utf-8"))
     detail = (f"Rooms of the `{st.name}` setting (`dyn3d bench build {' '.join(st.build_args())}`): {train_rooms} "
-              f"training rooms (seeds 0–{train_rooms - 1}; text-prior, type-prior and visual-change are fitted "
+              f"training rooms (seeds {train_seed}–{train_seed + train_rooms - 1}; text-prior, type-prior and visual-change are fitted "
               f"there) and {len(sets)} held-out sets of {rooms_per_set} rooms (seeds "
               f"{', '.join(f'{s}–{s + rooms_per_set - 1}' for s in sets)}); types {', '.join(types)}; protocol "
               f"`generate`; 95 % bootstrap CIs over questions. Wall time (s): {json.dumps(timing)}.")
@@ -439,6 +459,8 @@ def parser() -> argparse.ArgumentParser:
                    help=f"{QUICK['train_rooms']} training rooms, {len(QUICK['heldout_sets'])} held-out sets × "
                    f"{QUICK['rooms_per_set']} room (the pipeline, not a result)")
     p.add_argument("--train-rooms", type=int, default=None, help=f"training rooms (default {DEFAULT['train_rooms']})")
+    p.add_argument("--train-seed", type=int, default=None,
+                   help="first seed of the training rooms (default 0): another training sample")
     p.add_argument("--heldout-seeds", default=None,
                    help="comma-separated first seeds of the held-out sets (default "
                    f"{','.join(map(str, DEFAULT['heldout_sets']))})")
@@ -461,12 +483,17 @@ def main(argv: Sequence[str] | None = None) -> Path:
         size["train_rooms"] = args.train_rooms
     if args.rooms_per_set is not None:
         size["rooms_per_set"] = args.rooms_per_set
+    if args.train_seed is not None:
+        size["train_seed"] = args.train_seed
     if args.heldout_seeds is not None:
         try:
             size["heldout_sets"] = tuple(int(x) for x in args.heldout_seeds.split(",") if x.strip())
         except ValueError:
             raise SystemExit(f"--heldout-seeds: expected comma-separated integers, got {args.heldout_seeds!r}") from None
-    path = run_collapse(args.out, progress=not args.no_progress, **size)
+    try:
+        path = run_collapse(args.out, progress=not args.no_progress, **size)
+    except ValueError as e:  # bad input: one line, no traceback (finished builds and runs stay on disk)
+        raise SystemExit(f"table_collapse: error: {e}") from None
     print(path.read_text(encoding="utf-8"))
     print(f"wrote {path} and {path.with_suffix('.csv')}")
     return path

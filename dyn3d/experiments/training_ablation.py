@@ -181,11 +181,17 @@ class TrainingSetting:
 
 #: The named settings. ``cpu-kinematic-v1`` is the default (about 30 min on 2 free cores with two
 #: worker processes): 600 SFT steps × 4 rows, then 30 GSPO steps per arm; only its first seed runs
-#: the slow ``generate`` protocol (≈ 120 generated tokens per question). ``cpu-kinematic-v1-quick`` is
+#: the slow ``generate`` protocol (≈ 120 generated tokens per question). ``cpu-kinematic-v1-long`` is
+#: the same with 150 GSPO steps (about an hour more). ``cpu-kinematic-v1-quick`` is
 #: ``--quick`` (under 5 min: the pipeline, not a result); ``micro`` is the test suite's (seconds of
 #: training; numbers meaningless). docs/benchmarks.md records every run of them, in order.
 SETTINGS: dict[str, TrainingSetting] = {
     TRAINING_SETTING: TrainingSetting(TRAINING_SETTING, train_rooms=16, eval_rooms=6, generate_seeds=1),
+    # registered before it ran (2026-12-16, session 4): v1 with 5x the GSPO steps (2,400 responses per
+    # arm and seed; the paper's 3,000 steps are 6,000 or 144,000), the most two cores run in an hour;
+    # v1's SFT is the same, so its SFT checkpoints can seed this one's OUT (docs/benchmarks.md)
+    f"{TRAINING_SETTING}-long": TrainingSetting(f"{TRAINING_SETTING}-long", train_rooms=16, eval_rooms=6,
+                                                generate_seeds=1, gspo_steps=150),
     f"{TRAINING_SETTING}-quick": TrainingSetting(
         f"{TRAINING_SETTING}-quick", train_rooms=2, eval_rooms=1, sft_steps=40, sft_batch=2, gspo_steps=3,
         gspo_prompts=2, option_orders=2, generate_seeds=1,
@@ -595,6 +601,22 @@ def _run_tasks(out: Path, st: TrainingSetting, jobs: int, progress: bool, echo: 
                 echo(f"[training ablation] {describe(t)}")
 
 
+def _check_resume(path: Path, st: TrainingSetting) -> None:
+    """Refuse an OUT whose ``setting.json`` names another setting: its finished models and answers
+    would be reused as this setting's (a run resumes by skipping what exists)."""
+    if not path.is_file():
+        return
+    try:
+        old = json.loads(path.read_text(encoding="utf-8")).get("setting")
+    except (OSError, ValueError, AttributeError) as e:
+        raise ValueError(f"{path}: unreadable ({e}); use a new OUT") from None
+    new = json.loads(json.dumps(st.to_dict()))
+    if old != new:
+        diff = sorted(k for k in set(old or {}) | set(new) if (old or {}).get(k) != new.get(k))
+        raise ValueError(f"{path}: field 'setting' differs from {st.name!r} in {', '.join(diff)}; "
+                         "use a new OUT (the models there belong to the other setting)")
+
+
 def default_jobs(st: TrainingSetting) -> int:
     """Worker processes by default: one per seed, at most one per available CPU core."""
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
@@ -637,6 +659,7 @@ def _run_embedded(out: Path, st: TrainingSetting, jobs: int, progress: bool, ech
 
     os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
     torch.manual_seed(0)
+    _check_resume(out / "setting.json", st)
     atomic_write_json(out / "setting.json", {"name": st.name, "build_args": st.build_args(),
                                              "eval_args": st.eval_args(), "setting": st.to_dict(),
                                              "arms": list(ARMS), "frame_modes": list(FRAME_MODES)})
@@ -895,8 +918,11 @@ def main(argv: Sequence[str] | None = None) -> Path:
     else:
         name = args.setting or (f"{TRAINING_SETTING}-quick" if args.quick else TRAINING_SETTING)
         over = {"seeds": tuple(int(x) for x in args.seeds.split(",") if x.strip())} if args.seeds else {}
-        path = run_training_ablation_embedded(args.out, setting=get_setting(name, **over),
-                                              progress=not args.no_progress, paper=args.paper, jobs=args.jobs)
+        try:
+            path = run_training_ablation_embedded(args.out, setting=get_setting(name, **over),
+                                                  progress=not args.no_progress, paper=args.paper, jobs=args.jobs)
+        except ValueError as e:  # bad input: one line, no traceback (work already done stays on disk)
+            raise SystemExit(f"table_training_ablation: error: {e}") from None
     print(path.read_text(encoding="utf-8"))
     print(f"wrote {path} and {path.with_suffix('.csv')}")
     return path

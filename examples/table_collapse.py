@@ -6,6 +6,8 @@ Quick (the pipeline, not a result): `python examples/table_collapse.py --quick -
 training ablation's room setting (cpu-kinematic-v1); random, text-prior, type-prior (uses metadata) and
 visual-change with real, swapped and blank frames; accuracy per type B1, B3, B4, B5, B6, B17, B18, B19 with 95 %
 bootstrap CIs, pooled and per set. Writes OUT/collapse.md, OUT/collapse.csv, OUT/collapse.png, OUT/setting.json.
+Your own models beside them: `--model sft=hf:ABL/checkpoints/sft/seed_1 --model sft=hf:ABL/checkpoints/sft/seed_2
+--protocol likelihood` (one name, two replicates averaged per question; never a model trained on the held-out seeds).
 Logic: :mod:`dyn3d.experiments.collapse`.
 """
 

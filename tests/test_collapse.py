@@ -145,3 +145,70 @@ def test_plot_bars_draws_the_cis(tmp_path):
     with_ci = plot_bars(["B1", "B4"], {"m": [40.0, 60.0]}, tmp_path / "b.png",
                         errors={"m": [(30.0, 50.0), None]}).read_bytes()
     assert with_ci[:4] == b"\x89PNG" and with_ci != plain
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+def test_added_model_replicates_through_from_pretrained(quick_run, tiny_vlm_factory):
+    """A VLM checkpoint beside the baselines (`--model NAME=SPEC`, the real `hf:` from_pretrained path):
+    two replicates under one name, each evaluated on its own, merged per question, in the report."""
+    out, _ = quick_run
+    a, b = tiny_vlm_factory(seed=0), tiny_vlm_factory(seed=1)
+    before = {p: p.stat().st_mtime_ns for p in (out / "results").rglob("results.jsonl")}
+    path = collapse.main(["--quick", "--out", str(out), "--no-progress", "--protocol", "likelihood",
+                          "--model", f"vlm=hf:{a}", "--model", f"vlm=hf:{b}", "--model", f"other=hf:{b}"])
+    # the baselines' runs are reused, untouched
+    assert all(p.stat().st_mtime_ns == t for p, t in before.items())
+    reps = []
+    for i, d in enumerate((a, b)):
+        run = out / "results" / "heldout_2000" / "vlm" / "likelihood" / f"spec_{i}"
+        assert json.loads((run / "model.json").read_text()) == {"spec": f"hf:{d}"}
+        rows = [json.loads(x) for x in (run / "real" / "results.jsonl").read_text().splitlines()]
+        assert rows and {r["frames_mode"] for r in rows} == {"real"}
+        reps.append({r["id"]: 1.0 if r["is_correct"] else 0.0 for r in rows})
+    assert reps[0].keys() == reps[1].keys()
+    md = path.read_text(encoding="utf-8")
+    assert "### Added models, real frames, pooled" in md and "- **`vlm` on the rotation trap.**" in md
+    assert "Added models, scored under the `likelihood` protocol" in md
+    # each later model against the first, replicate by replicate: other's replicate 0 (checkpoint b) − vlm's
+    # replicate 0 (checkpoint a), over both held-out sets, recomputed from the result files
+    def acc(name):
+        xs = [1.0 if json.loads(x)["is_correct"] else 0.0 for h in ("heldout_2000", "heldout_3000")
+              for x in (out / "results" / h / name / "likelihood" / "spec_0" / "real" / "results.jsonl")
+              .read_text().splitlines()]
+        return 100 * statistics.fmean(xs)
+
+    row = next(ln for ln in md.splitlines() if ln.startswith("| other − vlm | all |"))
+    assert row.rstrip(" |").split("|")[-1].strip() == f"{acc('other') - acc('vlm'):+.1f}"
+    # the pooled 'all' cell of the added model on heldout_2000 + heldout_3000, recomputed from the replicates
+    pooled = []
+    for h in ("heldout_2000", "heldout_3000"):
+        rs = [{json.loads(x)["id"]: 1.0 if json.loads(x)["is_correct"] else 0.0
+               for x in (out / "results" / h / "vlm" / "likelihood" / f"spec_{i}" / "real" / "results.jsonl")
+               .read_text().splitlines()} for i in (0, 1)]
+        pooled += [(rs[0][q] + rs[1][q]) / 2 for q in rs[0]]
+    last = next(ln for ln in md.splitlines() if ln.startswith("| vlm | real |")).rstrip(" |").split("|")[-1].strip()
+    assert last.startswith(f"{100 * statistics.fmean(pooled):.1f} [") and last.endswith(f"(n = {len(pooled)})")
+    # the same name with another checkpoint is refused: its folder holds the first spec's runs
+    with pytest.raises(SystemExit, match=r"spec_0/model\.json: field 'spec' is 'hf:.*', this run's is 'hf:"):
+        collapse.main(["--quick", "--out", str(out), "--no-progress", "--protocol", "likelihood",
+                       "--model", f"vlm=hf:{b}"])
+
+
+@pytest.mark.parametrize("argv, msg", [
+    (["--model", "hf:/x"], "--model: expected NAME=SPEC"),
+    (["--model", "random=random"], "model name 'random' is a built-in baseline's"),
+    (["--model", "..=random"], "not a safe path component"),
+])
+def test_bad_added_models(tmp_path, argv, msg):
+    with pytest.raises(SystemExit, match=msg):
+        collapse.main(["--out", str(tmp_path / "o"), "--no-progress", *argv])
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_folder_of_other_types_is_not_resumed(tmp_path):
+    (tmp_path / "setting.json").write_text(json.dumps({"room_setting": "cpu-kinematic-v1", "train_seeds": [0, 15],
+        "heldout_sets": {f"heldout_{s}": [s, s + 7] for s in (2000, 3000, 4000)}, "types": ["B1", "B4"]}))
+    with pytest.raises(SystemExit, match=r"field 'types' is \['B1', 'B4'\], this run's is \['B1', 'B4', 'B5'\]"):
+        collapse.main(["--out", str(tmp_path), "--types", "B1,B4,B5", "--no-progress"])
+    assert not (tmp_path / "data").exists()

@@ -20,6 +20,13 @@ The experiment:
   ``type-prior`` (per ``type_id``: **uses metadata**); ``visual-change`` -- the last three fitted on
   the training rooms only (nothing here is tuned on held-out rooms). Each with ``real``, ``swapped``
   (the same room's keyframes of a video with other motion) and ``blank`` (grey) frames.
+* **Your models** (``models={name: [spec, ...]}``, ``--model NAME=SPEC``): any ``dyn3d bench eval
+  --model`` spec (``hf:PATH`` for a VLM checkpoint, ``py:module:factory`` …), scored under
+  ``protocol`` (``generate`` or ``likelihood``) beside the baselines, with the same frame modes. Several
+  specs under one name are replicates (e.g. one checkpoint per training seed): each is evaluated on its
+  own, a question's score is the mean over them, and the report gives the mean ± sd over replicates.
+  A model must never have been trained on the held-out rooms (seeds ``heldout_sets``); the training
+  ablation's models are trained on seeds 0–15, as the default training rooms here.
 * **Types.** :data:`COLLAPSE_TYPES`: B1, B3, B4, B5, B6, B17, B18, B19.
 * **Report.** Per type: accuracy with a 95 % bootstrap CI over questions (:mod:`dyn3d.eval.stats`),
   pooled and per held-out set, the mean ± sd over the sets, the paired difference ``visual-change −
@@ -30,6 +37,8 @@ Output layout under ``out``::
 
     data/train/, data/heldout_<seed>/       the builds (resumable: a finished build is reused)
     results/heldout_<seed>/<model>/<frames>/  evaluation runs (resumable)
+    results/heldout_<seed>/<name>/<protocol>/spec_<i>/<frames>/  your models' runs (spec_<i>/model.json
+                                                                  holds the spec; another spec there is refused)
     collapse.md, collapse.csv, collapse.png    the report; setting.json; collapse_log.json (wall times)
 
 Example:
@@ -49,6 +58,7 @@ from pathlib import Path
 from typing import Any
 
 from dyn3d.io.atomic import atomic_write_json
+from dyn3d.io.paths import safe_component
 
 __all__ = ["COLLAPSE_TYPES", "MODELS", "FRAME_MODES", "QUICK", "DEFAULT", "run_collapse", "parser", "main"]
 
@@ -112,7 +122,9 @@ def _check_resume(path: Path, record: Mapping[str, Any]) -> None:
         old = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError) as e:
         raise ValueError(f"{path}: unreadable ({e}); use a new --out") from None
-    for key in ("room_setting", "train_seeds", "heldout_sets"):
+    # the baselines' runs were evaluated on the recorded types; a folder from before types were recorded has none
+    keys = ("room_setting", "train_seeds", "heldout_sets", *(("types",) if isinstance(old, dict) and "types" in old else ()))
+    for key in keys:
         if isinstance(old, dict) and old.get(key) != json.loads(json.dumps(record[key])):
             raise ValueError(f"{path}: field {key!r} is {old.get(key)!r}, this run's is {record[key]!r}; "
                              "use a new --out (the rooms there belong to the other run)")
@@ -129,7 +141,9 @@ def _log(out: Path, key: str, seconds: float) -> None:
 
 
 def _xs(rows: Sequence[Mapping[str, Any]]) -> list[float]:
-    return [1.0 if r.get("is_correct") else 0.0 for r in rows]
+    # a merged row of replicates carries the mean of their scores
+    return [float(r["is_correct"]) if isinstance(r.get("is_correct"), float) else 1.0 if r.get("is_correct") else 0.0
+            for r in rows]
 
 
 def _of(rows: Sequence[Mapping[str, Any]], ty: str | None) -> list[Mapping[str, Any]]:
@@ -204,6 +218,8 @@ def run_collapse(
     train_seed: int = DEFAULT["train_seed"],
     types: Sequence[str] = COLLAPSE_TYPES,
     room_setting: str = ROOM_SETTING,
+    models: Mapping[str, Sequence[str]] | None = None,
+    protocol: str = "generate",
     progress: bool = True,
     echo: Callable[[str], None] = print,
 ) -> Path:
@@ -212,10 +228,14 @@ def run_collapse(
     Resumable: finished builds and evaluation runs are reused. Returns ``out/collapse.md``.
     ``train_seed`` is the first training room's seed: another value draws another training sample
     (the thresholds and priors are fitted on it), so the result can be checked across samples.
+    ``models`` adds your models beside the baselines: name → model specs (``dyn3d bench eval
+    --model``), several specs being replicates averaged per question; they are scored under
+    ``protocol`` (the baselines answer directly).
 
     Raises:
-        ValueError: bad sizes, held-out seeds that overlap the training seeds or each other, or an
-            empty training file (the message names it).
+        ValueError: bad sizes, held-out seeds that overlap the training seeds or each other, an
+            empty training file (the message names it), a bad model name or protocol, or a model
+            folder that holds another spec's runs.
     """
     from dyn3d.experiments.training_ablation import _build, evaluate_run, get_setting
     from dyn3d.io.jsonl import read_jsonl
@@ -234,11 +254,13 @@ def run_collapse(
     bad = [t for t in types if t not in COLLAPSE_TYPES]
     if bad:
         raise ValueError(f"collapse: types {bad} are not kinematic/trajectory types; known: {', '.join(COLLAPSE_TYPES)}")
+    added = _check_models(models, protocol)
     st = get_setting(room_setting)
     setting_record = {
         "room_setting": st.name, "build_args": st.build_args(), "train_seeds": [train_seed, train_seed + train_rooms - 1],
         "heldout_sets": {f"heldout_{s}": [s, s + rooms_per_set - 1] for s in sets}, "types": list(types),
-        "models": list(MODELS), "frame_modes": list(FRAME_MODES), "protocol": "generate"}
+        "models": list(MODELS), "frame_modes": list(FRAME_MODES), "protocol": "generate",
+        "extra_models": {k: list(v) for k, v in added.items()}, "extra_protocol": protocol}
     _check_resume(out / "setting.json", setting_record)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_json(out / "setting.json", setting_record)
@@ -259,10 +281,14 @@ def run_collapse(
         for m in MODELS:
             runs[name][m] = {f: evaluate_run(data, loaders[m], out / "results" / name / m / f, types, f, "generate",
                                              progress, m) for f in FRAME_MODES}
+    replicates = _evaluate_models(out, held, added, protocol, types, progress)
+    for name in held:
+        for m in added:
+            runs[name][m] = {f: _merge(replicates[name][m][f]) for f in FRAME_MODES}
     _log(out, "evaluate_s", time.perf_counter() - t)
     questions = {name: {str(r["id"]): r for r in read_jsonl(data / "questions.jsonl")} for name, data in held.items()}
 
-    tables, findings, plot = _report(out, list(types), runs, questions, loaders["visual-change"])
+    tables, findings, plot = _report(out, list(types), runs, questions, loaders["visual-change"], replicates)
     from dyn3d.experiments.report import Setting, write_report
 
     timing = json.loads((out / "collapse_log.json").read_text(encoding="utf-8"))
@@ -271,11 +297,97 @@ def run_collapse(
               f"there) and {len(sets)} held-out sets of {rooms_per_set} rooms (seeds "
               f"{', '.join(f'{s}–{s + rooms_per_set - 1}' for s in sets)}); types {', '.join(types)}; protocol "
               f"`generate`; 95 % bootstrap CIs over questions. Wall time (s): {json.dumps(timing)}.")
-    setting = Setting(True, tuple(_label(m) for m in MODELS), str(out / "data"), detail)
+    if added:
+        detail += (" Added models, scored under the `" + protocol + "` protocol (replicates averaged per question): "
+                   + "; ".join(f"`{m}` = {', '.join(f'`{x}`' for x in specs)}" for m, specs in added.items()) + ".")
+    setting = Setting(True, tuple(_label(m) for m in (*MODELS, *added)), str(out / "data"), detail)
     extra = "\n".join(["### What the numbers show (computed from the tables above)", "", *findings])
     return write_report(out, "collapse", "Kinematic Collapse: the visual-change shortcut on held-out rooms", setting,
                         tables, images=[("Pooled held-out accuracy per type with 95 % bootstrap CIs", plot)],
                         extra_markdown=extra)
+
+
+def _check_models(models: Mapping[str, Sequence[str]] | None, protocol: str) -> dict[str, tuple[str, ...]]:
+    """The added models as name → specs, checked: a name becomes a results folder.
+
+    Example:
+        >>> _check_models({"sft": ["hf:a", "hf:b"]}, "likelihood")
+        {'sft': ('hf:a', 'hf:b')}
+    """
+    from dyn3d.eval.config import PROTOCOLS
+
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"collapse: protocol {protocol!r} is not one of {', '.join(PROTOCOLS)}")
+    out: dict[str, tuple[str, ...]] = {}
+    for name, specs in (models or {}).items():
+        safe_component(name, source="--model", field="name")
+        if name in MODELS:
+            raise ValueError(f"collapse: model name {name!r} is a built-in baseline's; pick another")
+        specs = tuple(specs)
+        if not specs or not all(isinstance(x, str) and x.strip() for x in specs):
+            raise ValueError(f"collapse: model {name!r} needs one or more non-empty specs, got {list(specs)!r}")
+        out[name] = specs
+    return out
+
+
+def _evaluate_models(out: Path, held: Mapping[str, Path], models: Mapping[str, Sequence[str]], protocol: str,
+                     types: Sequence[str], progress: bool) -> dict[str, dict[str, dict[str, list[list[dict[str, Any]]]]]]:
+    """Every added model's replicates on every held-out set and frame mode: ``[set][name][frames]`` → one
+    row list per replicate. A replicate is loaded once, on first use, for all its sets and modes, then
+    released (a real checkpoint is large)."""
+    from dyn3d.experiments.training_ablation import evaluate_run
+
+    res: dict[str, dict[str, dict[str, list[list[dict[str, Any]]]]]] = {
+        s: {m: {f: [] for f in FRAME_MODES} for m in models} for s in held}
+    for m, specs in models.items():
+        for i, spec in enumerate(specs):
+            cache: list[Any] = []
+
+            def load(spec: str = spec, cache: list[Any] = cache) -> Any:
+                if not cache:
+                    from dyn3d.eval import load_model
+
+                    cache.append(load_model(spec))
+                return cache[0]
+
+            for s, data in held.items():
+                run_dir = out / "results" / s / m / protocol / f"spec_{i}"
+                _claim(run_dir, spec)
+                for f in FRAME_MODES:
+                    res[s][m][f].append(evaluate_run(data, load, run_dir / f, types, f, protocol, progress, m))
+            cache.clear()
+    return res
+
+
+def _claim(run_dir: Path, spec: str) -> None:
+    """Record ``spec`` as the owner of ``run_dir``; refuse a folder that holds another spec's runs."""
+    p = run_dir / "model.json"
+    if p.is_file():
+        try:
+            old = json.loads(p.read_text(encoding="utf-8")).get("spec")
+        except (OSError, ValueError, AttributeError) as e:
+            raise ValueError(f"{p}: unreadable ({e}); use a new --out") from None
+        if old != spec:
+            raise ValueError(f"{p}: field 'spec' is {old!r}, this run's is {spec!r}; use another model name or --out")
+        return
+    run_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(p, {"spec": spec})
+
+
+def _merge(replicates: Sequence[Sequence[Mapping[str, Any]]]) -> list[dict[str, Any]]:
+    """One row per question answered by every replicate, its ``is_correct`` the replicates' mean.
+
+    Example:
+        >>> _merge([[{"id": "q", "type_id": "B4", "is_correct": True}],
+        ...         [{"id": "q", "type_id": "B4", "is_correct": False}]])[0]["is_correct"]
+        0.5
+    """
+    if not replicates:
+        return []
+    by_id = [{str(r["id"]): r for r in rows} for rows in replicates]
+    common = sorted(set(by_id[0]).intersection(*by_id[1:]))
+    return [{"id": q, "type_id": by_id[0][q].get("type_id"),
+             "is_correct": statistics.fmean(1.0 if d[q].get("is_correct") else 0.0 for d in by_id)} for q in common]
 
 
 def _pooled(runs: Mapping[str, Any], model: str, frames: str) -> list[dict[str, Any]]:
@@ -283,7 +395,8 @@ def _pooled(runs: Mapping[str, Any], model: str, frames: str) -> list[dict[str, 
 
 
 def _report(out: Path, types: list[str], runs: Mapping[str, Any], questions: Mapping[str, Mapping[str, Any]],
-            visual_change: Callable[[], Any]) -> tuple[list[Any], list[str], Path]:
+            visual_change: Callable[[], Any], replicates: Mapping[str, Any] | None = None,
+            ) -> tuple[list[Any], list[str], Path]:
     from dyn3d.bench.questions.bins import BINS
     from dyn3d.eval.baselines.text_prior import gold_text, mask_numbers, normalize_stem
     from dyn3d.eval.parse import split_question
@@ -293,13 +406,16 @@ def _report(out: Path, types: list[str], runs: Mapping[str, Any], questions: Map
     groups: list[str | None] = [*types, None]  # None = every question of the types
     gname = [*types, "all"]
     sets = list(runs)
+    replicates = replicates or {}
+    extra = [m for m in next(iter(runs.values())) if m not in MODELS] if runs else []
+    every = [*MODELS, *extra]
     pooled = [[_label(m), f, *(_cell(_of(_pooled(runs, m, f), ty)) for ty in groups)]
-              for m in MODELS for f in FRAME_MODES]
+              for m in every for f in FRAME_MODES]
     t_pooled = Table(f"Pooled over the {len(sets)} held-out sets: accuracy % [95 % CI] (n questions) per type",
                      ["model", "frames", *gname], pooled)
 
     sd_rows = []
-    for m in MODELS:
+    for m in every:
         for f in FRAME_MODES:
             cells = []
             for ty in groups:
@@ -309,7 +425,7 @@ def _report(out: Path, types: list[str], runs: Mapping[str, Any], questions: Map
     t_sd = Table("Mean ± sd over the held-out sets of the per-set accuracy % (a set without a question of a type "
                  "is left out of that cell)", ["model", "frames", *gname], sd_rows)
 
-    per_set = [[s, _label(m), *(_cell(_of(runs[s][m]["real"], ty)) for ty in groups)] for s in sets for m in MODELS]
+    per_set = [[s, _label(m), *(_cell(_of(runs[s][m]["real"], ty)) for ty in groups)] for s in sets for m in every]
     t_set = Table("Per held-out set, real frames: accuracy % [95 % CI] (n)", ["set", "model", *gname], per_set)
 
     vc = {f: _pooled(runs, "visual-change", f) for f in FRAME_MODES}
@@ -338,9 +454,12 @@ def _report(out: Path, types: list[str], runs: Mapping[str, Any], questions: Map
     arows = []
     answers: dict[tuple[str, str], Counter] = {}
     for ty in shared:
-        for who, rows, gold in (("gold answer", vc["real"], True), ("visual-change, real", vc["real"], False),
-                                ("visual-change, swapped", vc["swapped"], False),
-                                ("text-prior", tp, False)):
+        answerers = [("gold answer", vc["real"], True), ("visual-change, real", vc["real"], False),
+                     ("visual-change, swapped", vc["swapped"], False), ("text-prior", tp, False)]
+        for m in extra:  # every replicate's answers
+            for f in ("real", "swapped"):
+                answerers.append((f"{m}, {f}", [r for s in sets for rows in replicates[s][m][f] for r in rows], False))
+        for who, rows, gold in answerers:
             sel = _of(rows, ty)
             c = texts_of(sel, gold)
             answers[(ty, who)] = c
@@ -360,8 +479,8 @@ def _report(out: Path, types: list[str], runs: Mapping[str, Any], questions: Map
 
     series: dict[str, list[float | None]] = {}
     errs: dict[str, list[tuple[float, float] | None]] = {}
-    for name, m, f in [(_label(m), m, "real") for m in MODELS] + [("visual-change (swapped frames)",
-                                                                    "visual-change", "swapped")]:
+    for name, m, f in [(_label(m), m, "real") for m in every] + [("visual-change (swapped frames)",
+                                                                   "visual-change", "swapped")]:
         cs = [_ci(_of(_pooled(runs, m, f), ty)) for ty in groups]
         series[name] = [None if c is None else c[0] for c in cs]
         errs[name] = [None if c is None else (c[1], c[2]) for c in cs]
@@ -377,7 +496,12 @@ def _report(out: Path, types: list[str], runs: Mapping[str, Any], questions: Map
             shared_fit = model.describe().get(mask_numbers(normalize_stem(split_question(str(q["question"]))[0])))
             break
     findings = _findings(runs, types, diffs, answers, options, sets, shared_fit)
-    return [t_pooled, t_diff, t_ans, t_sd, t_set, t_fit], findings, plot
+    tables = [t_pooled, t_diff, t_ans, t_sd, t_set, t_fit]
+    if extra:
+        t_models, lines = _model_findings(runs, types, extra, replicates, answers, options, sets)
+        tables[2:2] = t_models
+        findings = findings[:-1] + lines + findings[-1:]
+    return tables, findings, plot
 
 
 def _set_of(row: Mapping[str, Any], questions: Mapping[str, Mapping[str, Any]]) -> str:
@@ -445,6 +569,58 @@ def _findings(runs: Mapping[str, Any], types: list[str], diffs: Mapping[str, Map
     return lines
 
 
+def _model_findings(runs: Mapping[str, Any], types: list[str], extra: Sequence[str], replicates: Mapping[str, Any],
+                    answers: Mapping[tuple[str, str], Counter], options: list[str], sets: list[str],
+                    ) -> tuple[list[Any], list[str]]:
+    """The added models' tables (paired differences, each against the first added model) and one sentence
+    each."""
+    from dyn3d.experiments.report import Table
+
+    tp = _pooled(runs, "text-prior", "real")
+    rows, lines = [], []
+    for m in extra:
+        real, swapped = _pooled(runs, m, "real"), _pooled(runs, m, "swapped")
+        k = len(replicates[sets[0]][m]["real"]) if sets else 0
+        reps = [c[0] for c in (_ci(_of([r for s in sets for r in replicates[s][m]["real"][i]], "B4")) for i in range(k))
+                if c is not None]
+        for ty in [*(t for t in ("B1", "B4", "B5") if t in types), None]:
+            rows.append([m, ty or "all", _cell(_of(real, ty)), _dcell(_paired(_of(real, ty), _of(swapped, ty))),
+                         _dcell(_paired(_of(real, ty), _of(tp, ty)))])
+        if "B4" not in types:
+            continue
+        c = answers.get(("B4", f"{m}, real"))
+        above = (f"; a bin above '{options[0]}' on {100 * (sum(c.values()) - c[options[0]]) / sum(c.values()):.0f} % of "
+                 f"its {sum(c.values())} B4 answers (over its replicates)") if c else ""
+        d4 = _paired(_of(real, "B4"), _of(swapped, "B4"))
+        lines.append(
+            f"- **`{m}` on the rotation trap.** B4 {_cell(_of(real, 'B4'))} against B1 {_cell(_of(real, 'B1'))}"
+            f"{above}. Real − swapped on B4: {_dcell(d4)} ({_verdict(d4)}). Per replicate, B4: "
+            + (", ".join(f"{x:.1f}" for x in reps) + (f" (mean ± sd {statistics.fmean(reps):.1f} ± "
+               f"{statistics.stdev(reps):.1f})" if len(reps) > 1 else "") if reps else "–") + ".")
+    table = Table("Added models, real frames, pooled (a question's score is the mean over the model's replicates): "
+                  "accuracy % [95 % CI] (n), and paired differences in points",
+                  ["model", "type", "accuracy", "real − swapped", "− text-prior"], rows)
+    tables = [table]
+    if len(extra) > 1:  # each later model against the first, pooled and replicate by replicate
+        first = extra[0]
+        drows = []
+        for m in extra[1:]:
+            k = min(len(replicates[sets[0]][first]["real"]), len(replicates[sets[0]][m]["real"])) if sets else 0
+            for ty in [*types, None]:
+                def acc(name: str, i: int, ty: str | None = ty) -> float | None:
+                    c = _ci(_of([r for s in sets for r in replicates[s][name]["real"][i]], ty))
+                    return None if c is None else c[0]
+
+                per = [(acc(m, i), acc(first, i)) for i in range(k)]
+                drows.append([f"{m} − {first}", ty or "all",
+                              _dcell(_paired(_of(_pooled(runs, m, "real"), ty), _of(_pooled(runs, first, "real"), ty))),
+                              ", ".join("–" if a is None or b is None else f"{a - b:+.1f}" for a, b in per) or "–"])
+        tables.append(Table(f"Added models against `{first}`, real frames: paired difference in points, pooled (95 % CI "
+                            "over questions), and replicate i − replicate i (the replicates in the order given)",
+                            ["difference", "type", "pooled", "per replicate"], drows))
+    return tables, lines
+
+
 # ---------------------------------------------------------------------------------- command line
 
 
@@ -466,6 +642,14 @@ def parser() -> argparse.ArgumentParser:
                    f"{','.join(map(str, DEFAULT['heldout_sets']))})")
     p.add_argument("--rooms-per-set", type=int, default=None,
                    help=f"rooms per held-out set (default {DEFAULT['rooms_per_set']})")
+    p.add_argument("--model", action="append", default=None, metavar="NAME=SPEC",
+                   help="also evaluate this model (a dyn3d bench eval --model spec, e.g. hf:PATH) beside the baselines; "
+                   "repeatable; the same NAME again adds a replicate (e.g. another training seed's checkpoint), "
+                   "averaged per question. It must not have been trained on the held-out rooms")
+    p.add_argument("--protocol", default="generate", choices=["generate", "likelihood"],
+                   help="how the added models are scored (default generate; the baselines answer directly)")
+    p.add_argument("--types", default=None,
+                   help=f"comma-separated types to evaluate (default {','.join(COLLAPSE_TYPES)})")
     p.add_argument("--no-progress", action="store_true", help="no tqdm bars")
     return p
 
@@ -490,8 +674,18 @@ def main(argv: Sequence[str] | None = None) -> Path:
             size["heldout_sets"] = tuple(int(x) for x in args.heldout_seeds.split(",") if x.strip())
         except ValueError:
             raise SystemExit(f"--heldout-seeds: expected comma-separated integers, got {args.heldout_seeds!r}") from None
+    if args.types is not None:
+        size["types"] = tuple(t.strip() for t in args.types.split(",") if t.strip())
+    from dyn3d.experiments.evaluation import parse_model_arg
+
+    models: dict[str, list[str]] = {}
+    for text in args.model or []:
+        name, spec = parse_model_arg(text)
+        if name == text.strip() or not spec:
+            raise SystemExit(f"--model: expected NAME=SPEC (the name becomes a results folder), got {text!r}")
+        models.setdefault(name, []).append(spec)
     try:
-        path = run_collapse(args.out, progress=not args.no_progress, **size)
+        path = run_collapse(args.out, progress=not args.no_progress, models=models, protocol=args.protocol, **size)
     except ValueError as e:  # bad input: one line, no traceback (finished builds and runs stay on disk)
         raise SystemExit(f"table_collapse: error: {e}") from None
     print(path.read_text(encoding="utf-8"))

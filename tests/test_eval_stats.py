@@ -76,3 +76,21 @@ def test_vision_ablation_table(tmp_path):
         vision_ablation({"swapped": swapped})
     with pytest.raises(ValueError, match="does not exist"):
         vision_ablation({"real": tmp_path / "nowhere"})
+
+
+def test_replicate_t_interval_by_hand():
+    from dyn3d.eval.stats import replicate_t_interval
+
+    # six seeds' differences; t(0.975, 5) = 2.570582 from a printed table, sd by hand
+    d = [63.9, 34.7, 13.9, 27.8, 63.9, -26.4]
+    m = sum(d) / 6
+    sd = (sum((x - m) ** 2 for x in d) / 5) ** 0.5
+    mean, lo, hi = replicate_t_interval(d)
+    assert abs(mean - m) < 1e-12
+    assert abs((hi - lo) / 2 - 2.570582 * sd / 6 ** 0.5) < 1e-4
+    assert lo < 0 < hi
+    for bad, msg in (([1.0], "at least 2"), ([1.0, float("nan")], "non-finite")):
+        with pytest.raises(ValueError, match=msg):
+            replicate_t_interval(bad)
+    with pytest.raises(ValueError, match="level"):
+        replicate_t_interval([1.0, 2.0], level=1.0)

@@ -3,7 +3,10 @@
 * :func:`bootstrap_ci` -- percentile CI of the mean of one vector (e.g. 0/1 correctness);
 * :func:`paired_bootstrap_diff` -- mean of ``a − b`` over aligned questions with a paired CI (the
   same resampled questions on both sides, so the CI reflects the per-question difference, not two
-  independent accuracies).
+  independent accuracies);
+* :func:`replicate_t_interval` -- Student-t CI of a mean over independent replicates (training
+  seeds). A CI over questions treats the trained models as fixed; this one asks whether another seed
+  would give the same answer, which a few seeds often cannot say.
 
 Both are seeded and deterministic: the same inputs and seed give the same interval on every
 machine (numpy's ``default_rng``).
@@ -15,7 +18,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-__all__ = ["bootstrap_ci", "paired_bootstrap_diff"]
+__all__ = ["bootstrap_ci", "paired_bootstrap_diff", "replicate_t_interval"]
 
 
 def _check(level: float, n_boot: int) -> None:
@@ -86,3 +89,28 @@ def paired_bootstrap_diff(
     idx = rng.integers(0, d.size, size=(n_boot, d.size))
     lo, hi = _percentiles(d[idx].mean(axis=1), level)
     return float(d.mean()), lo, hi
+
+
+def replicate_t_interval(values: Sequence[float], *, level: float = 0.95) -> tuple[float, float, float]:
+    """``(mean, lo, hi)``: the Student-t interval ``mean ± t(level, n − 1) · sd / √n`` over ``n`` replicates.
+
+    Raises:
+        ValueError: fewer than two values, a non-finite value, or ``level`` outside (0, 1).
+
+    Example:
+        >>> mean, lo, hi = replicate_t_interval([1.0, 2.0, 3.0])
+        >>> mean, round(lo, 3), round(hi, 3)
+        (2.0, -0.484, 4.484)
+    """
+    from scipy.stats import t as student_t
+
+    if not 0.0 < level < 1.0:
+        raise ValueError(f"replicate_t_interval: level must be in (0, 1), got {level}")
+    x = np.asarray(values, dtype=np.float64)
+    if x.size < 2:
+        raise ValueError(f"replicate_t_interval: needs at least 2 replicates, got {x.size}")
+    if not np.isfinite(x).all():
+        raise ValueError("replicate_t_interval: non-finite value")
+    m = float(x.mean())
+    half = float(student_t.ppf(0.5 + level / 2, x.size - 1) * x.std(ddof=1) / np.sqrt(x.size))
+    return m, m - half, m + half

@@ -199,6 +199,21 @@ def _verdict(d: tuple[float, float, float, int] | None) -> str:
     return "the 95 % CI contains 0, so this is no evidence of a difference"
 
 
+def _tcell(values: Sequence[float]) -> str:
+    """``mean [lo, hi] (k replicates)`` with a Student-t 95 % CI, or "–" under two replicates.
+
+    Example:
+        >>> _tcell([1.0, 2.0, 3.0])
+        '+2.0 [-0.5, +4.5] (3 replicates)'
+    """
+    from dyn3d.eval.stats import replicate_t_interval
+
+    if len(values) < 2:
+        return "–"
+    m, lo, hi = replicate_t_interval(values)
+    return f"{m:+.1f} [{lo:+.1f}, {hi:+.1f}] ({len(values)} replicates)"
+
+
 def _mean_sd(values: Sequence[float]) -> str:
     if not values:
         return "–"
@@ -612,12 +627,15 @@ def _model_findings(runs: Mapping[str, Any], types: list[str], extra: Sequence[s
                     return None if c is None else c[0]
 
                 per = [(acc(m, i), acc(first, i)) for i in range(k)]
+                ds = [a - b for a, b in per if a is not None and b is not None]
                 drows.append([f"{m} − {first}", ty or "all",
                               _dcell(_paired(_of(_pooled(runs, m, "real"), ty), _of(_pooled(runs, first, "real"), ty))),
-                              ", ".join("–" if a is None or b is None else f"{a - b:+.1f}" for a, b in per) or "–"])
+                              ", ".join("–" if a is None or b is None else f"{a - b:+.1f}" for a, b in per) or "–",
+                              _tcell(ds)])
         tables.append(Table(f"Added models against `{first}`, real frames: paired difference in points, pooled (95 % CI "
-                            "over questions), and replicate i − replicate i (the replicates in the order given)",
-                            ["difference", "type", "pooled", "per replicate"], drows))
+                            "over questions), replicate i − replicate i (the replicates in the order given), and the "
+                            "mean over replicates with a Student-t 95 % CI (would another seed agree?)",
+                            ["difference", "type", "pooled", "per replicate", "over replicates"], drows))
     return tables, lines
 
 

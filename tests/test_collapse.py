@@ -179,7 +179,8 @@ def test_added_model_replicates_through_from_pretrained(quick_run, tiny_vlm_fact
         return 100 * statistics.fmean(xs)
 
     row = next(ln for ln in md.splitlines() if ln.startswith("| other − vlm | all |"))
-    assert row.rstrip(" |").split("|")[-1].strip() == f"{acc('other') - acc('vlm'):+.1f}"
+    cells = [c.strip() for c in row.rstrip(" |").split("|")]
+    assert cells[-2] == f"{acc('other') - acc('vlm'):+.1f}" and cells[-1] == "–"  # one replicate: no t CI
     # the pooled 'all' cell of the added model on heldout_2000 + heldout_3000, recomputed from the replicates
     pooled = []
     for h in ("heldout_2000", "heldout_3000"):

@@ -79,6 +79,9 @@ def test_micro_run_layout_resume_and_hf_loading(tmp_path):
         setting = json.loads((out / "setting.json").read_text())
         assert setting["name"] == "micro" and "--trajectory-frames" in setting["build_args"]
         assert setting["eval_args"][:2] == ["--protocol", "likelihood"]
+        envs = json.loads((out / "environment.json").read_text())  # where it ran, for reproducing it
+        assert len(envs) == 1 and envs[0]["torch"] == torch.__version__
+        assert envs[0]["cpu_capability"] == torch.backends.cpu.get_cpu_capability()
         for arm in ta.ARMS:
             assert (out / "checkpoints" / arm / "config.json").is_file(), arm
             assert (out / "checkpoints" / arm / "seed_1" / "config.json").is_file(), arm
@@ -90,6 +93,7 @@ def test_micro_run_layout_resume_and_hf_loading(tmp_path):
         held = {json.loads(x)["scene_id"] for x in (out / "data" / "heldout" / "questions.jsonl").open()}
         assert len(train) == 1 and len(held) == 1 and train.isdisjoint(held)
         md = table.read_text()
+        assert f"Ran on (environment.json): torch {torch.__version__}, CPU capability" in md
         for label in ta.ARM_LABELS.values():
             assert f"| {label} | real |" in md and f"| {label} | swapped |" in md and f"| {label} | blank |" in md
         assert "| text-prior | real |" in md and "### Targets (issue 11), as measured" in md

@@ -47,6 +47,7 @@ Output layout under ``out``::
     checkpoints/<arm>/seed_<s>/    every seed's final model
     results/<model>/<protocol>_<frames>/   evaluation runs (resumable)
     table.md, table.csv            the table; setting.json; reward_curves.png; ablation_log.json
+    environment.json               torch, CPU capability and CPU of every machine that worked here
 """
 
 from __future__ import annotations
@@ -617,6 +618,35 @@ def _check_resume(path: Path, st: TrainingSetting) -> None:
                          "use a new OUT (the models there belong to the other setting)")
 
 
+def _record_environment(path: Path) -> list[dict[str, Any]]:
+    """Add this process's software and CPU to ``path`` (a list, one entry per distinct environment
+    that worked in this OUT) and return the list. Training is deterministic on one machine and stack,
+    not across them (BLAS kernels differ by CPU), so a run that cannot be reproduced needs this to be
+    explained (docs/benchmarks.md, run 3)."""
+    import platform
+
+    import torch
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            cpu = next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")), cpu)
+    except OSError:
+        pass
+    env = {"torch": torch.__version__, "cpu_capability": torch.backends.cpu.get_cpu_capability(), "cpu": cpu,
+           "python": platform.python_version(), "platform": platform.platform()}
+    try:
+        envs = json.loads(path.read_text(encoding="utf-8")) if path.is_file() else []
+    except (OSError, ValueError) as e:
+        raise ValueError(f"{path}: unreadable ({e}); use a new OUT") from None
+    if not isinstance(envs, list):
+        raise ValueError(f"{path}: expected a list of environments, got {type(envs).__name__}; use a new OUT")
+    if env not in envs:
+        envs.append(env)
+        atomic_write_json(path, envs)
+    return envs
+
+
 def default_jobs(st: TrainingSetting) -> int:
     """Worker processes by default: one per seed, at most one per available CPU core."""
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
@@ -663,6 +693,7 @@ def _run_embedded(out: Path, st: TrainingSetting, jobs: int, progress: bool, ech
     atomic_write_json(out / "setting.json", {"name": st.name, "build_args": st.build_args(),
                                              "eval_args": st.eval_args(), "setting": st.to_dict(),
                                              "arms": list(ARMS), "frame_modes": list(FRAME_MODES)})
+    envs = _record_environment(out / "environment.json")
 
     t = time.perf_counter()
     echo(f"[training ablation] {st.name}: building {st.train_rooms} training and {st.eval_rooms} held-out rooms")
@@ -719,7 +750,10 @@ def _run_embedded(out: Path, st: TrainingSetting, jobs: int, progress: bool, ech
               f"{', '.join(st.types)}; a {_param_count(models['untrained'][st.seeds[0]]) / 1e6:.2f} M-parameter "
               f"{st.arch} from scratch, full fine-tuning; SFT {st.sft_steps} steps × {st.sft_batch} rows, then GSPO "
               f"{st.gspo_steps} steps × {st.gspo_prompts}×{st.gspo_generations} responses; seeds "
-              f"{', '.join(map(str, st.seeds))}. Wall time (s): {json.dumps(timing)}.")
+              f"{', '.join(map(str, st.seeds))}. Wall time (s): {json.dumps(timing)}. Ran on (environment.json): "
+              + "; ".join(f"torch {e['torch']}, CPU capability {e['cpu_capability']}, CPU {e['cpu']!r}" for e in envs)
+              + ("" if len(envs) == 1 else " (more than one machine or software stack: floating-point results, and "
+                 "so the trained models, may differ between them)") + ".")
     s = Setting(True, tuple([*baselines, *(ARM_LABELS[a] for a in ARMS)]), str(heldout), detail)
     extra = "\n".join(["### Targets (issue 11), as measured", "", *targets, "",
                        "Headline protocol: `" + " ".join(st.eval_args()) + "`; reproduce the rooms with "

@@ -584,6 +584,13 @@ def _findings(runs: Mapping[str, Any], types: list[str], diffs: Mapping[str, Map
     return lines
 
 
+def _replicate_acc(replicates: Mapping[str, Any], sets: Sequence[str], model: str, i: int, ty: str | None,
+                   ) -> float | None:
+    """Accuracy % of replicate ``i`` of ``model`` on type ``ty`` (None: all), real frames, over all sets."""
+    xs = _xs(_of([r for s in sets for r in replicates[s][model]["real"][i]], ty))
+    return 100 * statistics.fmean(xs) if xs else None
+
+
 def _model_findings(runs: Mapping[str, Any], types: list[str], extra: Sequence[str], replicates: Mapping[str, Any],
                     answers: Mapping[tuple[str, str], Counter], options: list[str], sets: list[str],
                     ) -> tuple[list[Any], list[str]]:
@@ -596,8 +603,7 @@ def _model_findings(runs: Mapping[str, Any], types: list[str], extra: Sequence[s
     for m in extra:
         real, swapped = _pooled(runs, m, "real"), _pooled(runs, m, "swapped")
         k = len(replicates[sets[0]][m]["real"]) if sets else 0
-        reps = [c[0] for c in (_ci(_of([r for s in sets for r in replicates[s][m]["real"][i]], "B4")) for i in range(k))
-                if c is not None]
+        reps = [a for a in (_replicate_acc(replicates, sets, m, i, "B4") for i in range(k)) if a is not None]
         for ty in [*(t for t in ("B1", "B4", "B5") if t in types), None]:
             rows.append([m, ty or "all", _cell(_of(real, ty)), _dcell(_paired(_of(real, ty), _of(swapped, ty))),
                          _dcell(_paired(_of(real, ty), _of(tp, ty)))])
@@ -622,11 +628,8 @@ def _model_findings(runs: Mapping[str, Any], types: list[str], extra: Sequence[s
         for m in extra[1:]:
             k = min(len(replicates[sets[0]][first]["real"]), len(replicates[sets[0]][m]["real"])) if sets else 0
             for ty in [*types, None]:
-                def acc(name: str, i: int, ty: str | None = ty) -> float | None:
-                    c = _ci(_of([r for s in sets for r in replicates[s][name]["real"][i]], ty))
-                    return None if c is None else c[0]
-
-                per = [(acc(m, i), acc(first, i)) for i in range(k)]
+                per = [(_replicate_acc(replicates, sets, m, i, ty), _replicate_acc(replicates, sets, first, i, ty))
+                       for i in range(k)]
                 ds = [a - b for a, b in per if a is not None and b is not None]
                 drows.append([f"{m} − {first}", ty or "all",
                               _dcell(_paired(_of(_pooled(runs, m, "real"), ty), _of(_pooled(runs, first, "real"), ty))),
@@ -644,6 +647,8 @@ def _model_findings(runs: Mapping[str, Any], types: list[str], extra: Sequence[s
 
 def parser() -> argparse.ArgumentParser:
     """The command line of ``examples/table_collapse.py``."""
+    from dyn3d.eval.config import PROTOCOLS
+
     p = argparse.ArgumentParser(
         description="Kinematic Collapse: random, text-prior, type-prior (uses metadata) and visual-change on held-out "
         "embedded rooms with real, swapped and blank frames; accuracy per kinematic/trajectory type with 95 % CIs "
@@ -664,7 +669,7 @@ def parser() -> argparse.ArgumentParser:
                    help="also evaluate this model (a dyn3d bench eval --model spec, e.g. hf:PATH) beside the baselines; "
                    "repeatable; the same NAME again adds a replicate (e.g. another training seed's checkpoint), "
                    "averaged per question. It must not have been trained on the held-out rooms")
-    p.add_argument("--protocol", default="generate", choices=["generate", "likelihood"],
+    p.add_argument("--protocol", default="generate", choices=list(PROTOCOLS),
                    help="how the added models are scored (default generate; the baselines answer directly)")
     p.add_argument("--types", default=None,
                    help=f"comma-separated types to evaluate (default {','.join(COLLAPSE_TYPES)})")
@@ -679,6 +684,8 @@ def main(argv: Sequence[str] | None = None) -> Path:
         >>> parser().parse_args(["--quick", "--heldout-seeds", "2000,3000"]).heldout_seeds
         '2000,3000'
     """
+    from dyn3d.eval.config import parse_types
+
     args = parser().parse_args(argv)
     size = dict(QUICK if args.quick else DEFAULT)
     if args.train_rooms is not None:
@@ -692,8 +699,9 @@ def main(argv: Sequence[str] | None = None) -> Path:
             size["heldout_sets"] = tuple(int(x) for x in args.heldout_seeds.split(",") if x.strip())
         except ValueError:
             raise SystemExit(f"--heldout-seeds: expected comma-separated integers, got {args.heldout_seeds!r}") from None
-    if args.types is not None:
-        size["types"] = tuple(t.strip() for t in args.types.split(",") if t.strip())
+    types = parse_types(args.types)
+    if types is not None:
+        size["types"] = types
     from dyn3d.experiments.evaluation import parse_model_arg
 
     models: dict[str, list[str]] = {}

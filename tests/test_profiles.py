@@ -21,7 +21,7 @@ from dyn3d.bench.profiles import (
     scene_translation_view,
 )
 from dyn3d.bench.questions import BENCHMARK_TYPES, GenerationConfig, generate_questions
-from dyn3d.bench.text_prior import prior_report
+from dyn3d.bench.stem_prior import prior_report
 from dyn3d.cli import main
 from dyn3d.io.jsonl import read_jsonl
 
@@ -142,7 +142,7 @@ def test_balanced_profile_leaves_the_text_prior_at_most_45_percent(tmp_path):
 
 
 def test_text_prior_report_is_held_out():
-    from dyn3d.bench.text_prior import split_scenes
+    from dyn3d.bench.stem_prior import split_scenes
 
     def row(sid, ans, stem="How fast?"):
         return {"id": f"{sid}:{ans}", "scene_id": sid, "type_id": "B6", "dimension": "kinematic", "answer_text": ans,

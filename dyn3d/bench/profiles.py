@@ -42,7 +42,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from dyn3d.bench.questions.base import DEFAULT_MAX_PER_VIDEO
-from dyn3d.bench.text_prior import (
+from dyn3d.bench.stem_prior import (
     mask_numbers,
     normalize_text,
     row_stem,
@@ -238,7 +238,7 @@ def balance_rows(
     trajectory, stay: the text cannot tell them from B1).
 
     With ``halves`` the cap also holds within each half of the scenes of
-    :func:`dyn3d.bench.text_prior.split_scenes` (the split of ``stats.md``'s held-out prior): the
+    :func:`dyn3d.bench.stem_prior.split_scenes` (the split of ``stats.md``'s held-out prior): the
     three smooth-path videos of a scene share one path, so their answers come in threes, and a cap on
     the whole set alone leaves a held-out half above it. A cap on answer shares does not bound the
     prior everywhere: it picks the most frequent answer among the options *shown*, so distractors

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from dyn3d.bench.questions.base import BENCHMARK_TYPES, DIMENSIONS
-from dyn3d.bench.text_prior import prior_report
+from dyn3d.bench.stem_prior import prior_report
 from dyn3d.io.atomic import atomic_write_text
 from dyn3d.spec import ANSWER_LETTERS, DELTA_D_BUCKETS, TRAJECTORY_NAMES
 
@@ -207,7 +207,7 @@ def stats_markdown(s: Mapping[str, Any]) -> str:
         lines += ["", "## Blind text prior (answers a model can read from the text)", "",
                   f"Most frequent answer text per question stem (back-off: numbers masked, overall), fitted on "
                   f"{tp['fit_scenes']} scenes and scored on the other {tp['test_scenes']} "
-                  "(dyn3d.bench.text_prior; the paper does not measure this).", "",
+                  "(dyn3d.bench.stem_prior; the paper does not measure this).", "",
                   "| type / dimension | questions | text prior % | chance % |", "|---|---|---|---|"]
         for group in ("by_type", "by_dimension"):
             for k, c in tp[group].items():

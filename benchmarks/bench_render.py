@@ -96,7 +96,7 @@ def peer_render(s: dict, gs):
     """gsplat torch stages + vectorised binning + vectorised [intersections × pixels] compositor."""
     import torch
 
-    from dyn3d.render.binning import isect_offset_encode, isect_tiles, tile_grid
+    from dyn3d.render.tile_binning import isect_offset_encode, isect_tiles, tile_grid
 
     w, h, ts = s["width"], s["height"], 16
     covars, _ = gs._quat_scale_to_covar_preci(s["quats"], s["scales"], compute_preci=False)

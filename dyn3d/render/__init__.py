@@ -11,7 +11,6 @@ re-exported here. :mod:`dyn3d.render.reference` is the float64 brute-force twin 
 """
 
 from dyn3d.io.ply import GaussianPly, read_gaussian_ply, write_gaussian_ply
-from dyn3d.render.binning import isect_offset_encode, isect_tiles, tile_grid
 from dyn3d.render.composite import composite_slice, rasterize_to_pixels
 from dyn3d.render.projection import (
     Projection,
@@ -28,6 +27,7 @@ from dyn3d.render.projection import (
 from dyn3d.render.rasterize import RENDER_MODES, GaussianRasterizer, rasterization
 from dyn3d.render.scene import GaussianScene
 from dyn3d.render.sh import num_sh_bases, rgb_to_sh, sh_bases, sh_to_rgb, spherical_harmonics
+from dyn3d.render.tile_binning import isect_offset_encode, isect_tiles, tile_grid
 from dyn3d.render.video import frames_to_uint8, render_video
 
 __all__ = [

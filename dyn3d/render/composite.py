@@ -277,7 +277,7 @@ def rasterize_to_pixels(
         means2d: ``[C, N, 2]`` pixel means. conics: ``[C, N, 3]`` (a, b, c) of Σ2D⁻¹.
         colors: ``[C, N, D]`` features. opacities: ``[C, N]`` (including compensation).
         isect_offsets: ``[C, tile_height, tile_width]`` from
-            :func:`~dyn3d.render.binning.isect_offset_encode`; flatten_ids: ``[M]`` sorted indices
+            :func:`~dyn3d.render.tile_binning.isect_offset_encode`; flatten_ids: ``[M]`` sorted indices
             into the flattened ``C * N`` Gaussians.
         backgrounds: ``[C, D]`` or None (= 0).
         max_pairs: memory budget in Gaussian-pixel pairs per block (see module docstring).

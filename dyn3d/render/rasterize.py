@@ -9,10 +9,10 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
-from dyn3d.render.binning import isect_offset_encode, isect_tiles, tile_grid
 from dyn3d.render.composite import rasterize_to_pixels
 from dyn3d.render.projection import fully_fused_projection, quat_scale_to_covar
 from dyn3d.render.sh import spherical_harmonics
+from dyn3d.render.tile_binning import isect_offset_encode, isect_tiles, tile_grid
 
 __all__ = ["RENDER_MODES", "GaussianRasterizer", "rasterization"]
 

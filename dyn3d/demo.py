@@ -213,7 +213,7 @@ def _eval(bench: Path, model: Any, out: Path, label: str, mode: str, protocol: s
 
 def _cell(rows: Sequence[Mapping[str, Any]]) -> str:
     """``acc % (n = N) [lo, hi]``: accuracy, its question count and a 95 % bootstrap CI ("–" if n = 0)."""
-    from dyn3d.eval.stats import bootstrap_ci
+    from dyn3d.eval.intervals import bootstrap_ci
 
     if not rows:
         return "–"
@@ -224,7 +224,7 @@ def _cell(rows: Sequence[Mapping[str, Any]]) -> str:
 
 def _diff(a: Sequence[Mapping[str, Any]], b: Sequence[Mapping[str, Any]]) -> str:
     """Paired difference ``a − b`` in points with its 95 % bootstrap CI (rows aligned by id)."""
-    from dyn3d.eval.stats import paired_bootstrap_diff
+    from dyn3d.eval.intervals import paired_bootstrap_diff
 
     bi = {str(r["id"]): r for r in b}
     ids = [str(r["id"]) for r in a if str(r["id"]) in bi]

@@ -1,4 +1,4 @@
-"""Bootstrap CIs (dyn3d.eval.stats) and the vision-ablation table (dyn3d.eval.report.vision_ablation)."""
+"""Bootstrap CIs (dyn3d.eval.intervals) and the vision-ablation table (dyn3d.eval.report.vision_ablation)."""
 
 import json
 import math
@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
+from dyn3d.eval.intervals import bootstrap_ci, paired_bootstrap_diff
 from dyn3d.eval.report import vision_ablation, vision_ablation_markdown, write_vision_ablation
-from dyn3d.eval.stats import bootstrap_ci, paired_bootstrap_diff
 
 
 def test_bootstrap_ci_matches_the_normal_approximation():
@@ -79,7 +79,7 @@ def test_vision_ablation_table(tmp_path):
 
 
 def test_replicate_t_interval_by_hand():
-    from dyn3d.eval.stats import replicate_t_interval
+    from dyn3d.eval.intervals import replicate_t_interval
 
     # six seeds' differences; t(0.975, 5) = 2.570582 from a printed table, sd by hand
     d = [63.9, 34.7, 13.9, 27.8, 63.9, -26.4]

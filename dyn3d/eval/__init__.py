@@ -11,7 +11,7 @@ training (:mod:`dyn3d.rl`) and the apps. The public names below are imported on 
 * VSI-Bench -- :func:`evaluate_vsi` (:mod:`.vsi`);
 * models -- :func:`load_model`, :func:`parse_spec` (SPEC strings, :mod:`.registry`);
 * vision ablations -- :data:`FRAMES_MODES`, :func:`apply_frames_mode` (:mod:`.frames_mode`);
-  bootstrap CIs -- :func:`bootstrap_ci`, :func:`paired_bootstrap_diff` (:mod:`.stats`);
+  bootstrap CIs -- :func:`bootstrap_ci`, :func:`paired_bootstrap_diff` (:mod:`.intervals`);
 * baselines -- :class:`RandomBaseline`, :class:`PriorBaseline` (type-prior), :class:`TextPriorBaseline`,
   :class:`VisualChangeBaseline`, :class:`OracleBaseline`, :class:`GeometryBaseline`, :func:`monocular_vo`, :func:`relative_motion` (:mod:`.baselines`).
 
@@ -48,8 +48,8 @@ _EXPORTS: dict[str, str] = {
     "VisualChangeBaseline": "dyn3d.eval.baselines.visual_change",
     "FRAMES_MODES": "dyn3d.eval.frames_mode",
     "apply_frames_mode": "dyn3d.eval.frames_mode",
-    "bootstrap_ci": "dyn3d.eval.stats",
-    "paired_bootstrap_diff": "dyn3d.eval.stats",
+    "bootstrap_ci": "dyn3d.eval.intervals",
+    "paired_bootstrap_diff": "dyn3d.eval.intervals",
     "vision_ablation": "dyn3d.eval.report",
     "monocular_vo": "dyn3d.eval.baselines.visual_odometry",
     "relative_motion": "dyn3d.eval.baselines.visual_odometry",

@@ -12,7 +12,7 @@ All aggregates are **micro-averages over questions**; unparsed rows count as wro
 * the option-shuffled B17 analysis: accuracy per true motion class, decoupled average, confusion
   matrix, per-trajectory accuracy;
 * vision ablations (:func:`vision_ablation`): ``real − swapped`` / ``− blank`` / ``− shuffled`` per
-  dimension with paired bootstrap CIs over questions (:mod:`dyn3d.eval.stats`).
+  dimension with paired bootstrap CIs over questions (:mod:`dyn3d.eval.intervals`).
 """
 
 from __future__ import annotations
@@ -430,7 +430,7 @@ def vision_ablation(
         results: ``{frames mode: result rows or a results folder / results.jsonl}`` of one model;
             must hold ``"real"``. Modes missing from it are left out of the table.
         model: the model name printed (default: the rows' ``model``).
-        n_boot, seed, level: the bootstrap (:func:`dyn3d.eval.stats.paired_bootstrap_diff`).
+        n_boot, seed, level: the bootstrap (:func:`dyn3d.eval.intervals.paired_bootstrap_diff`).
 
     Returns:
         ``{"model", "level", "accuracy": {mode: {dimension: {"accuracy", "n"}}}, "contrasts": [
@@ -449,7 +449,7 @@ def vision_ablation(
         >>> c["contrast"], c["dimension"], c["n"], round(c["diff"], 2)
         ('real − swapped', 'kinematic', 10, 0.5)
     """
-    from dyn3d.eval.stats import paired_bootstrap_diff
+    from dyn3d.eval.intervals import paired_bootstrap_diff
 
     rows = {mode: _rows_of(src) for mode, src in results.items()}
     if not rows.get("real"):

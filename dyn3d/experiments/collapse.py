@@ -28,7 +28,7 @@ The experiment:
   A model must never have been trained on the held-out rooms (seeds ``heldout_sets``); the training
   ablation's models are trained on seeds 0–15, as the default training rooms here.
 * **Types.** :data:`COLLAPSE_TYPES`: B1, B3, B4, B5, B6, B17, B18, B19.
-* **Report.** Per type: accuracy with a 95 % bootstrap CI over questions (:mod:`dyn3d.eval.stats`),
+* **Report.** Per type: accuracy with a 95 % bootstrap CI over questions (:mod:`dyn3d.eval.intervals`),
   pooled and per held-out set, the mean ± sd over the sets, the paired difference ``visual-change −
   text-prior``, what ``visual-change`` answers on the shared B1 / B4 / B5 question, the fitted
   thresholds, a bar chart, and a few sentences computed from those numbers.
@@ -152,7 +152,7 @@ def _of(rows: Sequence[Mapping[str, Any]], ty: str | None) -> list[Mapping[str, 
 
 def _ci(rows: Sequence[Mapping[str, Any]]) -> tuple[float, float, float, int] | None:
     """``(acc %, lo %, hi %, n)`` with a 95 % bootstrap CI over questions; None without questions."""
-    from dyn3d.eval.stats import bootstrap_ci
+    from dyn3d.eval.intervals import bootstrap_ci
 
     xs = _xs(rows)
     if not xs:
@@ -174,7 +174,7 @@ def _cell(rows: Sequence[Mapping[str, Any]]) -> str:
 
 def _paired(a: Sequence[Mapping[str, Any]], b: Sequence[Mapping[str, Any]]) -> tuple[float, float, float, int] | None:
     """``(mean a − b, lo, hi, n)`` in points over the questions both answered (paired bootstrap)."""
-    from dyn3d.eval.stats import paired_bootstrap_diff
+    from dyn3d.eval.intervals import paired_bootstrap_diff
 
     bi = {str(r["id"]): r for r in b}
     pairs = [(r, bi[str(r["id"])]) for r in a if str(r["id"]) in bi]
@@ -206,7 +206,7 @@ def _tcell(values: Sequence[float]) -> str:
         >>> _tcell([1.0, 2.0, 3.0])
         '+2.0 [-0.5, +4.5] (3 replicates)'
     """
-    from dyn3d.eval.stats import replicate_t_interval
+    from dyn3d.eval.intervals import replicate_t_interval
 
     if len(values) < 2:
         return "–"

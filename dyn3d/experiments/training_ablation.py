@@ -790,7 +790,7 @@ def _per_question(runs: Mapping[int, Sequence[Mapping[str, Any]]], keep: Callabl
 
 def _tables(out: Path, st: TrainingSetting, acc: Mapping[str, Any], gen: Mapping[str, Any],
             questions: Mapping[str, Mapping[str, Any]]) -> tuple[list[Any], list[str]]:
-    from dyn3d.eval.stats import bootstrap_ci, paired_bootstrap_diff
+    from dyn3d.eval.intervals import bootstrap_ci, paired_bootstrap_diff
     from dyn3d.experiments.report import Table
 
     def dim(r: Mapping[str, Any]) -> str:

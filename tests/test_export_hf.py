@@ -4,6 +4,8 @@ a dataset card; ``datasets.load_dataset`` (the real library) decodes every quest
 from __future__ import annotations
 
 import json
+import os
+import shutil
 
 import numpy as np
 import pytest
@@ -65,3 +67,31 @@ def test_hf_export_errors_name_the_question(bench, tmp_path):
         export_hf(bench, tmp_path / "x", frame_sets=["mine"])
     with pytest.raises(ValueError, match=r"questions\.jsonl: not found"):
         export_hf(tmp_path, tmp_path / "y")
+
+
+def test_two_exports_load_as_themselves_in_one_cache(bench, tmp_path):
+    """Two builds exported to folders of the same name, and a changed build re-exported over the
+    first, each load their own rows from one shared cache (the key is the build's content)."""
+    datasets = pytest.importorskip("datasets", reason="datasets comes with the [test] extra (trl)")
+    cache = str(tmp_path / "cache")
+    # a second benchmark: the same frames, every other question
+    other = tmp_path / "other_bench"
+    shutil.copytree(bench / "frames", other / "frames", copy_function=os.link)
+    lines = (bench / "questions.jsonl").read_text().splitlines(keepends=True)
+    (other / "questions.jsonl").write_text("".join(lines[::2]))
+    first, second = tmp_path / "a" / "hf", tmp_path / "b" / "hf"
+    for src, dest in ((bench, first), (other, second)):
+        assert main(["bench", "export", "--out", str(src), "--format", "hf", "--dest", str(dest)]) == 0
+
+    def ids(dest):
+        return sorted(datasets.load_dataset(str(dest), "se3fps", split="test", cache_dir=cache)["id"])
+
+    want_first = sorted(str(r["id"]) for r in read_jsonl(bench / "questions.jsonl"))
+    want_second = sorted(str(r["id"]) for r in read_jsonl(other / "questions.jsonl"))
+    assert len(want_second) < len(want_first)
+    assert ids(first) == want_first
+    assert ids(second) == want_second
+    assert ids(first) == want_first  # the first is still itself once the second is cached
+    # the same folder, re-exported from the changed build: its new rows, not the cached ones
+    assert main(["bench", "export", "--out", str(other), "--format", "hf", "--dest", str(first)]) == 0
+    assert ids(first) == want_second

@@ -9,6 +9,14 @@ Layout of ``DEST`` (default ``OUT/export/hf``)::
 
 ``datasets.load_dataset(DEST, "<set>", split="test")`` reads it with the image-folder builder: the
 ``file_names`` become the ``images`` column, ``Sequence(Image())`` (a list of PIL images on access).
+``pip install "dyn3d[trl]"`` brings ``datasets``.
+
+The cache key. ``datasets`` caches a local folder under its folder name, config name and a hash of
+the card's ``dataset_info``; a folder name and config names that every export shares would let a
+second build's export load the first one's cached rows. Each config's ``dataset_info`` therefore
+carries a ``description`` naming :func:`export_digest` (the SHA-256 of the build's
+``questions.jsonl`` and the config's name), so two builds, or a re-export of a changed build into
+the same folder, never share a cache entry, whatever the folder is called.
 Each config holds a copy of its frames (hard links where the file system allows) because the
 image-folder builder only opens files below the metadata file's folder.
 
@@ -20,12 +28,13 @@ strings, since their fields differ between question types and Arrow wants one sc
 
 Example:
     >>> from dyn3d.bench.export_hf import card_yaml
-    >>> "config_name: se3fps" in card_yaml(["se3fps"])
+    >>> "config_name: se3fps" in card_yaml(["se3fps"], digest="0123abcd")
     True
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import shutil
@@ -34,10 +43,11 @@ from pathlib import Path
 from typing import Any
 
 from dyn3d.io.atomic import atomic_write_text
+from dyn3d.io.paths import resolve_inside
 from dyn3d.spec import DEFAULT_FRAME_SET, FRAME_SETS
 
 __all__ = [
-    "HF_FEATURES", "HF_SPLIT", "build_questions", "card_yaml", "check_frame_set_name", "export_hf",
+    "HF_FEATURES", "HF_SPLIT", "build_questions", "card_yaml", "check_frame_set_name", "export_digest", "export_hf",
     "frame_set_indices", "link_or_copy", "question_record", "shared_frame_sets",
 ]
 
@@ -197,8 +207,35 @@ def question_record(row: Mapping[str, Any], frame_set: str, names: list[str]) ->
     }
 
 
-def card_yaml(configs: Sequence[str]) -> str:
-    """The YAML front matter of the dataset card: license fields, ``configs``, ``dataset_info``."""
+def export_digest(questions_path: str | Path) -> str:
+    """16 hex digits of the SHA-256 of a build's ``questions.jsonl`` bytes: the export's content key.
+
+    Every question row names its scene, trajectory, answers and the build's options digest, so two
+    builds that differ in any question or option differ here.
+
+    Example:
+        >>> import tempfile
+        >>> with tempfile.TemporaryDirectory() as tmp:
+        ...     q = Path(tmp) / "questions.jsonl"
+        ...     _ = q.write_text('{"id": "a"}\\n')
+        ...     a = export_digest(q)
+        ...     _ = q.write_text('{"id": "b"}\\n')
+        ...     len(a), a != export_digest(q)
+        (16, True)
+    """
+    h = hashlib.sha256()
+    with open(questions_path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()[:16]
+
+
+def card_yaml(configs: Sequence[str], *, digest: str) -> str:
+    """The YAML front matter of the dataset card: license fields, ``configs``, ``dataset_info``.
+
+    ``digest`` (:func:`export_digest`) goes into each config's ``dataset_info.description``, which
+    ``datasets`` hashes into the cache path: the content key of the export.
+    """
     lines = [
         "# License fields are the dataset owner's to set (the scenes' own terms apply, e.g. ScanNet++).",
         "license: unknown",
@@ -220,22 +257,24 @@ def card_yaml(configs: Sequence[str]) -> str:
         lines += ["  data_files:", f"  - split: {HF_SPLIT}", f"    path: {name}/**"]
     lines += ["dataset_info:"]
     for name in configs:
-        lines += [f"- config_name: {name}", "  features:"]
+        lines += [f"- config_name: {name}", f"  description: Dyn-3D build {digest}, frame set {name}",
+                  "  features:"]
         for col, typ in HF_FEATURES:
             lines += [f"  - name: {col}", f"    {typ}"]
     return "\n".join(lines) + "\n"
 
 
-def _card(out: Path, configs: Sequence[str], counts: Mapping[str, int]) -> str:
+def _card(out: Path, configs: Sequence[str], counts: Mapping[str, int], digest: str) -> str:
     stats = out / "stats.md"
     table = stats.read_text(encoding="utf-8").strip() if stats.is_file() else "(no stats.md in the build)"
     # the build's own title would be a second H1 on the card
     table = "\n".join(ln for ln in table.splitlines() if not ln.startswith("# "))
     rows = "\n".join(f"| `{c}` | {counts[c]} |" for c in configs)
     return (
-        f"---\n{card_yaml(configs)}---\n\n# Dyn-3D\n\n"
+        f"---\n{card_yaml(configs, digest=digest)}---\n\n# Dyn-3D\n\n"
         "Multiple-choice questions about the camera's own motion, spatial relations and trajectories\n"
         "in counterfactual videos rendered from 3D scenes, written by `dyn3d bench export --format hf`.\n\n"
+        f"Build `{digest}` (the SHA-256 of its `questions.jsonl`; `datasets` caches each build apart).\n\n"
         "## Configs (frame sets)\n\nOne config per frame set; each question lists its frames in "
         "temporal order in `images`.\n\n| config | questions |\n|---|---|\n"
         f"{rows}\n\n```python\nfrom datasets import load_dataset\n"
@@ -260,7 +299,7 @@ def export_hf(out: str | Path, dest: str | Path | None = None, *,
             of :data:`dyn3d.spec.FRAME_SETS`, then the others by name).
 
     Returns:
-        ``{rows, configs, images, dest}``.
+        ``{rows, configs, images, dest, digest}`` (``digest``: :func:`export_digest`).
 
     Raises:
         ValueError: no ``questions.jsonl``, a requested frame set a question lacks, or a missing
@@ -284,7 +323,7 @@ def export_hf(out: str | Path, dest: str | Path | None = None, *,
             names = []
             for i in idx:
                 rel = f"frames/{r['scene_id']}/video_{r['trajectory_name']}/frame_{i:04d}.jpg"
-                src = out / rel
+                src = resolve_inside(out, rel, source=f"{qpath}: question {r['id']!r}", field="frame")
                 if not src.is_file():
                     raise ValueError(f"{qpath}: question {r['id']!r}: frame {src} does not exist")
                 if not (dest / fs / rel).exists():
@@ -295,5 +334,7 @@ def export_hf(out: str | Path, dest: str | Path | None = None, *,
         atomic_write_text(dest / fs / "metadata.jsonl", "".join(lines))
         counts[fs] = len(lines)
     # the card is written last: it names the configs that are complete
-    atomic_write_text(dest / "README.md", _card(out, frame_sets, counts))
-    return {"rows": len(rows), "configs": list(frame_sets), "images": n_images, "dest": str(dest)}
+    digest = export_digest(qpath)
+    atomic_write_text(dest / "README.md", _card(out, frame_sets, counts, digest))
+    return {"rows": len(rows), "configs": list(frame_sets), "images": n_images, "dest": str(dest),
+            "digest": digest}

@@ -19,7 +19,7 @@ wherever the export folder is written (``--dest``), as long as it moves together
 
 Every format of ``dyn3d bench export --format`` writes to :func:`default_dest` unless ``--dest``
 is given: ``instruct`` keeps ``OUT/instruct/``, the others go to ``OUT/export/<format>/``
-(``trl``: :mod:`dyn3d.rl.trl`; ``hf``: :mod:`dyn3d.bench.export_hf`; ``lmms-eval``:
+(``trl``: :mod:`dyn3d.rl.trl_dataset`; ``hf``: :mod:`dyn3d.bench.export_hf`; ``lmms-eval``:
 :mod:`dyn3d.bench.export_lmms`).
 
 RL prompt (dyn3d's own text, versioned as :data:`RL_PROMPT_VERSION` and stored in every row's

@@ -197,7 +197,7 @@ def run_export(args: argparse.Namespace) -> int:
     print(f"RL rows {res['rl_rows']}, SFT rows {res['sft_rows']} from {len(res['train_scenes'])} training scenes "
           f"-> {res['dest']}")
     if args.format == "trl":
-        from dyn3d.rl.trl import export_trl
+        from dyn3d.rl.trl_dataset import export_trl
 
         t = export_trl(Path(res["dest"]) / "rl_train.jsonl", dest)
         print(f"TRL rows {t['rows']} ({t['images']} frames) -> {dest} (datasets.load_dataset({str(dest)!r}))")

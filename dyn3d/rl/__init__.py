@@ -14,7 +14,7 @@ are imported on first use, so ``from dyn3d.rl import KinematicReward`` stays lig
   :mod:`~dyn3d.rl.vllm_sampler`);
 * :mod:`~dyn3d.rl.sft` — :class:`AnswerOnlySFT` and :func:`merge_adapter`;
 * :mod:`~dyn3d.rl.data`, :mod:`~dyn3d.rl.collate` — training rows and batches;
-* :mod:`~dyn3d.rl.trl` — the rows in TRL's conversational multimodal layout (:func:`to_trl_dataset`).
+* :mod:`~dyn3d.rl.trl_dataset` — the rows in TRL's conversational multimodal layout (:func:`to_trl_dataset`).
 
 Example:
     >>> from dyn3d.rl import score_responses
@@ -75,9 +75,9 @@ _LAZY = {
     "VLLMSampler": "dyn3d.rl.vllm_sampler",
     "AnswerOnlySFT": "dyn3d.rl.sft",
     "merge_adapter": "dyn3d.rl.sft",
-    "to_trl_dataset": "dyn3d.rl.trl",
-    "trl_rows": "dyn3d.rl.trl",
-    "export_trl": "dyn3d.rl.trl",
+    "to_trl_dataset": "dyn3d.rl.trl_dataset",
+    "trl_rows": "dyn3d.rl.trl_dataset",
+    "export_trl": "dyn3d.rl.trl_dataset",
 }
 
 __all__ = [

@@ -15,7 +15,7 @@ JSON string with ``ground_truth_answer`` and ``motion_truth``: what :func:`dyn3d
 ``ground_truth_answer``, ``sample_id``, ``task_type``.
 
 Example:
-    >>> from dyn3d.rl.trl import trl_prompt
+    >>> from dyn3d.rl.trl_dataset import trl_prompt
     >>> trl_prompt("Frame 1: <image>\\nQ?", 1)[0]["content"][1]
     {'type': 'image', 'text': None}
 """

@@ -238,7 +238,7 @@ def _diff(a: Sequence[Mapping[str, Any]], b: Sequence[Mapping[str, Any]]) -> str
 
 def _frames_tables(runs: Mapping[str, Mapping[str, list[dict[str, Any]]]]) -> list[Any]:
     from dyn3d.eval.registry import model_label
-    from dyn3d.experiments.report import Table
+    from dyn3d.experiments.table_report import Table
 
     dims = [d for d in ("kinematic", "spatial", "trajectory")
             if any(r.get("dimension") == d for rs in runs.values() for r in rs["real"])]

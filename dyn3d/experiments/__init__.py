@@ -21,7 +21,7 @@ and :func:`dyn3d.eval.evaluate_vsi`; training is :class:`dyn3d.rl.KinematicGSPO`
 :class:`dyn3d.rl.AnswerOnlySFT`; pictures are :mod:`dyn3d.plots`. This package only composes them:
 
 * :mod:`~dyn3d.experiments.paper` -- the paper's reference numbers and the tables quoting them;
-* :mod:`~dyn3d.experiments.report` -- :class:`Setting`, :class:`Table`, :func:`write_report`;
+* :mod:`~dyn3d.experiments.table_report` -- :class:`Setting`, :class:`Table`, :func:`write_report`;
 * :mod:`~dyn3d.experiments.embedded` -- the embedded setting: rooms → benchmark, the tiny VLM;
 * :mod:`~dyn3d.experiments.evaluation` -- model SPEC strings → models → evaluated summaries;
 * :mod:`~dyn3d.experiments.training` -- short SFT / GSPO runs of the tiny VLM;
@@ -56,7 +56,6 @@ from dyn3d.experiments.paper import (
     paper_training_table,
     paper_vsi_table,
 )
-from dyn3d.experiments.report import Setting, Table, write_report
 from dyn3d.experiments.runners import (
     run_b17_misalignment,
     run_dataset_stats,
@@ -66,6 +65,7 @@ from dyn3d.experiments.runners import (
     run_training_ablation,
     run_vsi,
 )
+from dyn3d.experiments.table_report import Setting, Table, write_report
 from dyn3d.experiments.tables import (
     b17_tables,
     main_results_table,

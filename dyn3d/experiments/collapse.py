@@ -304,7 +304,7 @@ def run_collapse(
     questions = {name: {str(r["id"]): r for r in read_jsonl(data / "questions.jsonl")} for name, data in held.items()}
 
     tables, findings, plot = _report(out, list(types), runs, questions, loaders["visual-change"], replicates)
-    from dyn3d.experiments.report import Setting, write_report
+    from dyn3d.experiments.table_report import Setting, write_report
 
     timing = json.loads((out / "collapse_log.json").read_text(encoding="utf-8"))
     detail = (f"Rooms of the `{st.name}` setting (`dyn3d bench build {' '.join(st.build_args())}`): {train_rooms} "
@@ -415,7 +415,7 @@ def _report(out: Path, types: list[str], runs: Mapping[str, Any], questions: Map
     from dyn3d.bench.questions.bins import BINS
     from dyn3d.eval.baselines.text_prior import gold_text, mask_numbers, normalize_stem
     from dyn3d.eval.parse import split_question
-    from dyn3d.experiments.report import Table
+    from dyn3d.experiments.table_report import Table
     from dyn3d.plots import plot_bars
 
     groups: list[str | None] = [*types, None]  # None = every question of the types
@@ -596,7 +596,7 @@ def _model_findings(runs: Mapping[str, Any], types: list[str], extra: Sequence[s
                     ) -> tuple[list[Any], list[str]]:
     """The added models' tables (paired differences, each against the first added model) and one sentence
     each."""
-    from dyn3d.experiments.report import Table
+    from dyn3d.experiments.table_report import Table
 
     tp = _pooled(runs, "text-prior", "real")
     rows, lines = [], []

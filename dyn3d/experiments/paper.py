@@ -1,6 +1,6 @@
 """The paper's reference numbers (evaluation.md §8, benchmark.md §7) and the tables that quote them.
 
-They are only ever printed labelled as the paper's (:data:`dyn3d.experiments.report.PAPER_SOURCE`),
+They are only ever printed labelled as the paper's (:data:`dyn3d.experiments.table_report.PAPER_SOURCE`),
 in a section of their own after the measured tables, never mixed into them.
 """
 
@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from dyn3d.experiments.report import Table
+from dyn3d.experiments.table_report import Table
 from dyn3d.spec import DELTA_D_BUCKETS
 
 __all__ = [

@@ -42,7 +42,7 @@ from dyn3d.experiments.paper import (
     paper_training_table,
     paper_vsi_table,
 )
-from dyn3d.experiments.report import Setting, Table, _pct, write_report
+from dyn3d.experiments.table_report import Setting, Table, _pct, write_report
 from dyn3d.experiments.tables import (
     b17_tables,
     main_results_table,

@@ -14,7 +14,7 @@ from typing import Any
 from dyn3d.eval.registry import model_label
 from dyn3d.eval.report import DIMENSIONS
 from dyn3d.experiments.paper import COMPARISON_COLUMNS
-from dyn3d.experiments.report import Table, _pct
+from dyn3d.experiments.table_report import Table, _pct
 from dyn3d.spec import ANSWER_LETTERS, DELTA_D_BUCKETS
 
 __all__ = ["stats_tables", "main_results_table", "pilot_tables", "b17_tables", "vsi_table"]

@@ -684,7 +684,7 @@ def _run_embedded(out: Path, st: TrainingSetting, jobs: int, progress: bool, ech
                   paper: bool) -> Path:
     import torch
 
-    from dyn3d.experiments.report import Setting
+    from dyn3d.experiments.table_report import Setting
     from dyn3d.io.jsonl import read_jsonl
 
     os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
@@ -736,7 +736,7 @@ def _run_embedded(out: Path, st: TrainingSetting, jobs: int, progress: bool, ech
                                               "generate", progress, label)
     _log(out, "baselines_and_tables_s", time.perf_counter() - t)
 
-    from dyn3d.experiments.report import write_report
+    from dyn3d.experiments.table_report import write_report
 
     tables, targets = _tables(out, st, acc, gen, questions)
     images = []
@@ -791,7 +791,7 @@ def _per_question(runs: Mapping[int, Sequence[Mapping[str, Any]]], keep: Callabl
 def _tables(out: Path, st: TrainingSetting, acc: Mapping[str, Any], gen: Mapping[str, Any],
             questions: Mapping[str, Mapping[str, Any]]) -> tuple[list[Any], list[str]]:
     from dyn3d.eval.intervals import bootstrap_ci, paired_bootstrap_diff
-    from dyn3d.experiments.report import Table
+    from dyn3d.experiments.table_report import Table
 
     def dim(r: Mapping[str, Any]) -> str:
         return str(questions[str(r["id"])].get("dimension"))

@@ -1,5 +1,5 @@
 """TRL interop: the TRL export, ``to_trl_dataset``, the tiny VLM's processor, ``as_trl_reward`` on
-benchmark rows, and one real ``GRPOTrainer`` step (trl 1.20, the ``[test]`` extra) on exported rows."""
+benchmark rows, and docs/rl.md's ``GRPOTrainer`` recipe run as written (trl 1.20, the ``[test]`` extra)."""
 
 from __future__ import annotations
 
@@ -122,45 +122,74 @@ def test_trl_export_loads_with_datasets_and_equals_to_trl_dataset(bench, tmp_pat
     assert all(p.is_relative_to(dest) for p in dest.rglob("*.jpg")) and any(dest.rglob("*.jpg"))
 
 
+def _recipe(section: str = "### 1.1 TRL's GRPOTrainer on Dyn-3D-Instruct") -> str:
+    """The first ``python`` code block after ``section`` in docs/rl.md, as written."""
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "rl.md").read_text(encoding="utf-8")
+    after = text[text.index(section):]
+    start = after.index("```python\n") + len("```python\n")
+    return after[start:after.index("```", start)]
+
+
+#: The recipe's sizes and hardware that a 2-core CI run replaces; nothing of the objective.
+TINY_SIZES = dict(per_device_train_batch_size=4, num_generations=2, max_completion_length=8, max_steps=1,
+                  use_cpu=True, bf16=False, report_to="none", gradient_checkpointing=False,
+                  save_strategy="no", disable_tqdm=True, logging_steps=1)  # fmt: skip
+
+
 @pytest.mark.slow
-def test_grpo_trainer_step_on_exported_rows(bench, tiny_vlm_dir, tmp_path, monkeypatch):
-    """One real TRL GRPOTrainer step with as_trl_reward() on to_trl_dataset rows, as in docs/rl.md."""
+def test_docs_trl_recipe_runs_as_written(bench, tiny_vlm_dir, tmp_path, monkeypatch, caplog):
+    """docs/rl.md §1.1, executed as written on exported rows and the tiny VLM: only its two paths and
+    :data:`TINY_SIZES` change. It sets TRL's GSPO (sequence ratios, ``loss_type="grpo"``), so TRL
+    does not warn that the paper's setup is not reproduced, and the dyn3d reward reaches TRL's logs."""
     trl = pytest.importorskip("trl", reason="optional: pip install 'trl==1.20.*' (the [test] extra)")
     if not trl.__version__.startswith("1.20"):
         pytest.skip(f"pinned to trl 1.20, found {trl.__version__}")
-    from peft import LoraConfig
-    from trl import GRPOConfig, GRPOTrainer
-
+    import dyn3d.rl
     from dyn3d.bench.export import export_instruct
-    from dyn3d.models.loading import load_vlm
-    from dyn3d.rl import to_trl_dataset
 
-    monkeypatch.setenv("HF_DATASETS_CACHE", str(tmp_path / "cache"))
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        export_instruct(bench)
-        train = to_trl_dataset(bench / "instruct" / "rl_train.jsonl").select(range(2))
-        model, processor = load_vlm(tiny_vlm_dir)
-        seen: list[float] = []
-        reward = as_trl_reward()
+    code = _recipe()
+    paths = {"dyn3d_bench/instruct/rl_train.jsonl": bench / "instruct" / "rl_train.jsonl",
+             "outputs/sft_qwen3vl_8b/merged": tiny_vlm_dir}
+    for old, new in paths.items():
+        assert code.count(f'"{old}"') == 1, f"docs/rl.md recipe no longer names {old!r}"
+        code = code.replace(f'"{old}"', repr(str(new)))
+    recipe_args: dict = {}
 
-        def spy(prompts, completions, completion_ids, **kw):
-            assert kw["ground_truth_answer"][0] in "ABCD" and "answer" in kw
-            out = reward(prompts=prompts, completions=completions, completion_ids=completion_ids, **kw)
+    class TinyGRPOConfig(trl.GRPOConfig):
+        def __init__(self, **kw):
+            recipe_args.update(kw)
+            super().__init__(**{**kw, **TINY_SIZES, "output_dir": str(tmp_path / "grpo")})
+
+    seen: list[float] = []
+    real_reward = dyn3d.rl.as_trl_reward
+
+    def spy_reward(*a, **kw):
+        reward = real_reward(*a, **kw)
+
+        def spy(prompts, completions, completion_ids, **cols):
+            assert cols["ground_truth_answer"][0] in "ABCD" and "answer" in cols
+            out = reward(prompts=prompts, completions=completions, completion_ids=completion_ids, **cols)
             seen.extend(out)
             return out
+        spy.__name__ = getattr(reward, "__name__", "kinematic_gspo")
+        return spy
 
-        args = GRPOConfig(output_dir=str(tmp_path / "grpo"), use_cpu=True, bf16=False, report_to="none",
-                          per_device_train_batch_size=4, num_generations=2, max_completion_length=8, max_steps=1,
-                          importance_sampling_level="sequence", beta=0.0, gradient_checkpointing=False,
-                          save_strategy="no", disable_tqdm=True, logging_steps=1)  # fmt: skip
-        trainer = GRPOTrainer(model=model, processing_class=processor, reward_funcs=[spy], args=args,
-                              train_dataset=train,
-                              peft_config=LoraConfig(r=4, lora_alpha=8, target_modules=["q_proj", "v_proj"]))
-        trainer.train()
+    monkeypatch.setattr(trl, "GRPOConfig", TinyGRPOConfig)
+    monkeypatch.setattr(dyn3d.rl, "as_trl_reward", spy_reward)
+    monkeypatch.setenv("HF_DATASETS_CACHE", str(tmp_path / "cache"))
+    export_instruct(bench)
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    namespace: dict = {}
+    try:
+        with caplog.at_level("WARNING"):
+            exec(compile(code, "docs/rl.md#1.1", "exec"), namespace)
     finally:
         torch.set_num_threads(n)
+    assert recipe_args["importance_sampling_level"] == "sequence" and recipe_args["loss_type"] == "grpo"
+    assert not [r for r in caplog.records if "GSPO paper" in r.getMessage()]
     assert len(seen) == 4 and all(-0.2 - 1e-9 <= r <= 1.2 + 1e-9 for r in seen)
-    logged = {k for entry in trainer.state.log_history for k in entry}
+    logged = {k for entry in namespace["trainer"].state.log_history for k in entry}
     assert "reward" in logged and any(k.startswith("kinematic_gspo/") for k in logged)

@@ -318,13 +318,15 @@ def test_compat_flags_accepted_positional_args_and_clear_errors(scene):
     vms, Ks = _cams()
     ref, _, ref_m = rasterization(means, quats, scales, opac, sh, vms, Ks, W, H, sh_degree=1)
     img, _, _ = rasterization(means, quats, scales, opac, sh, vms, Ks, W, H, sh_degree=1,
-                              sparse_grad=True, channel_chunk=1, segmented=True)
+                              sparse_grad=False, channel_chunk=1, segmented=True)
     assert torch.equal(img, ref)  # accepted, documented as without effect on the image
     # near_plane positionally (10th argument, as gsplat): everything nearer than 3.5 is culled
     _, _, m = rasterization(means, quats, scales, opac, sh, vms, Ks, W, H, 3.5, 1e10, 0.0, 0.3, 1)
     assert (m["depths"] > 3.5).all() and m["depths"].numel() < ref_m["depths"].numel()
     with pytest.raises(NotImplementedError, match="fisheye"):
         rasterization(means, quats, scales, opac, sh, vms, Ks, W, H, sh_degree=1, camera_model="fisheye")
+    with pytest.raises(NotImplementedError, match=r"sparse_grad=True .* dense"):  # SparseAdam would fail later
+        rasterization(means, quats, scales, opac, sh, vms, Ks, W, H, sh_degree=1, sparse_grad=True)
     with pytest.raises(NotImplementedError, match="with_ut"):
         rasterization(means, quats, scales, opac, sh, vms, Ks, W, H, sh_degree=1, with_ut=True)
     with pytest.raises(NotImplementedError, match="distributed"):

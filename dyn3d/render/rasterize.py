@@ -148,8 +148,8 @@ def rasterization(
         tile_size: tile edge in pixels; changes speed only (images equal up to round-off).
         backgrounds: ``[..., C, D]`` colour behind the splats, or None (= 0).
         render_mode: ``"RGB" | "D" | "ED" | "RGB+D" | "RGB+ED"`` (depth = camera z; background 0).
-        sparse_grad: accepted; gradients are always **dense** here (a sparse optimiser such as
-            ``SparseAdam`` needs gsplat's CUDA backend).
+        sparse_grad: False only (NotImplementedError otherwise): gradients are **dense** here, and
+            a sparse optimiser such as ``SparseAdam`` needs gsplat's CUDA backend.
         absgrad: after backward, ``meta["means2d"].absgrad`` holds Σ over pixels of |∂L/∂μ2D|
             per (camera, Gaussian) — the AbsGS statistic gsplat's ``DefaultStrategy(absgrad=True)``
             reads.
@@ -203,6 +203,9 @@ def rasterization(
                        dict(radial_coeffs=radial_coeffs, tangential_coeffs=tangential_coeffs,
                             thin_prism_coeffs=thin_prism_coeffs, ftheta_coeffs=ftheta_coeffs),
                        rolling_shutter, viewmats_rs)
+    if sparse_grad:  # dense gradients under a sparse_grad=True caller would break SparseAdam late
+        raise NotImplementedError("sparse_grad=True is not implemented in dyn3d's rasterizer (its gradients are "
+                                  "dense); use sparse_grad=False with a dense optimiser such as torch.optim.Adam")
     if render_mode not in RENDER_MODES:
         raise ValueError(f"render_mode must be one of {RENDER_MODES}, got {render_mode!r}")
     if rasterize_mode not in RASTERIZE_MODES:

@@ -10,7 +10,7 @@ import statistics
 
 import pytest
 
-from dyn3d.experiments import collapse
+from dyn3d.experiments import collapse, collapse_cells
 
 
 @pytest.fixture(scope="module")
@@ -129,12 +129,12 @@ def test_bad_heldout_seeds_flag(tmp_path):
 
 
 def test_verdict_reads_only_the_ci():
-    assert collapse._verdict((5.0, 1.0, 9.0, 40)) == "the 95 % CI is above 0"
-    assert collapse._verdict((-5.0, -9.0, -1.0, 40)) == "the 95 % CI is below 0"
-    assert "contains 0" in collapse._verdict((5.0, -1.0, 9.0, 40))
-    assert collapse._paired([{"id": "a", "is_correct": True}], [{"id": "b", "is_correct": False}]) is None
-    d = collapse._paired([{"id": "a", "is_correct": True}, {"id": "b", "is_correct": True}],
-                         [{"id": "b", "is_correct": False}, {"id": "a", "is_correct": True}])
+    assert collapse_cells.verdict((5.0, 1.0, 9.0, 40)) == "the 95 % CI is above 0"
+    assert collapse_cells.verdict((-5.0, -9.0, -1.0, 40)) == "the 95 % CI is below 0"
+    assert "contains 0" in collapse_cells.verdict((5.0, -1.0, 9.0, 40))
+    assert collapse_cells.paired_diff([{"id": "a", "is_correct": True}], [{"id": "b", "is_correct": False}]) is None
+    d = collapse_cells.paired_diff([{"id": "a", "is_correct": True}, {"id": "b", "is_correct": True}],
+                                   [{"id": "b", "is_correct": False}, {"id": "a", "is_correct": True}])
     assert d[0] == 50.0 and d[3] == 2  # aligned by id, not by position
 
 

@@ -28,7 +28,8 @@ and :func:`dyn3d.eval.evaluate_vsi`; training is :class:`dyn3d.rl.KinematicGSPO`
 * :mod:`~dyn3d.experiments.training_ablation` -- the training ablation on a CPU (named setting
   ``cpu-kinematic-v1``: a 1.2 M-parameter VLM from scratch, four arms, three seeds, held-out rooms);
 * :mod:`~dyn3d.experiments.collapse` -- Kinematic Collapse measured: the baselines per kinematic and
-  trajectory type (B4 = the rotation trap) with real, swapped and blank frames on 3 × 8 held-out rooms;
+  trajectory type (B4 = the rotation trap) with real, swapped and blank frames on 3 × 8 held-out rooms
+  (its report: :mod:`~dyn3d.experiments.collapse_findings`, its numbers: :mod:`~dyn3d.experiments.collapse_cells`);
 * :mod:`~dyn3d.experiments.tables` -- measured tables from summaries and statistics;
 * :mod:`~dyn3d.experiments.vsi` -- a VSI-Bench-format set made from an embedded build;
 * :mod:`~dyn3d.experiments.runners` -- the seven ``run_*`` table runners;

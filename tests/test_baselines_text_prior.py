@@ -98,7 +98,7 @@ def test_text_prior_cannot_be_right_on_both_b4_and_b5(tmp_path_factory, tmp_path
     by = {(r["scene_id"], r["type_id"]): r for r in rows if r["type_id"] in ("B1", "B4", "B5")}
     scenes = {s for s, _ in by}
     assert scenes and all((s, t) in by for s in scenes for t in ("B1", "B4", "B5"))
-    from dyn3d.eval.parse import question_options, split_question
+    from dyn3d.eval.answer_parser import question_options, split_question
 
     for s in scenes:
         # the premise: B1, B4 and B5 share one stem and one option set (in another order)

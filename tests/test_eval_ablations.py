@@ -168,7 +168,7 @@ def test_likelihood_protocol_scores_option_texts(bench, tmp_path, tiny_vlm_dir):
     # summed (not the end-of-turn tokens after it: lmms-eval's continuation is the option text)
     q = json.loads(next(x for x in (bench / "questions.jsonl").read_text().splitlines()
                         if json.loads(x)["id"] == r["id"]))
-    from dyn3d.eval.parse import question_options
+    from dyn3d.eval.answer_parser import question_options
     from dyn3d.eval.prompt import build_prompt
 
     frames, prompt = [Path(p) for p in r["frame_paths"]], build_prompt(q["question"])

@@ -111,7 +111,7 @@ def test_exported_files(task_dir):
     _, dest = task_dir
     utils = (dest / "utils.py").read_text()
     # the documented requirement: utils.py uses dyn3d's own prompt and parser
-    assert "from dyn3d.eval.parse import parse_answer" in utils and "build_prompt" in utils
+    assert "from dyn3d.eval.answer_parser import parse_answer" in utils and "build_prompt" in utils
     compile(utils, str(dest / "utils.py"), "exec")
     yml = (dest / "dyn3d.yaml").read_text()
     assert "task: dyn3d\n" in yml and "process_results: !function utils.process_results" in yml

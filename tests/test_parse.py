@@ -2,7 +2,7 @@
 
 import pytest
 
-from dyn3d.eval.parse import (
+from dyn3d.eval.answer_parser import (
     map_free_form,
     normalize_free_form,
     option_letters,

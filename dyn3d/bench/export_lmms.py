@@ -11,7 +11,7 @@ Run it with ``lmms-eval --model ... --include_path DEST --tasks dyn3d``.
 
 * ``doc_to_text`` is dyn3d's prompt (:func:`dyn3d.eval.prompt.build_prompt`), ``doc_to_visual``
   opens the question's frames (:func:`dyn3d.eval.prompt.frame_paths`) as RGB PIL images, and
-  ``process_results`` reads the letter with dyn3d's parser (:func:`dyn3d.eval.parse.parse_answer`).
+  ``process_results`` reads the letter with dyn3d's parser (:func:`dyn3d.eval.answer_parser.parse_answer`).
   So ``utils.py`` **imports dyn3d**: the environment that runs lmms-eval needs ``pip install dyn3d``
   (the core install; no transformers needed for these three). This is deliberate: a copy of the
   prompt and the parser would drift from the ones ``dyn3d bench eval`` uses, and equal scores are
@@ -64,7 +64,7 @@ dyn3d's own, so scores equal `dyn3d bench eval`'s.
 import json
 from pathlib import Path
 
-from dyn3d.eval.parse import parse_answer
+from dyn3d.eval.answer_parser import parse_answer
 from dyn3d.eval.prompt import build_prompt, frame_paths
 
 #: the bench root, relative to this file (as exported), and its absolute path as a fallback

@@ -6,7 +6,7 @@ training (:mod:`dyn3d.rl`) and the apps. The public names below are imported on 
 
 * run -- :func:`evaluate` (resumable, sharded), :class:`EvalConfig`, :func:`merge_results`
   (:mod:`.run`, :mod:`.config`, :mod:`.results`);
-* prompt and parser -- :func:`build_prompt` (:mod:`.prompt`), :func:`parse_answer` (:mod:`.parse`);
+* prompt and parser -- :func:`build_prompt` (:mod:`.prompt`), :func:`parse_answer` (:mod:`.answer_parser`);
 * reports -- :func:`summarize`, :func:`write_reports` (:mod:`.report`);
 * VSI-Bench -- :func:`evaluate_vsi` (:mod:`.vsi`);
 * models -- :func:`load_model`, :func:`parse_spec` (SPEC strings, :mod:`.registry`);
@@ -34,7 +34,7 @@ _EXPORTS: dict[str, str] = {
     "read_results": "dyn3d.eval.results",
     "load_questions": "dyn3d.eval.questions",
     "build_prompt": "dyn3d.eval.prompt",
-    "parse_answer": "dyn3d.eval.parse",
+    "parse_answer": "dyn3d.eval.answer_parser",
     "summarize": "dyn3d.eval.report",
     "write_reports": "dyn3d.eval.report",
     "evaluate_vsi": "dyn3d.eval.vsi",

@@ -13,7 +13,7 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
-from dyn3d.eval.parse import question_options, split_question
+from dyn3d.eval.answer_parser import question_options, split_question
 from dyn3d.io.paths import resolve_inside, safe_component
 from dyn3d.models.base import Query
 from dyn3d.spec import DEFAULT_FRAME_SET, NUM_KEYFRAMES, OPTION_LETTERS

@@ -15,8 +15,8 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
+from dyn3d.eval.answer_parser import parse_answer
 from dyn3d.eval.config import PROTOCOL_VERSION
-from dyn3d.eval.parse import parse_answer
 from dyn3d.io.atomic import atomic_write_text, json_text
 from dyn3d.models.base import Query
 

@@ -10,7 +10,7 @@ The pipeline of :func:`evaluate`:
 3. skip ids already present in any result file under ``out`` (resume, :mod:`dyn3d.eval.results`);
 4. for each batch: pose the :class:`~dyn3d.models.base.Query` objects (:mod:`dyn3d.eval.prompt`),
    with their frames replaced by the vision ablation ``frames_mode`` (:mod:`dyn3d.eval.frames_mode`),
-   ask the model (``generate``) or score each option's text (``likelihood``), parse the responses (:func:`dyn3d.eval.parse.parse_answer`), append one JSON line per question
+   ask the model (``generate``) or score each option's text (``likelihood``), parse the responses (:func:`dyn3d.eval.answer_parser.parse_answer`), append one JSON line per question
    to ``results.jsonl`` and flush — a killed run loses at most the batch in flight;
 5. with several ranks: barrier, then rank 0 merges ``shard_<i>/results.jsonl`` (de-duplicated by id,
    later shard wins, sorted by ``str(id)``) into ``out/results.jsonl``;

@@ -17,8 +17,8 @@ from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from dyn3d.eval.answer_parser import parse_answer, question_options, three_line_valid
 from dyn3d.eval.config import PROTOCOL_VERSION
-from dyn3d.eval.parse import parse_answer, question_options, three_line_valid
 from dyn3d.eval.prompt import INSTRUCTION
 from dyn3d.eval.questions import select_rows, shard_rows
 from dyn3d.eval.registry import load_model

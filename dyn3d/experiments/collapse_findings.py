@@ -70,8 +70,8 @@ def collapse_report(out: Path, types: list[str], runs: Mapping[str, Any], questi
         ``(tables, sentences, chart path)``, for :func:`dyn3d.experiments.table_report.write_report`.
     """
     from dyn3d.bench.questions.bins import BINS
+    from dyn3d.eval.answer_parser import split_question
     from dyn3d.eval.baselines.text_prior import gold_text, mask_numbers, normalize_stem
-    from dyn3d.eval.parse import split_question
     from dyn3d.experiments.table_report import Table
     from dyn3d.plots import plot_bars
 

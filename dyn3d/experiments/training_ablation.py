@@ -234,7 +234,7 @@ def response_text(answer_text: str, letter: str, motion_truth: Mapping[str, Any]
         >>> r = response_text("1.5 m to under 3 m", "C", mt)
         >>> r.splitlines()[0], r.splitlines()[-1]
         ('1.5 m to under 3 m', '<answer>C</answer>')
-        >>> from dyn3d.eval.parse import parse_answer
+        >>> from dyn3d.eval.answer_parser import parse_answer
         >>> from dyn3d.rl.parse import parse_one
         >>> parse_answer(r).letter, parse_one(r).answer, parse_one(r).scalars["average_speed"]
         ('C', 'C', 0.4)
@@ -246,7 +246,7 @@ def response_text(answer_text: str, letter: str, motion_truth: Mapping[str, Any]
 def _option_orders(row: Mapping[str, Any], n: int, seed: int) -> list[tuple[list[str], str]]:
     """``n`` option orders of a question (the original first, then seeded distinct shuffles) as
     ``(options, correct letter)``."""
-    from dyn3d.eval.parse import question_options
+    from dyn3d.eval.answer_parser import question_options
     from dyn3d.spec import OPTION_LETTERS
 
     opts = question_options(dict(row))
@@ -272,7 +272,7 @@ def training_rows(bench: str | Path, setting: TrainingSetting, seed: int = 0,
     The prompt is the evaluation's (:func:`dyn3d.eval.prompt.build_prompt`, frames first), so a
     trained model is evaluated on what it was trained on; image paths are relative to ``bench``.
     """
-    from dyn3d.eval.parse import split_question
+    from dyn3d.eval.answer_parser import split_question
     from dyn3d.eval.prompt import build_mcq_text, build_prompt, frame_paths
     from dyn3d.io.jsonl import read_jsonl
     from dyn3d.models.policy import IMAGE_MARKER

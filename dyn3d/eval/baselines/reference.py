@@ -20,7 +20,7 @@ from collections import Counter, defaultdict
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
-from dyn3d.eval.parse import question_options
+from dyn3d.eval.answer_parser import question_options
 from dyn3d.io.jsonl import iter_jsonl
 from dyn3d.models.base import Query, stable_seed
 from dyn3d.spec import OPTION_LETTERS

@@ -22,7 +22,7 @@ from pathlib import Path
 
 from dyn3d.bench.stem_prior import StemPrior, mask_numbers
 from dyn3d.bench.stem_prior import normalize_text as normalize_stem
-from dyn3d.eval.parse import question_options, split_question
+from dyn3d.eval.answer_parser import question_options, split_question
 from dyn3d.eval.prompt import INSTRUCTION
 from dyn3d.io.jsonl import iter_jsonl
 from dyn3d.models.base import Query

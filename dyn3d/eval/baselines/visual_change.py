@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from dyn3d.bench.questions.base import DIMENSIONS as _DIMENSION_OF_TYPE
+from dyn3d.eval.answer_parser import split_question
 from dyn3d.eval.baselines.reference import normalize_option_text
 from dyn3d.eval.baselines.text_prior import (
     TextPriorBaseline,
@@ -45,7 +46,6 @@ from dyn3d.eval.baselines.text_prior import (
     normalize_stem,
     prompt_stem,
 )
-from dyn3d.eval.parse import split_question
 from dyn3d.eval.prompt import frame_paths
 from dyn3d.io.jsonl import iter_jsonl
 from dyn3d.models.base import Query

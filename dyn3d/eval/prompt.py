@@ -130,15 +130,19 @@ def frame_paths(
     traj = safe_component(row["trajectory_name"], source=where, field="trajectory_name")
     folder = resolve_inside(frames_root, scene, f"video_{traj}", source=where, field="scene_id")
     idx = _indices(row, frames)
+
+    def inside(name: str) -> Path:  # each frame, not only its folder: a link may not leave the root
+        return resolve_inside(frames_root, scene, f"video_{traj}", name, source=where, field="frame")
+
     if idx is not None:
-        paths = [folder / f"frame_{i:04d}.jpg" for i in sorted(idx)]
+        paths = [inside(f"frame_{i:04d}.jpg") for i in sorted(idx)]
         for p in paths:
             if not p.is_file():
                 raise ValueError(
                     f"question {row['id']!r}: frame set {frames!r} lists {p}, which does not exist"
                 )
         return paths
-    present = sorted(folder.glob("*.jpg")) if folder.is_dir() else []
+    present = sorted(inside(p.name) for p in folder.glob("*.jpg")) if folder.is_dir() else []
     if frames == DEFAULT_FRAME_SET:
         return present
     if frames == "uniform":

@@ -17,6 +17,10 @@ trainers' ``output_dir``) now holds :func:`exclusive_lock` on it for as long as 
   already locked goes on), because flock would otherwise refuse a second descriptor of the same
   process.
 
+* the lock file is never opened through a link: a symbolic link planted at its path (which
+  would make the run truncate the file it points to) or a hard link to another file is refused
+  with :class:`~dyn3d.io.paths.UnsafePathError`, naming the path, before anything is written.
+
 POSIX only (``fcntl``); where it is missing (Windows) the lock is a no-op.
 """
 
@@ -24,9 +28,12 @@ from __future__ import annotations
 
 import contextlib
 import os
+import stat
 import threading
 from collections.abc import Iterator
 from pathlib import Path
+
+from dyn3d.io.paths import UnsafePathError, open_no_follow
 
 try:
     import fcntl
@@ -56,8 +63,9 @@ def lock_holder(path: str | os.PathLike) -> int | None:
         123
     """
     try:
-        text = Path(path).read_text(encoding="ascii", errors="replace").strip()
-    except OSError:
+        with os.fdopen(open_no_follow(path, os.O_RDONLY, source="lock"), "rb") as f:
+            text = f.read(64).decode("ascii", errors="replace").strip()
+    except (OSError, UnsafePathError):
         return None
     return int(text) if text.isdigit() else None
 
@@ -114,7 +122,8 @@ def exclusive_lock(folder: str | os.PathLike, name: str = LOCK_NAME) -> Iterator
 
 def _acquire(folder: Path, path: Path) -> int:
     while True:
-        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        fd = open_no_follow(path, os.O_RDWR | os.O_CREAT, 0o644, source=f"{folder}: lock")
+        _refuse_shared(fd, path)
         if fcntl is None:  # pragma: no cover - Windows: no lock, keep going
             return fd
         try:
@@ -144,6 +153,18 @@ def _acquire(folder: Path, path: Path) -> int:
     raise FolderLockedError(
         f"{folder} is in use by another dyn3d run ({who}, lock file {path}); "
         "wait for it to finish or use another output folder"
+    )
+
+
+def _refuse_shared(fd: int, path: Path) -> None:
+    """Close ``fd`` and refuse when it is not a plain file of its own (a hard link to another)."""
+    st = os.fstat(fd)
+    if stat.S_ISREG(st.st_mode) and st.st_nlink == 1:
+        return
+    os.close(fd)
+    kind = "not a regular file" if not stat.S_ISREG(st.st_mode) else f"has {st.st_nlink} hard links"
+    raise UnsafePathError(
+        f"{path}: the lock file {kind}; dyn3d never writes a lock into another file: remove it"
     )
 
 

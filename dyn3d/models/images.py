@@ -3,15 +3,28 @@
 Evaluation passes the JPEG paths of one video; training rows (benchmark.md §9.3, §9.4) may carry the
 authors' ``__PROJECT_ROOT__`` placeholder or paths relative to a project root, and in-memory PIL
 images. Every caller goes through :func:`load_images`, so a model sees the same pixels in both.
+
+A frame is untrusted input: :func:`check_image` reads its header only and refuses (one line naming
+the file) what is not an image or holds more than ``PIL.Image.MAX_IMAGE_PIXELS`` pixels (a
+decompression bomb: a few KiB on disk, gigabytes once decoded). Adapters that send a file's bytes
+unread (the OpenAI-compatible client) call it too.
 """
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-__all__ = ["PROJECT_ROOT_PLACEHOLDER", "ImageNotFoundError", "resolve_image_path", "load_images"]
+__all__ = [
+    "PROJECT_ROOT_PLACEHOLDER",
+    "ImageNotFoundError",
+    "ImageRefusedError",
+    "resolve_image_path",
+    "check_image",
+    "load_images",
+]
 
 PROJECT_ROOT_PLACEHOLDER = "__PROJECT_ROOT__"
 
@@ -22,6 +35,63 @@ class ImageNotFoundError(FileNotFoundError, ValueError):
     Both bases, because evaluation code used to see PIL's ``FileNotFoundError`` and training code
     this module's ``ValueError``; either ``except`` clause keeps working.
     """
+
+
+class ImageRefusedError(ValueError):
+    """A frame file that is no image, a damaged one, or a decompression bomb."""
+
+
+def _open_checked(p: Path, prefix: str) -> Any:
+    """``PIL.Image.open(p)`` (lazy: header only) with every refusal as one :class:`ImageRefusedError`."""
+    from PIL import Image
+
+    with warnings.catch_warnings():
+        # Pillow only warns between MAX_IMAGE_PIXELS and twice that: refuse the whole range
+        warnings.simplefilter("error", Image.DecompressionBombWarning)
+        try:
+            im = Image.open(p)
+        except (Image.DecompressionBombError, Image.DecompressionBombWarning) as err:
+            raise ImageRefusedError(
+                f"{prefix}image {p}: refused as a decompression bomb ({err})"
+            ) from None
+        except (OSError, SyntaxError, ValueError) as err:
+            raise ImageRefusedError(f"{prefix}image {p}: not a readable image ({err})") from None
+    limit = Image.MAX_IMAGE_PIXELS
+    if limit is not None and im.width * im.height > limit:  # MAX_IMAGE_PIXELS lowered after open
+        im.close()
+        raise ImageRefusedError(
+            f"{prefix}image {p}: {im.width}x{im.height} pixels exceeds PIL.Image.MAX_IMAGE_PIXELS"
+            f"={limit} (a decompression bomb?)"
+        )
+    return im
+
+
+def check_image(path: str | Path, *, where: str | None = None) -> Path:
+    """``path`` when it is an image file of at most ``PIL.Image.MAX_IMAGE_PIXELS`` pixels.
+
+    Only the header is read.
+
+    Raises:
+        ImageNotFoundError: no such file.
+        ImageRefusedError: not an image, or too many pixels; the message names the file.
+
+    Example:
+        >>> import tempfile, pathlib
+        >>> from PIL import Image
+        >>> p = pathlib.Path(tempfile.mkdtemp()) / "f.jpg"
+        >>> Image.new("RGB", (4, 3)).save(p); check_image(p) == p
+        True
+        >>> _ = p.write_bytes(b"not a jpeg"); check_image(p)  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        dyn3d.models.images.ImageRefusedError: image ...f.jpg: not a readable image (...)
+    """
+    p = Path(path)
+    prefix = f"{where}: " if where is not None else ""
+    if not p.is_file():
+        raise ImageNotFoundError(f"{prefix}image {p} does not exist")
+    _open_checked(p, prefix).close()
+    return p
 
 
 def resolve_image_path(path: str | Path, root: str | Path | None = None) -> Path:
@@ -58,6 +128,7 @@ def load_images(
 
     Raises:
         ImageNotFoundError: a path is not a file; the message names the resolved path.
+        ImageRefusedError: a file is not an image, is damaged, or is a decompression bomb.
 
     Example:
         >>> from PIL import Image
@@ -79,6 +150,10 @@ def load_images(
         if not p.is_file():
             prefix = f"{where}: " if where is not None else ""
             raise ImageNotFoundError(f"{prefix}image {p} does not exist")
-        with Image.open(p) as im:
-            out.append(im.convert("RGB"))
+        prefix = f"{where}: " if where is not None else ""
+        with _open_checked(p, prefix) as im:
+            try:
+                out.append(im.convert("RGB"))
+            except (OSError, SyntaxError, ValueError) as err:  # a truncated or corrupt body
+                raise ImageRefusedError(f"{prefix}image {p}: not a readable image ({err})") from None
     return out

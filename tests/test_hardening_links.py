@@ -1,0 +1,144 @@
+"""Issue 22, class 1: files inside a data root or an output folder that point outside it.
+
+Each test plants the link an attacker would (a frame that links to a secret JPEG beside the
+benchmark, a lock file that links to a file beside OUT) and checks that dyn3d refuses it in one
+line, exit 2, and that neither the target nor anything already written changes.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from dyn3d.cli import main
+from dyn3d.io.lock import LOCK_NAME, exclusive_lock
+from dyn3d.io.paths import UnsafePathError, open_inside, open_no_follow
+
+
+def _jpeg(path: Path, value: int = 0) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    Image.fromarray(np.full((8, 8, 3), value, np.uint8)).save(path)
+    return path
+
+
+def _row(i: int, **extra: object) -> dict:
+    return {"id": i, "scene_id": "s", "trajectory_name": "fast", "type_name": "B1", "type_id": "B1",
+            "question": "Q?\nA. a\nB. b", "correct_answer": "A", "keyframe_indices": [i],
+            "frame_sets": {"se3fps": [i]}, **extra}  # fmt: skip
+
+
+def _bench(tmp_path: Path, rows: list[dict]) -> Path:
+    data = tmp_path / "bench"
+    data.mkdir(exist_ok=True)
+    (data / "questions.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    return data
+
+
+def _eval(data: Path, out: Path, capsys) -> tuple[int, list[str]]:
+    capsys.readouterr()
+    rc = main(["bench", "eval", "--data", str(data), "--out", str(out), "--model", "oracle",
+               "--no-progress", "--no-plots"])  # fmt: skip
+    return rc, capsys.readouterr().err.strip().splitlines()
+
+
+def test_a_frame_linking_out_of_the_root_is_refused_and_results_are_kept(tmp_path, capsys):
+    secret = _jpeg(tmp_path / "secret.jpg", 200)
+    frames = tmp_path / "bench" / "frames" / "s" / "video_fast"
+    _jpeg(frames / "frame_0000.jpg")
+    data = _bench(tmp_path, [_row(0)])
+    out = tmp_path / "out"
+    rc, _ = _eval(data, out, capsys)
+    assert rc == 0
+    before = (out / "results.jsonl").read_bytes()
+    # a second question whose frame is a link to the secret outside the data root
+    (frames / "frame_0001.jpg").symlink_to(secret)
+    _bench(tmp_path, [_row(0), _row(1)])
+    rc, err = _eval(data, out, capsys)
+    assert rc == 2 and len(err) == 1, err
+    assert err[0].startswith("dyn3d bench eval: error: question 1: field 'frame'")
+    assert "leaves its root" in err[0] and "frame_0001.jpg" in err[0]
+    assert (out / "results.jsonl").read_bytes() == before  # nothing already written is lost
+
+
+def test_a_link_that_stays_inside_the_root_is_allowed(tmp_path, capsys):
+    frames = tmp_path / "bench" / "frames" / "s" / "video_fast"
+    _jpeg(frames / "frame_0000.jpg")
+    (frames / "frame_0001.jpg").symlink_to("frame_0000.jpg")  # documented: links inside may stay
+    data = _bench(tmp_path, [_row(0), _row(1)])
+    rc, err = _eval(data, tmp_path / "out", capsys)
+    assert rc == 0, err
+
+
+def test_hf_export_refuses_a_frame_linking_outside_the_build(tmp_path, capsys):
+    secret = _jpeg(tmp_path / "secret.jpg", 200)
+    frames = tmp_path / "bench" / "frames" / "s" / "video_fast"
+    frames.mkdir(parents=True)
+    (frames / "frame_0000.jpg").symlink_to(secret)
+    data = _bench(tmp_path, [_row(0)])
+    dest = tmp_path / "hf"
+    capsys.readouterr()
+    rc = main(["bench", "export", "--out", str(data), "--format", "hf", "--dest", str(dest)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1, err
+    assert "field 'frame'" in err[0] and "leaves its root" in err[0]
+    assert not any(p.is_file() and p.suffix == ".jpg" for p in dest.rglob("*")) if dest.exists() else True
+
+
+def test_a_planted_lock_link_is_refused_and_its_target_untouched(tmp_path, capsys):
+    target = tmp_path / "precious.txt"
+    target.write_text("do not truncate\n")
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / LOCK_NAME).symlink_to(target)
+    data = _bench(tmp_path, [_row(0)])
+    _jpeg(tmp_path / "bench" / "frames" / "s" / "video_fast" / "frame_0000.jpg")
+    rc, err = _eval(data, out, capsys)
+    assert rc == 2 and len(err) == 1, err
+    assert "is a symbolic link" in err[0] and LOCK_NAME in err[0]
+    assert target.read_text() == "do not truncate\n"
+    assert not (out / "results.jsonl").exists()
+
+
+def test_a_lock_hard_linked_to_another_file_is_refused(tmp_path):
+    target = tmp_path / "precious.txt"
+    target.write_text("keep\n")
+    out = tmp_path / "out"
+    out.mkdir()
+    os.link(target, out / LOCK_NAME)
+    with pytest.raises(UnsafePathError, match="2 hard links"):
+        with exclusive_lock(out):
+            pass
+    assert target.read_text() == "keep\n"
+
+
+def test_a_results_file_link_is_refused(tmp_path, capsys):
+    target = tmp_path / "precious.jsonl"
+    target.write_text('{"id": "keep"}\n')
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "results.jsonl").symlink_to(target)
+    data = _bench(tmp_path, [_row(0)])
+    _jpeg(tmp_path / "bench" / "frames" / "s" / "video_fast" / "frame_0000.jpg")
+    rc, err = _eval(data, out, capsys)
+    assert rc == 2 and len(err) == 1 and "results.jsonl is a symbolic link" in err[0], err
+    assert target.read_text() == '{"id": "keep"}\n'
+
+
+def test_the_helpers(tmp_path):
+    root = tmp_path / "root"
+    root.mkdir()
+    (root / "in.txt").write_text("in")
+    (tmp_path / "out.txt").write_text("out")
+    (root / "link_in").symlink_to(root / "in.txt")
+    (root / "link_out").symlink_to(tmp_path / "out.txt")
+    with open_inside(root, "link_in", "r", source="t") as f:
+        assert f.read() == "in"
+    with pytest.raises(UnsafePathError, match="leaves its root"):
+        open_inside(root, "link_out", source="t")
+    with pytest.raises(UnsafePathError, match="is a symbolic link"):
+        open_no_follow(root / "link_in", os.O_RDONLY, source="t")

@@ -1,6 +1,6 @@
 """``dyn3d bench eval | merge-results | eval-vsi``: evaluate VLMs and baselines.
 
-Model SPEC strings (see :mod:`dyn3d.eval.registry`): ``hf:PATH_OR_HUB_ID``,
+Model SPEC strings (see :mod:`dyn3d.eval.registry`): ``hf:PATH_OR_HUB_ID``, ``tiny[:ADAPTER]``,
 ``internvl:PATH``, ``openai:BASE_URL@MODEL``, ``random[:SEED]``, ``text-prior:TRAIN.jsonl``,
 ``type-prior:TRAIN.jsonl`` (alias ``prior:``), ``visual-change:TRAIN.jsonl``, ``oracle``, ``geometry``,
 ``py:module:factory``. ``bench eval`` also takes ``--frames MODE`` (vision ablations), ``--frame-set``,
@@ -26,7 +26,8 @@ _SHORTCUTS = ("dtype", "device", "adapter", "max_pixels", "max_new_tokens")
 
 def _model_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", required=True, metavar="SPEC",
-                   help="hf:PATH | internvl:PATH | openai:URL@MODEL | random[:SEED] | text-prior:TRAIN.jsonl "
+                   help="hf:PATH | tiny[:ADAPTER] (the offline tiny VLM) | internvl:PATH | openai:URL@MODEL "
+                        "| random[:SEED] | text-prior:TRAIN.jsonl "
                         "| type-prior:TRAIN.jsonl (uses metadata: type_id) | visual-change:TRAIN.jsonl "
                         "| oracle | geometry | py:module:factory")
     p.add_argument("--model-arg", action="append", default=[], metavar="KEY=VALUE",
@@ -105,7 +106,7 @@ def _load(args: argparse.Namespace) -> Any:
     for key in _SHORTCUTS:
         val = getattr(args, key, None)
         if val is not None:
-            if kind not in ("hf", "internvl", "openai", "vllm", "py"):
+            if kind not in ("hf", "tiny", "internvl", "openai", "vllm", "py"):
                 raise ValueError(f"--{key.replace('_', '-')} does not apply to {kind!r}")
             opts[key] = val
     if getattr(args, "trust_remote_code", False):
@@ -130,7 +131,7 @@ def run_eval(args: argparse.Namespace) -> int:
     if args.protocol not in PROTOCOLS:
         raise ValueError(f"unknown --protocol {args.protocol!r}; expected one of {', '.join(PROTOCOLS)}")
     kind, _ = parse_spec(args.model)
-    if args.protocol == "likelihood" and kind != "hf":
+    if args.protocol == "likelihood" and kind not in ("hf", "tiny"):
         raise ValueError(f"--protocol likelihood needs an hf: model, got {args.model!r}")
     cfg = EvalConfig(
         frames=args.frame_set,
@@ -169,7 +170,6 @@ def run_eval(args: argparse.Namespace) -> int:
 
 
 def run_merge(args: argparse.Namespace) -> int:
-    import json
     from pathlib import Path
 
     from dyn3d.eval.results import merge_results
@@ -183,10 +183,10 @@ def run_merge(args: argparse.Namespace) -> int:
         write_vsi_reports(summary, out)
     else:
         from dyn3d.eval.report import summarize, write_reports
+        from dyn3d.eval.results import read_summary
 
         rows = merge_results(out)
-        old = out / "summary.json"
-        protocol = json.loads(old.read_text()).get("protocol") if old.is_file() else None
+        protocol = (read_summary(out / "summary.json") or {}).get("protocol")
         summary = summarize(rows, protocol=protocol)
         write_reports(summary, out, plots=not args.no_plots)
     print(f"merged {len(rows)} rows into {out}")

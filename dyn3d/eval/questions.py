@@ -7,8 +7,10 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import random
+import re
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -17,10 +19,74 @@ from dyn3d.io.jsonl import iter_jsonl
 from dyn3d.io.paths import safe_component
 from dyn3d.spec import ANSWER_LETTERS
 
-__all__ = ["REQUIRED_FIELDS", "load_questions", "select_rows", "shard_rows"]
+__all__ = ["REQUIRED_FIELDS", "load_questions", "question_digest", "select_rows", "shard_rows"]
 
 #: Fields every question row must carry (benchmark.md §9.1).
 REQUIRED_FIELDS = ("id", "scene_id", "trajectory_name", "type_name", "question", "correct_answer")
+
+# a lettered option: "A. 2 m", "B) left", "C: ..." (the letter forms dyn3d's parser reads)
+_LETTERED = re.compile(r"^\s*\(?([A-Za-z])[.):：]\s+")
+_TEXT_OPTION = re.compile(r"^\s*([A-D])[.):]\s+")
+
+
+def question_digest(row: dict[str, Any]) -> str:
+    """A digest of what a question asks and expects: its text, options and gold letter.
+
+    Stored with each result row, so that a resume after the questions changed under the same ids
+    re-asks the changed ones instead of scoring stale rows.
+
+    Example:
+        >>> a = {"question": "Q?\\nA. x\\nB. y", "correct_answer": "B"}
+        >>> question_digest(a) == question_digest(dict(a, type_id="B1"))
+        True
+        >>> question_digest(a) == question_digest(dict(a, correct_answer="A"))
+        False
+    """
+    asked = {
+        "question": row.get("question"),
+        "options": row.get("options"),
+        "correct_answer": str(row.get("correct_answer", "")).strip().upper(),
+    }
+    text = json.dumps(asked, sort_keys=True, ensure_ascii=False)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
+
+
+def _option_letters(row: dict[str, Any]) -> tuple[str, list[str]]:
+    """``(field, letters)`` of the options as lettered in the row (``options``, else ``question``).
+
+    ``letters`` is empty when the options carry no letters (plain texts: their letters are their
+    positions A, B, …).
+    """
+    opts = row.get("options")
+    if isinstance(opts, list) and opts:
+        found = [_LETTERED.match(o) for o in opts]
+        return "options", [m.group(1).upper() for m in found if m] if all(found) else []
+    lines = str(row["question"]).rstrip().split("\n")
+    letters = []
+    while lines and (m := _TEXT_OPTION.match(lines[-1])):
+        letters.append(m.group(1))
+        lines.pop()
+    return "question", letters[::-1]
+
+
+def _check_options(row: dict[str, Any], gold: str, where: str) -> None:
+    """Refuse a question no answer can be right on: duplicate letters, a gold letter not offered."""
+    field, letters = _option_letters(row)
+    dup = sorted({x for x in letters if letters.count(x) > 1})
+    if dup:
+        raise ValueError(
+            f"{where}: field {field!r}: option letter {dup[0]!r} appears "
+            f"{letters.count(dup[0])} times (letters {''.join(letters)})"
+        )
+    if not letters:
+        if field != "options":
+            return  # no option lines: the options cannot be told, nor checked
+        letters = [chr(ord("A") + i) for i in range(len(row["options"]))]
+    if gold not in letters:
+        raise ValueError(
+            f"{where}: field 'correct_answer' = {gold!r}: not among the options "
+            f"({', '.join(letters)}, from field {field!r})"
+        )
 
 
 def load_questions(path: str | Path) -> list[dict[str, Any]]:
@@ -32,8 +98,8 @@ def load_questions(path: str | Path) -> list[dict[str, Any]]:
             ``correct_answer``), a gold letter outside A–D, a duplicate id, a ``scene_id`` or
             ``trajectory_name`` that is not one safe path component
             (:class:`~dyn3d.io.paths.UnsafePathError`), a ``question`` that is not a string, or
-            ``options`` that are not a non-empty list of strings — naming the file, line, field and
-            value.
+            ``options`` that are not a non-empty list of strings, an option letter given twice, or a
+            gold letter that is not among the options — naming the file, line, field and value.
     """
     path = Path(path)
     rows: list[dict[str, Any]] = []
@@ -63,6 +129,7 @@ def load_questions(path: str | Path) -> list[dict[str, Any]]:
                 f"{path}:{n}: field 'correct_answer' must be a letter A-D, got "
                 f"{row['correct_answer']!r}"
             )
+        _check_options(row, gold, f"{path}:{n}")
         key = str(row["id"])
         if key in seen:
             raise ValueError(f"{path}:{n}: duplicate id {row['id']!r} (first on line {seen[key]})")

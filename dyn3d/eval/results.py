@@ -1,7 +1,10 @@
 """The result log of an evaluation: one JSON line per question, resumable, mergeable over shards.
 
 * :func:`default_row` -- the result row of one Dyn-3D question (evaluation.md §4.1, D9);
-* :func:`read_results`, :func:`result_files`, :func:`done_ids` -- reading back, for resuming;
+* :func:`read_results`, :func:`result_files`, :func:`done_ids` -- reading back, for resuming (a
+  row records the digest of the question it answers, :func:`~dyn3d.eval.questions.question_digest`,
+  so a question changed under its id is asked again rather than scored from a stale row);
+* :func:`read_summary` -- an existing ``summary.json``, checked;
 * :func:`repair_tail` -- drop the partial last line a killed writer left;
 * :func:`merge_results` -- ``out/results.jsonl`` + ``out/shard_<i>/results.jsonl`` → one sorted file;
 * :func:`write_summary` -- ``summary.json`` and ``tables.md``, each written atomically.
@@ -11,13 +14,16 @@ from __future__ import annotations
 
 import json
 import os
+import re
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
 from dyn3d.eval.answer_parser import parse_answer
 from dyn3d.eval.config import PROTOCOL_VERSION
+from dyn3d.eval.questions import question_digest
 from dyn3d.io.atomic import atomic_write_text, json_text
+from dyn3d.io.paths import UnsafePathError
 from dyn3d.models.base import Query
 
 __all__ = [
@@ -25,6 +31,7 @@ __all__ = [
     "default_row",
     "repair_tail",
     "read_results",
+    "read_summary",
     "result_files",
     "done_ids",
     "latest_rows",
@@ -33,6 +40,16 @@ __all__ = [
 ]
 
 RESULTS_NAME = "results.jsonl"
+_SHARD = re.compile(r"shard_(\d+)")
+
+
+def _refuse_link(path: Path) -> None:
+    # a planted link at a result file would make a run append to (or truncate) what it points to
+    if path.is_symlink():
+        raise UnsafePathError(
+            f"{path} is a symbolic link (to {os.readlink(path)}); dyn3d never writes results "
+            "through one: remove it or use another output folder"
+        )
 
 
 def _gold(q: Query) -> str:
@@ -79,6 +96,7 @@ def default_row(q: Query, response: str, model_name: str, time_s: float) -> dict
         "model": model_name,
         "protocol_version": PROTOCOL_VERSION,
         "time_s": round(time_s, 6),
+        "question_sha256": question_digest(row),
     }
     for key in ("base_id", "shuffle_rotation"):
         if key in row:
@@ -102,6 +120,7 @@ def repair_tail(path: str | Path) -> None:
         '{"id": 1}\\n'
     """
     path = Path(path)
+    _refuse_link(path)
     if not path.is_file() or path.stat().st_size == 0:
         return
     with path.open("rb+") as f:
@@ -125,29 +144,78 @@ def repair_tail(path: str | Path) -> None:
 
 
 def read_results(path: str | Path) -> list[dict[str, Any]]:
-    """Rows of a ``results.jsonl``; a partial last line (killed writer) is ignored."""
+    """Rows of a ``results.jsonl``; a partial last line (killed writer) is ignored.
+
+    Raises:
+        ValueError: a line that is not JSON, not an object, or has no ``id`` (naming file:line).
+
+    Example:
+        >>> import tempfile, pathlib
+        >>> p = pathlib.Path(tempfile.mkdtemp()) / "results.jsonl"
+        >>> _ = p.write_text('{"id": 1}\\n[1, 2]\\n'); read_results(p)  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        ValueError: ...results.jsonl:2: a result row must be a JSON object with an 'id', got a list
+    """
     path = Path(path)
     if not path.is_file():
         return []
     rows = []
-    with path.open(encoding="utf-8") as f:
+    with path.open(encoding="utf-8", errors="replace") as f:
         lines = f.read().split("\n")
     for n, line in enumerate(lines, 1):
         if not line.strip():
             continue
         try:
-            rows.append(json.loads(line))
-        except json.JSONDecodeError as err:
+            row = json.loads(line)
+        except (json.JSONDecodeError, RecursionError) as err:
             if n == len(lines):  # unterminated last line: the batch in flight
                 break
-            raise ValueError(f"{path}:{n}: not valid JSON ({err.msg})") from err
+            why = err.msg if isinstance(err, json.JSONDecodeError) else "nested too deeply"
+            raise ValueError(f"{path}:{n}: not valid JSON ({why})") from None
+        if not isinstance(row, dict) or row.get("id") is None:
+            got = f"a {type(row).__name__}" if not isinstance(row, dict) else "no 'id'"
+            raise ValueError(f"{path}:{n}: a result row must be a JSON object with an 'id', got {got}")
+        rows.append(row)
     return rows
+
+
+def read_summary(path: str | Path) -> dict[str, Any] | None:
+    """An existing ``summary.json`` (None when absent); one line naming the file when it is bad.
+
+    Example:
+        >>> import tempfile, pathlib
+        >>> p = pathlib.Path(tempfile.mkdtemp()) / "summary.json"
+        >>> _ = p.write_text('"total"'); read_summary(p)  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        ValueError: ...summary.json: expected a JSON object, got a str; delete it to rebuild it
+    """
+    path = Path(path)
+    if not path.is_file():
+        return None
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as err:
+        why = err.msg if isinstance(err, json.JSONDecodeError) else type(err).__name__
+        raise ValueError(f"{path}: not valid JSON ({why}); delete it to rebuild it") from None
+    if not isinstance(data, dict):
+        raise ValueError(
+            f"{path}: expected a JSON object, got a {type(data).__name__}; delete it to rebuild it"
+        )
+    return data
 
 
 def result_files(out: str | Path, name: str = RESULTS_NAME) -> list[Path]:
     """``out/<name>`` and every ``out/shard_<i>/<name>`` that exists."""
     out = Path(out)
-    return [p for p in [out / name, *sorted(out.glob(f"shard_*/{name}"))] if p.is_file()]
+    return [p for p in [out / name, *_shard_files(out, name)] if p.is_file()]
+
+
+def _shard_files(out: Path, name: str) -> list[Path]:
+    """``out/shard_<i>/<name>`` in rank order (a ``shard_x`` folder is no shard)."""
+    shards = [p for p in out.glob(f"shard_*/{name}") if _SHARD.fullmatch(p.parent.name)]
+    return sorted(shards, key=lambda p: int(p.parent.name.split("_")[1]))
 
 
 def done_ids(
@@ -155,6 +223,7 @@ def done_ids(
     name: str = RESULTS_NAME,
     expect: dict[str, Any] | None = None,
     defaults: dict[str, Any] | None = None,
+    digests: Mapping[str, str] | None = None,
 ) -> set[str]:
     """Ids already answered in any result file under ``out`` (for resuming).
 
@@ -164,6 +233,9 @@ def done_ids(
             results folder.
         defaults: the value a row without a key of ``expect`` is taken to have (rows written before
             the field existed); without a default such a row is not checked on that key.
+        digests: ``{str(id): question_digest(row)}`` of the questions asked now: a row whose
+            recorded ``question_sha256`` differs answered another question under that id (the
+            questions file changed) and is not done; it is asked again, and the new row wins.
 
     Raises:
         ValueError: an existing row disagrees with ``expect``.
@@ -178,8 +250,13 @@ def done_ids(
                         f"{p} holds results with {key}={have!r}, but this run has {key}={val!r}; "
                         "use another output folder, or pass --force-new to start over in a fresh one"
                     )
-            if not r.get("error"):  # a failed row (the model never answered) is asked again
-                ids.add(str(r["id"]))
+            if r.get("error"):  # a failed row (the model never answered) is asked again
+                continue
+            asked = r.get("question_sha256")  # None: written before rows recorded it
+            if digests is not None and asked is not None and digests.get(str(r["id"])) != asked:
+                ids.discard(str(r["id"]))  # stale: the question changed under its id
+                continue
+            ids.add(str(r["id"]))
     return ids
 
 
@@ -208,9 +285,8 @@ def merge_results(out: str | Path, name: str = RESULTS_NAME) -> list[dict[str, A
         the merged rows.
     """
     out = Path(out)
-    files = [out / name] + sorted(
-        out.glob(f"shard_*/{name}"), key=lambda p: int(p.parent.name.split("_")[1] or 0)
-    )
+    files = [out / name, *_shard_files(out, name)]
+    _refuse_link(out / name)
     merged: dict[str, dict[str, Any]] = {}
     for p in files:
         for r in read_results(p):

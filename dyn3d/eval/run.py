@@ -34,7 +34,7 @@ from dyn3d.bench.questions.per_frame_set import questions_file_for
 from dyn3d.eval.config import EvalConfig, model_protocol, protocol_info
 from dyn3d.eval.frames_mode import apply_frames_mode
 from dyn3d.eval.prompt import make_queries, shuffle_options
-from dyn3d.eval.questions import load_questions, select_rows, shard_rows
+from dyn3d.eval.questions import load_questions, question_digest, select_rows, shard_rows
 from dyn3d.eval.registry import canonical_spec, load_model
 from dyn3d.eval.report import summarize, write_reports
 from dyn3d.eval.results import (
@@ -327,6 +327,7 @@ def evaluate(
         expect={"model": model_name, "frame_set": cfg.frames, "frames_mode": cfg.frames_mode,
                 "protocol": cfg.protocol},
         defaults={"frames_mode": "real", "protocol": "generate"},
+        digests={str(r["id"]): question_digest(r) for r in mine},  # a changed question is re-asked
     )
     check_settings(out, run_settings(cfg, model_name, model))  # a resume never mixes two settings
     asker: Any = model

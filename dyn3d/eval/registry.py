@@ -3,6 +3,7 @@
 | SPEC | model |
 |---|---|
 | ``hf:NAME_OR_PATH`` | transformers image-text-to-text checkpoint (:class:`~dyn3d.models.policy.HFPolicy`) |
+| ``tiny`` / ``tiny:ADAPTER`` | the offline tiny Qwen2.5-VL (:mod:`dyn3d.models.tiny`, built once into dyn3d's cache; options ``arch``, ``seed``), evaluated with its small pixel and token budget; ``tiny:ADAPTER`` with a PEFT adapter trained on it |
 | ``internvl:NAME_OR_PATH`` | InternVL 3.5 through remote code (:class:`~dyn3d.models.internvl.InternVLChat`) |
 | ``openai:BASE_URL@MODEL`` | OpenAI-compatible chat endpoint, e.g. vLLM (:class:`~dyn3d.models.openai_compat.OpenAIChat`) |
 | ``vllm:PATH`` | checkpoint folder served by an in-process vLLM engine (:class:`~dyn3d.models.vllm.VLLMChat`; needs vllm) |
@@ -33,7 +34,7 @@ __all__ = [
 ]
 
 SPEC_KINDS = (
-    "hf", "internvl", "openai", "vllm", "random", "text-prior", "type-prior", "prior", "visual-change", "oracle",
+    "hf", "tiny", "internvl", "openai", "vllm", "random", "text-prior", "type-prior", "prior", "visual-change", "oracle",
     "geometry", "py",
 )
 #: Old spec names still accepted: ``prior`` is the metadata-keyed ``type-prior``.
@@ -63,13 +64,21 @@ METADATA_NOTES: dict[str, str] = {"type-prior": "uses metadata (type_id)"}
 
 
 def canonical_spec(spec: str) -> str:
-    """The spec with an alias kind replaced by its name (``prior:X`` → ``type-prior:X``).
+    """The spec as results record it: an alias kind replaced by its name (``prior:X`` →
+    ``type-prior:X``), credentials in an ``openai:`` URL replaced by ``***``.
 
     Example:
         >>> canonical_spec("prior:train.jsonl"), canonical_spec("oracle")
         ('type-prior:train.jsonl', 'oracle')
+        >>> canonical_spec("openai:http://me:pw@10.0.0.1/v1@qwen")
+        'openai:http://***@10.0.0.1/v1@qwen'
     """
     kind, sep, arg = str(spec).partition(":")
+    if kind.strip().lower() == "openai":  # the spec is recorded in rows, settings and tables
+        from dyn3d.models.openai_compat import scrub_url
+
+        base, at, model = arg.rpartition("@")
+        return f"{kind}{sep}{scrub_url(base)}{at}{model}" if at else str(spec)
     name = SPEC_ALIASES.get(kind.strip().lower())
     return f"{name}{sep}{arg}" if name else str(spec)
 
@@ -157,6 +166,13 @@ def load_model(spec: str, **options: Any) -> Any:
 
             hf_options = {**options, "device": options.get("device") or "auto"}  # a GPU per rank
             return HFPolicy.from_pretrained(need("a checkpoint name or path"), **hf_options)
+        if kind == "tiny":
+            from dyn3d.models.policy import HFPolicy
+            from dyn3d.models.tiny import tiny_eval_options, tiny_vlm_dir
+
+            path = tiny_vlm_dir(str(options.pop("arch", "qwen2_5_vl")), int(options.pop("seed", 0)))
+            tiny_options = {**tiny_eval_options(), **({"adapter": arg} if arg else {}), **options}
+            return HFPolicy.from_pretrained(str(path), **{**tiny_options, "device": tiny_options.get("device") or "auto"})
         if kind == "internvl":
             from dyn3d.models.internvl import InternVLChat
 

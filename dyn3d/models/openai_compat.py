@@ -403,9 +403,10 @@ class OpenAIChat:
         try:
             content = out["choices"][0]["message"]["content"]
             if isinstance(content, list):  # some servers return content parts
-                content = "".join(
-                    p["text"] for p in content if isinstance(p, dict) and isinstance(p.get("text"), str)
-                )
+                texts = [p["text"] for p in content if isinstance(p, dict) and isinstance(p.get("text"), str)]
+                if content and not texts:
+                    raise TypeError("'content' parts hold no text")
+                content = "".join(texts)
             if content is not None and not isinstance(content, str):
                 raise TypeError(f"'content' is a {type(content).__name__}, not text")
         except (KeyError, IndexError, TypeError) as err:

@@ -33,10 +33,15 @@ centring on the poses, auto-scale), so the full metric ↔ normalised chain is e
 
 Same seed → byte-identical files; different seeds → different rooms.
 
-Modules, in the order they build a room: :mod:`~dyn3d.scenes.synthetic.furniture` (primitives per
-label), :mod:`~dyn3d.scenes.synthetic.textures` (noise, shell planes, colours),
-:mod:`~dyn3d.scenes.synthetic.layout` (:func:`build_room`: shell, placement, capture walk),
-:mod:`~dyn3d.scenes.synthetic.mesh`, :mod:`~dyn3d.scenes.synthetic.gaussians` and
+Modules, in the order they build a room (each imports only the ones before it):
+:mod:`~dyn3d.scenes.synthetic.furniture` (primitives per label, the placed :class:`RoomObject`),
+:mod:`~dyn3d.scenes.synthetic.textures` (noise, shell planes, colours),
+:mod:`~dyn3d.scenes.synthetic.room` (the in-memory :class:`Room`),
+:mod:`~dyn3d.scenes.synthetic.placement` (furniture placement, shared by every kind),
+:mod:`~dyn3d.scenes.synthetic.capture_poses` (the capture count, a heading's camera),
+:mod:`~dyn3d.scenes.synthetic.kinds` (the walk-captured corridor and apartment),
+:mod:`~dyn3d.scenes.synthetic.layout` (:func:`build_room`: the ring-captured room and hall, and the
+kind dispatch), :mod:`~dyn3d.scenes.synthetic.mesh`, :mod:`~dyn3d.scenes.synthetic.gaussians` and
 :mod:`~dyn3d.scenes.synthetic.writer` (:func:`make_room`).
 """
 
@@ -46,11 +51,11 @@ from dyn3d.scenes.synthetic.furniture import CATEGORIES
 from dyn3d.scenes.synthetic.layout import (
     DEFAULT_KIND_MIX,
     KINDS,
-    Room,
     build_room,
     default_kind,
     room_scene_id,
 )
+from dyn3d.scenes.synthetic.room import Room
 from dyn3d.scenes.synthetic.writer import (
     DEFAULT_NUM_GAUSSIANS,
     GENERATOR_NAME,

@@ -3,13 +3,15 @@
 Local frame: x width, y depth (the back at +y, the side that goes against a wall), z up with the
 floor at z = 0. A builder takes the room's generator and returns ``(parts, against_wall)`` with
 ``parts`` a list of ``(trimesh.Trimesh, value factor)`` (the factor darkens or lightens the
-instance's base colour per part).
+instance's base colour per part). :class:`RoomObject` is one piece once placed in a scene
+(:func:`~dyn3d.scenes.synthetic.placement.place_objects`).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -17,7 +19,7 @@ import numpy as np
 if TYPE_CHECKING:  # pragma: no cover
     import trimesh
 
-__all__ = ["CATEGORIES", "REPEATABLE", "Parts", "floor_aligned", "yaw_matrix"]
+__all__ = ["CATEGORIES", "REPEATABLE", "Parts", "RoomObject", "floor_aligned", "yaw_matrix"]
 
 #: The parts of one piece: ``[(mesh in the local frame, value factor)]``.
 Parts = list[tuple["trimesh.Trimesh", float]]
@@ -221,3 +223,19 @@ CATEGORIES: dict[str, Callable[[np.random.Generator], tuple[Parts, bool]]] = {
 }
 #: categories that may appear twice in one room (ambiguous labels for the question filters)
 REPEATABLE = ("chair", "lamp", "plant", "stool", "suitcase", "box", "nightstand", "trash can")
+
+
+@dataclass
+class RoomObject:
+    """One placed piece of furniture: its parts in the world, base colour, pose and local box."""
+
+    object_id: int
+    label: str
+    parts: Parts  # in the world
+    colour: np.ndarray  # base RGB in [0, 1]
+    yaw: float
+    position: np.ndarray  # footprint centre on the floor
+    local_extent: np.ndarray  # [3] full extents in the object frame
+    local_centre: np.ndarray  # [3] box centre in the object frame
+    axis_order: tuple[int, int, int]
+    pattern: dict[str, float]

@@ -12,7 +12,7 @@ from dyn3d.spec import SH_C0
 
 if TYPE_CHECKING:  # pragma: no cover
     from dyn3d.render import GaussianScene
-    from dyn3d.scenes.synthetic.layout import Room
+    from dyn3d.scenes.synthetic.room import Room
 
 __all__ = [
     "NORMAL_SIGMA_M",

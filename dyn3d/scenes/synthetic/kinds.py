@@ -17,7 +17,7 @@ walk's start toward that centre all pass through free space (geometry.md §5).
   scene box, where the rotation video turns, always lies in the corridor.
 
 Furniture stands only in rooms (the corridor of an apartment stays empty), drawn by the same
-placement as a room's (:func:`~dyn3d.scenes.synthetic.layout._place_objects`) with the walk's keep-out in place of the ring's.
+placement as a room's (:func:`~dyn3d.scenes.synthetic.placement.place_objects`) with the walk's keep-out in place of the ring's.
 """
 
 from __future__ import annotations
@@ -28,12 +28,9 @@ from collections.abc import Callable
 
 import numpy as np
 
-from dyn3d.scenes.synthetic.layout import (
-    NUM_CAPTURES,
-    Room,
-    _c2w_from_heading,
-    _place_objects,
-)
+from dyn3d.scenes.synthetic.capture_poses import NUM_CAPTURES, c2w_from_heading
+from dyn3d.scenes.synthetic.placement import place_objects
+from dyn3d.scenes.synthetic.room import Room
 from dyn3d.scenes.synthetic.textures import Noise, Plane
 
 __all__ = ["DOOR_HEIGHT_M", "WALK_CLEARANCE_M", "build_walk_scene", "walk_points"]
@@ -60,7 +57,7 @@ def walk_points(waypoints: np.ndarray, spacing: float = 0.05) -> np.ndarray:
 
 
 def _clear_of(points: np.ndarray, clearance: float) -> Callable[[np.ndarray], bool]:
-    """The keep-out test of :func:`_place_objects`: a footprint quad [4, 2] at least ``clearance``
+    """The keep-out test of :func:`~dyn3d.scenes.synthetic.placement.place_objects`: a footprint quad [4, 2] at least ``clearance``
     from every one of ``points`` [P, 2], none of them inside it."""
 
     def keep_clear(quad: np.ndarray) -> bool:
@@ -96,7 +93,7 @@ def _walk_captures(
         yaw = ahead + math.radians(50.0) * math.sin(2 * math.pi * sweeps * i / n + sweep_phase) + rng.uniform(-0.05, 0.05)
         pitch = math.radians(rng.uniform(-25.0, -8.0))
         roll = math.radians(rng.uniform(-2.0, 2.0))
-        poses.append(_c2w_from_heading(np.array([p[0], p[1], rng.uniform(*height)]), yaw, pitch, roll))
+        poses.append(c2w_from_heading(np.array([p[0], p[1], rng.uniform(*height)]), yaw, pitch, roll))
     return np.stack(poses)
 
 
@@ -240,7 +237,7 @@ def build_walk_scene(rng: np.random.Generator, seed: int, scene_id: str, kind: s
     start = waypoints[0]
     line = walk_points(np.stack([start, start + 1.15 * (centre[:2] - start)]))
     keep = np.concatenate([walk, line])
-    objects = _place_objects(rng, origin, size, centre, np.zeros(2), n_range=(8, 16) if kind == "corridor" else (10, 18),
+    objects = place_objects(rng, origin, size, centre, np.zeros(2), n_range=(8, 16) if kind == "corridor" else (10, 18),
                              cells=cells, keep_clear=_clear_of(keep, WALK_CLEARANCE_M[kind]))  # fmt: skip
     bad = np.zeros(NUM_CAPTURES, dtype=bool)
     bad[rng.choice(np.arange(1, NUM_CAPTURES - 1), size=2, replace=False)] = True

@@ -11,7 +11,7 @@ import numpy as np
 from dyn3d.scenes.synthetic.textures import Plane, object_colour, plane_colour
 
 if TYPE_CHECKING:  # pragma: no cover
-    from dyn3d.scenes.synthetic.layout import Room
+    from dyn3d.scenes.synthetic.room import Room
 
 __all__ = ["room_mesh"]
 

@@ -17,7 +17,7 @@ import numpy as np
 from dyn3d.scenes.synthetic.furniture import yaw_matrix
 
 if TYPE_CHECKING:  # pragma: no cover
-    from dyn3d.scenes.synthetic.layout import RoomObject
+    from dyn3d.scenes.synthetic.furniture import RoomObject
 
 __all__ = ["LIGHT_DIR", "Noise", "Plane", "object_colour", "plane_colour", "shade"]
 

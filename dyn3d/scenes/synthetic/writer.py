@@ -17,10 +17,11 @@ from typing import Any
 import numpy as np
 
 from dyn3d.io.ply import write_mesh_ply
-from dyn3d.scenes.synthetic.furniture import yaw_matrix
+from dyn3d.scenes.synthetic.furniture import RoomObject, yaw_matrix
 from dyn3d.scenes.synthetic.gaussians import room_gaussians
-from dyn3d.scenes.synthetic.layout import RING_FRACTION, Room, RoomObject, build_room
+from dyn3d.scenes.synthetic.layout import RING_FRACTION, build_room
 from dyn3d.scenes.synthetic.mesh import room_mesh
+from dyn3d.scenes.synthetic.room import Room
 from dyn3d.scenes.synthetic.textures import Plane
 
 __all__ = [

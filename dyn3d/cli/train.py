@@ -25,7 +25,11 @@ def _parse_sets(items: list[str] | None) -> dict[str, Any]:
         if "=" not in item:
             raise ValueError(f"--set {item!r}: expected key=value")
         key, value = item.split("=", 1)
-        out[key.strip()] = yaml.safe_load(value)
+        try:
+            out[key.strip()] = yaml.safe_load(value)
+        except yaml.YAMLError as err:  # the parser's message spans lines: name the key in one
+            why = getattr(err, "problem", None) or type(err).__name__
+            raise ValueError(f"--set {key.strip()}: value {value!r} is not YAML ({why})") from None
     return out
 
 

@@ -10,12 +10,16 @@ torchvision, so the Qwen-VL video processors are placeholders, or a directory wr
 
 from __future__ import annotations
 
+import contextlib
 import json
+import pickle
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 __all__ = [
     "load_vlm",
+    "refused_pickle",
     "video_free_processor_class",
     "rebuild_processor",
     "set_max_pixels",
@@ -36,6 +40,31 @@ _ANNOUNCED: set[str] = set()
 
 class RemoteCodeError(ValueError):
     """A checkpoint ships its own code (``auto_map``) and ``trust_remote_code`` is off."""
+
+
+@contextlib.contextmanager
+def refused_pickle(path: str | Path) -> Iterator[None]:
+    """Turn ``torch.load(weights_only=True)``'s refusal of a pickle into one line naming ``path``.
+
+    The pickle is never run (that is what ``weights_only`` is for); only the traceback the user got
+    instead of a message goes.
+
+    Example:
+        >>> import pickle
+        >>> with refused_pickle("ckpt/optimizer.pt"):
+        ...     raise pickle.UnpicklingError("Weights only load failed.\\nmore lines")
+        Traceback (most recent call last):
+        ...
+        ValueError: ckpt/optimizer.pt: refused: it holds pickled Python objects other than tensors (torch.load weights_only=True), and nothing in it was run: Weights only load failed.
+    """
+    try:
+        yield
+    except pickle.UnpicklingError as err:
+        first = next((ln.strip() for ln in str(err).splitlines() if ln.strip()), type(err).__name__)
+        raise ValueError(
+            f"{path}: refused: it holds pickled Python objects other than tensors (torch.load "
+            f"weights_only=True), and nothing in it was run: {first}"
+        ) from None
 
 
 def _looks_local(path: str) -> bool:
@@ -253,7 +282,8 @@ def load_vlm(
     if dtype is not None:
         kwargs["dtype"] = dtype
     try:
-        model = AutoModelForImageTextToText.from_pretrained(path, **kwargs)
+        with refused_pickle(path):
+            model = AutoModelForImageTextToText.from_pretrained(path, **kwargs)
     except OSError as err:
         if Path(path).is_dir():
             raise
@@ -288,7 +318,8 @@ def load_vlm(
 
         if not (Path(adapter_path) / "adapter_config.json").is_file():
             raise ValueError(f"load_vlm: adapter_path {adapter_path} has no adapter_config.json")
-        model = PeftModel.from_pretrained(model, str(adapter_path))
+        with refused_pickle(adapter_path):
+            model = PeftModel.from_pretrained(model, str(adapter_path))
     if device is not None:
         model = model.to(device)
     model.eval()

@@ -63,6 +63,7 @@ __all__ = [
     "local_optimizer_state",
     "load_local_optimizer_state",
     "load_full_model_state",
+    "load_tensors",
 ]
 
 CHECKPOINT_PREFIX = "checkpoint-"
@@ -73,6 +74,21 @@ MANIFEST_VERSION = 1
 
 class CheckpointError(ValueError):
     """A checkpoint folder is incomplete, truncated or from another world size (message names it)."""
+
+
+def load_tensors(path: str | Path) -> Any:
+    """``torch.load(path, weights_only=True)`` on the CPU; a refused pickle is one line naming it.
+
+    Example:
+        >>> import tempfile, pathlib
+        >>> p = pathlib.Path(tempfile.mkdtemp()) / "s.pt"
+        >>> torch.save({"step": torch.tensor(3)}, p); load_tensors(p)["step"].item()
+        3
+    """
+    from dyn3d.models.loading import refused_pickle
+
+    with refused_pickle(path):
+        return torch.load(path, map_location="cpu", weights_only=True)
 
 
 def checkpoint_dir(output_dir: str | Path, step: int) -> Path:

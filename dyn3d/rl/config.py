@@ -24,6 +24,7 @@ Example:
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import types
 from dataclasses import dataclass, field
@@ -500,13 +501,17 @@ def _coerce(tp: Any, value: Any) -> Any:
         if isinstance(value, bool):
             raise _Bad("expected a number, got a boolean")
         if isinstance(value, int | float):
-            return float(value)
-        if isinstance(value, str):
+            f = float(value)
+        elif isinstance(value, str):
             try:
-                return float(value)
+                f = float(value)
             except ValueError:
                 raise _Bad("expected a number") from None
-        raise _Bad("expected a number")
+        else:
+            raise _Bad("expected a number")
+        if not math.isfinite(f):  # a NaN learning rate or β logs a null loss, then crashes a step later
+            raise _Bad("expected a finite number (not NaN or an infinity)")
+        return f
     if tp is str:
         if isinstance(value, str):
             return value

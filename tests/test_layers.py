@@ -1,7 +1,8 @@
-"""The layering of ``docs/architecture.md``, checked on the source: imports point down only, and the
-constants of :mod:`dyn3d.spec` have no second home.
+"""The layering of ``docs/architecture.md``, checked on the source: imports point down only, no two
+modules import each other (directly or round a loop), and the constants of :mod:`dyn3d.spec` have
+no second home.
 
-Both tests read every ``.py`` under ``dyn3d/`` with :mod:`ast` and import nothing, so they fail the
+The tests read every ``.py`` under ``dyn3d/`` with :mod:`ast` and import nothing, so they fail the
 same way whatever is installed. Each failure message lists every violation, not just the first.
 """
 
@@ -16,7 +17,8 @@ from dyn3d import spec
 PKG = Path(__file__).resolve().parents[1] / "dyn3d"
 
 #: Module prefix -> layer. A module may import its own layer and any lower one. ``dyn3d`` itself
-#: (the package ``__init__``, kept tiny) sits at the bottom with the spec.
+#: (the package ``__init__``, kept tiny) sits at the bottom with the spec. The apps are ordered too:
+#: the experiments draw with plots, the demo runs experiments, the command line runs the demo.
 LAYERS: dict[str, int] = {
     "dyn3d": 0,
     "dyn3d.spec": 0,
@@ -28,16 +30,21 @@ LAYERS: dict[str, int] = {
     "dyn3d.models": 5,
     "dyn3d.eval": 6,
     "dyn3d.rl": 7,
-    "dyn3d.cli": 8,
-    "dyn3d.experiments": 8,
-    "dyn3d.demo": 8,
     "dyn3d.plots": 8,
-    "dyn3d.__main__": 8,
+    "dyn3d.experiments": 9,
+    "dyn3d.demo": 10,
+    "dyn3d.cli": 11,
+    "dyn3d.__main__": 11,
 }
 LAYER_NAMES = {0: "spec", 1: "io", 2: "geometry/render", 3: "scenes", 4: "bench", 5: "models",
-               6: "eval", 7: "rl", 8: "apps"}
+               6: "eval", 7: "rl", 8: "plots", 9: "experiments", 10: "demo", 11: "cli"}
 #: Same-layer edges that are still forbidden: the rasterizer may use geometry, never the reverse.
 FORBIDDEN: set[tuple[str, str]] = {("dyn3d.geometry", "dyn3d.render")}
+#: TEMPORARY (issue 21): upward imports still in the tree, (importing module, imported module).
+#: Each is removed with its fix; a listed edge that is gone fails the test, so the list cannot go stale.
+#: - the training ablation builds its rooms through ``dyn3d.cli.main`` (cli → demo → experiments →
+#:   cli); the lead replaces it by ``dyn3d.bench.build.build`` and removes this entry.
+ALLOWED_FOR_NOW: set[tuple[str, str]] = {("dyn3d.experiments.training_ablation", "dyn3d.cli")}
 
 
 def _modules() -> dict[str, Path]:
@@ -88,15 +95,26 @@ def _resolve_from(module: str, is_package: bool, node: ast.ImportFrom) -> str:
     return ".".join(base + ([node.module] if node.module else []))
 
 
-def _imports(module: str, path: Path) -> Iterator[tuple[int, str]]:
+def _is_import_module(node: ast.AST) -> bool:
+    return isinstance(node, ast.Call) and bool(node.args) and (
+        (isinstance(node.func, ast.Attribute) and node.func.attr == "import_module")
+        or (isinstance(node.func, ast.Name) and node.func.id in ("import_module", "__import__")))
+
+
+def _imports(module: str, path: Path, modules: dict[str, Path] | None = None) -> Iterator[tuple[int, str]]:
     """(line, imported dyn3d module) for every import in the file, lazy ones included.
 
-    ``from A import b`` counts as importing ``A.b`` when that is a module, else ``A``. String
-    imports count too: ``importlib.import_module("dyn3d.…")`` and the values of a module-level
-    dict in a module with a ``__getattr__`` (a lazy-attribute table).
+    ``from A import b`` counts as importing ``A.b`` when that is a module (of ``modules``, default
+    the package's), else ``A``. ``if TYPE_CHECKING:`` imports count: a type is a dependency too.
+    String imports count: ``importlib.import_module("dyn3d.…")``; the values of a module-level dict
+    in a module with a ``__getattr__`` (a lazy-attribute table); and, in a module that calls
+    ``import_module`` on a variable, the ``dyn3d.…`` strings of its module-level lists and tuples (a
+    registry such as the CLI's command modules).
     """
+    modules = MODULES if modules is None else modules
     tree = _parse(path)
     is_package = path.name == "__init__.py"
+    dynamic = False
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             for alias in node.names:
@@ -105,19 +123,25 @@ def _imports(module: str, path: Path) -> Iterator[tuple[int, str]]:
             base = _resolve_from(module, is_package, node)
             for alias in node.names:
                 sub = f"{base}.{alias.name}"
-                yield node.lineno, sub if sub in MODULES else base
-        elif (isinstance(node, ast.Call) and node.args and isinstance(node.args[0], ast.Constant)
-              and isinstance(node.args[0].value, str)
-              and ((isinstance(node.func, ast.Attribute) and node.func.attr == "import_module")
-                   or (isinstance(node.func, ast.Name)
-                       and node.func.id in ("import_module", "__import__")))):
-            yield node.lineno, node.args[0].value
-    if any(isinstance(n, ast.FunctionDef) and n.name == "__getattr__" for n in tree.body):
-        for stmt in tree.body:
-            if isinstance(stmt, ast.Assign | ast.AnnAssign) and isinstance(stmt.value, ast.Dict):
-                for v in stmt.value.values:
-                    if isinstance(v, ast.Constant) and isinstance(v.value, str):
-                        yield v.lineno, v.value
+                yield node.lineno, sub if sub in modules else base
+        elif _is_import_module(node):
+            arg = node.args[0]  # type: ignore[attr-defined]
+            if isinstance(arg, ast.Constant) and isinstance(arg.value, str):
+                yield node.lineno, arg.value
+            else:
+                dynamic = True
+    has_getattr = any(isinstance(n, ast.FunctionDef) and n.name == "__getattr__" for n in tree.body)
+    for stmt in tree.body:
+        if not isinstance(stmt, ast.Assign | ast.AnnAssign):
+            continue
+        if has_getattr and isinstance(stmt.value, ast.Dict):
+            for v in stmt.value.values:
+                if isinstance(v, ast.Constant) and isinstance(v.value, str):
+                    yield v.lineno, v.value
+        elif dynamic and isinstance(stmt.value, ast.List | ast.Tuple):
+            for v in stmt.value.elts:
+                if isinstance(v, ast.Constant) and isinstance(v.value, str) and v.value.startswith("dyn3d."):
+                    yield v.lineno, v.value
 
 
 def _layer_violations(module: str, path: Path) -> list[str]:
@@ -141,7 +165,7 @@ def _layer_violations(module: str, path: Path) -> list[str]:
             out.append(f"{where} imports {target}, which is not in the layer table")
         elif target not in MODULES:
             out.append(f"{where} imports {target}, which does not exist (moved?)")
-        elif LAYERS[dst_key] > LAYERS[src_key]:
+        elif LAYERS[dst_key] > LAYERS[src_key] and (module, dst_key) not in ALLOWED_FOR_NOW:
             out.append(f"{where} imports {target} [L{LAYERS[dst_key]} "
                        f"{LAYER_NAMES[LAYERS[dst_key]]}]: upward")
         elif (src_key, dst_key) in FORBIDDEN:
@@ -151,7 +175,156 @@ def _layer_violations(module: str, path: Path) -> list[str]:
 
 def test_imports_point_down_only():
     violations = [v for module, path in MODULES.items() for v in _layer_violations(module, path)]
+    for module, key in sorted(ALLOWED_FOR_NOW):  # an allowance outlives its edge: remove it
+        if module not in MODULES or not any(_owner(t) == key for _, t in _imports(module, MODULES[module])):
+            violations.append(f"ALLOWED_FOR_NOW lists {module} -> {key}, which is gone: remove the entry")
     assert not violations, f"{len(violations)} import(s) against the layering:\n" + "\n".join(violations)
+
+
+# ------------------------------------------------------------------------------ import cycles
+#: TEMPORARY (issue 21): import cycles still in the tree, each as the set of modules on its loop. A
+#: group of modules that import each other passes only when it is made of listed loops; a listed
+#: loop that is no longer inside such a group fails the test, so each entry goes with its fix.
+KNOWN_CYCLES: list[frozenset[str]] = [
+    # the lead removes both: the training ablation builds its rooms through dyn3d.cli.main
+    # (cli -> cli.demo -> demo -> experiments -> cli), and runners imports the ablation's runner,
+    # which imports runners' helpers back
+    frozenset({"dyn3d.cli", "dyn3d.cli.demo", "dyn3d.demo", "dyn3d.experiments",
+               "dyn3d.experiments.training_ablation"}),
+    frozenset({"dyn3d.experiments.runners", "dyn3d.experiments.training_ablation"}),
+    # issue 21 "rollout and update": the functions of rollout.py and update.py take the trainer,
+    # and trainer.py imports them back
+    frozenset({"dyn3d.rl.rollout", "dyn3d.rl.trainer", "dyn3d.rl.update"}),
+    # CompositeReward.as_trl() imports the TRL adapter, which wraps a CompositeReward
+    frozenset({"dyn3d.rl.rewards.composite", "dyn3d.rl.rewards.trl"}),
+]
+
+
+def _import_graph(modules: dict[str, Path]) -> dict[str, dict[str, int]]:
+    """module -> {imported module: first line}, every import of :func:`_imports` between the files of
+    ``modules`` (a package ``__init__`` is a node too: the CLI reaches its commands through it)."""
+    graph: dict[str, dict[str, int]] = {}
+    for module, path in modules.items():
+        edges = graph.setdefault(module, {})
+        for line, target in _imports(module, path, modules):
+            if target in modules and target != module:
+                edges.setdefault(target, line)
+    return graph
+
+
+def _cycles(graph: dict[str, dict[str, int]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan), each sorted."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    out: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        for w in graph.get(v, {}):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return sorted(out)
+
+
+def _loop(graph: dict[str, dict[str, int]], comp: list[str], modules: dict[str, Path]) -> str:
+    """One import loop through ``comp[0]``, as ``file:line`` steps (shortest, breadth first)."""
+    inside = set(comp)
+    start = comp[0]
+    prev: dict[str, str] = {}
+    frontier = [start]
+    while frontier and start not in prev:
+        nxt = []
+        for v in frontier:
+            for w in graph[v]:
+                if w in inside and w not in prev:
+                    prev[w] = v
+                    nxt.append(w)
+        frontier = nxt
+    path = [start]
+    while len(path) == 1 or path[-1] != start:
+        path.append(prev[path[-1]])
+    path.reverse()
+    def rel(p: Path) -> Path:
+        return p.relative_to(PKG.parent) if p.is_relative_to(PKG.parent) else p
+
+    return " -> ".join(f"{rel(modules[a])}:{graph[a][b]}" for a, b in zip(path, path[1:], strict=False)) + f" -> {start}"
+
+
+def _cycle_violations(modules: dict[str, Path], known: list[frozenset[str]]) -> list[str]:
+    """One line per group of modules that import each other and is not made of ``known`` loops,
+    and one per ``known`` loop that is in no such group."""
+    graph = _import_graph(modules)
+    found = [set(c) for c in _cycles(graph)]
+    out = []
+    for comp in found:
+        covered = set().union(*(k for k in known if k <= comp))
+        if comp - covered:
+            c = sorted(comp)
+            out.append(f"import cycle {' <-> '.join(c)}: {_loop(graph, c, modules)}")
+    out += [f"KNOWN_CYCLES lists {sorted(k)}, which is no longer a cycle: remove the entry"
+            for k in known if not any(k <= comp for comp in found)]
+    return out
+
+
+def test_no_import_cycles():
+    # lazy and TYPE_CHECKING imports count: a cycle through them still ties the two files together
+    violations = _cycle_violations(MODULES, KNOWN_CYCLES)
+    assert not violations, f"{len(violations)} import cycle problem(s):\n" + "\n".join(violations)
+
+
+def test_the_cycle_check_sees_lazy_and_type_only_cycles(tmp_path):
+    # the cycles issue 21 found in scenes/synthetic, rebuilt: kinds imports layout at the top, layout
+    # imports kinds inside a function, textures imports layout for a type only
+    pkg = tmp_path / "dyn3d" / "scenes" / "synthetic"
+    pkg.mkdir(parents=True)
+    files = {
+        "layout": "from dyn3d.scenes.synthetic.textures import Plane\n"
+                  "def build_room():\n    from dyn3d.scenes.synthetic.kinds import build_walk_scene\n",
+        "kinds": "from dyn3d.scenes.synthetic.layout import _place_objects\n",
+        "textures": "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n"
+                    "    from dyn3d.scenes.synthetic.layout import RoomObject\n",
+        "mesh": "from . import textures\n",
+    }
+    modules = {}
+    for name, text in files.items():
+        (pkg / f"{name}.py").write_text(text)
+        modules[f"dyn3d.scenes.synthetic.{name}"] = pkg / f"{name}.py"
+    got = _cycle_violations(modules, [])
+    assert len(got) == 1, got
+    assert got[0].startswith("import cycle dyn3d.scenes.synthetic.kinds <-> dyn3d.scenes.synthetic.layout <-> "
+                             "dyn3d.scenes.synthetic.textures: "), got
+    assert "kinds.py:1 -> " in got[0] and "layout.py:" in got[0]
+    # a known cycle passes, and one that is gone is reported so that its entry is removed
+    cyc = frozenset(f"dyn3d.scenes.synthetic.{n}" for n in ("kinds", "layout", "textures"))
+    assert _cycle_violations(modules, [cyc]) == []
+    stale = frozenset({"dyn3d.scenes.synthetic.mesh", "dyn3d.scenes.synthetic.textures"})
+    assert "no longer a cycle" in _cycle_violations(modules, [cyc, stale])[0]
+
+
+def test_the_import_check_reads_a_command_registry(tmp_path):
+    # the CLI imports its commands by name from a list: cli -> cli.demo is an import
+    src = tmp_path / "__init__.py"
+    src.write_text("import importlib\nCOMMANDS = ['dyn3d.cli.demo', 'not.dyn3d']\n"
+                   "def main():\n    for name in COMMANDS:\n        importlib.import_module(name)\n")
+    assert [x for x in _imports("dyn3d.cli", src) if x[1].startswith("dyn3d")] == [(2, "dyn3d.cli.demo")]
 
 
 # ------------------------------------------------------------------------------ spec copies
@@ -294,4 +467,15 @@ def test_the_import_check_flags_upward_and_forbidden_imports(tmp_path):
     assert "must not import dyn3d.render" in got[0] and "upward" in got[1]
     assert "not in the layer table" in got[2]
     assert _layer_violations("dyn3d.cli.x", src) == [got[2].replace(
-        "dyn3d.geometry.x [L2 geometry/render]", "dyn3d.cli.x [L8 apps]")]
+        "dyn3d.geometry.x [L2 geometry/render]", "dyn3d.cli.x [L11 cli]")]
+
+
+def test_the_apps_are_layered(tmp_path):
+    # the cycle cli -> demo -> experiments -> cli: its last edge points up
+    src = tmp_path / "x.py"
+    src.write_text("from dyn3d.plots import plot_bars\ndef f():\n    from dyn3d.cli import main\n"
+                   "    from dyn3d.demo import run_demo\n")
+    got = _layer_violations("dyn3d.experiments.x", src)
+    assert len(got) == 2 and all("upward" in v for v in got), got
+    assert "dyn3d.cli [L11 cli]" in got[0] and "dyn3d.demo [L10 demo]" in got[1]
+    assert _layer_violations("dyn3d.plots", src)[0].endswith("upward")

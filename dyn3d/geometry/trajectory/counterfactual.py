@@ -258,6 +258,7 @@ def counterfactual_trajectories(
     min_clearance: float = 0.2,
     frames: Mapping[str, int] | None = None,
     translation_view_offset: float = 0.0,
+    center: Any = None,
     info: dict[str, Any] | None = None,
 ) -> dict[str, Tensor]:
     """The five counterfactual trajectories of a scene: fast, smooth, slow, rotation, translation.
@@ -294,6 +295,9 @@ def counterfactual_trajectories(
         frames: override of :data:`TRAJECTORY_FRAMES`.
         translation_view_offset: the translation's view heading relative to its motion (radians, 0 =
             looking where it goes, the paper's; :func:`translation`).
+        center: the point the rotation turns at and the translation heads for ``[3]``; default the
+            centre of the bounds (the paper's). A capture without a mesh passes a point known to be
+            free space instead (:mod:`dyn3d.scenes.captures`), since a box centre may lie in an object.
         info: optional dict that receives the construction record.
 
     Returns:
@@ -317,7 +321,7 @@ def counterfactual_trajectories(
     counts = dict(TRAJECTORY_FRAMES)
     if frames:
         counts.update({str(k): int(v) for k, v in frames.items()})
-    center = (lo + hi) / 2
+    center = (lo + hi) / 2 if center is None else as_array(center, "center", (3,)).reshape(3)
     record: dict[str, Any] = {"seed": int(seed), "depth_source": "aabb" if vertices is None else "vertices",
                               "infeasible": {}}
     tree = None

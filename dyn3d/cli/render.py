@@ -49,15 +49,18 @@ def run(args: argparse.Namespace) -> int:
     K[:, 0, 2], K[:, 1, 2], K[:, 2, 2] = width / 2, height / 2, 1.0
     if not torch.isfinite(K).all() or math.isnan(float(fov.min())):
         raise ValueError(f"{args.camera_path}: every frame needs a finite 'fov' (or 'default_fov')")
-    frames = render_video(scene, cam["c2w"], K, width, height, args.out, frame_indices=args.frames,
-                          fps=cam["fps"], alpha_max=args.alpha_max)
-    if args.png_dir:
-        from PIL import Image
+    written = []
 
-        out = Path(args.png_dir)
-        out.mkdir(parents=True, exist_ok=True)
-        idx = args.frames if args.frames is not None else range(len(frames))
-        for i, f in zip(idx, frames):
-            Image.fromarray(f).save(out / f"frame_{i:04d}.png")
-    print(f"{args.out}: {len(frames)} frames at {width}x{height}")
+    def save(i: int, frame: object) -> None:  # each frame as it is rendered: none is held
+        written.append(i)
+        if args.png_dir:
+            from PIL import Image
+
+            Image.fromarray(frame).save(Path(args.png_dir) / f"frame_{i:04d}.png")
+
+    if args.png_dir:
+        Path(args.png_dir).mkdir(parents=True, exist_ok=True)
+    render_video(scene, cam["c2w"], K, width, height, args.out, frame_indices=args.frames,
+                 fps=cam["fps"], alpha_max=args.alpha_max, return_frames=False, on_frame=save)
+    print(f"{args.out}: {len(written)} frames at {width}x{height}")
     return 0

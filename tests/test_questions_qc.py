@@ -119,11 +119,16 @@ def test_qc_is_a_separate_code_path():
     import inspect
 
     import dyn3d.bench.qc as qc
+    import dyn3d.bench.qc_answers as qc_answers
+    import dyn3d.bench.qc_evidence as qc_evidence
     import dyn3d.spec as spec
 
-    tree = ast.parse(inspect.getsource(qc))
+    # the three files of the QC path, read together; they may import each other
+    tree = ast.Module(body=[n for m in (qc, qc_answers, qc_evidence) for n in ast.parse(inspect.getsource(m)).body],
+                      type_ignores=[])
     imported = {(n.module, a.name) for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) for a in n.names}
-    ours = {x for x in imported if x[0] and x[0].startswith("dyn3d") and x[0] != "dyn3d.spec"}
+    qc_path = {"dyn3d.bench.qc_answers", "dyn3d.bench.qc_evidence"}
+    ours = {x for x in imported if x[0] and x[0].startswith("dyn3d") and x[0] != "dyn3d.spec" and x[0] not in qc_path}
     assert ours == {("dyn3d.bench.questions.base", "GenerationConfig"), ("dyn3d.bench.questions.bins", "BINS")}
     # only constants from the spec: its functions (bin_index, delta_d_bucket) would be shared code
     from_spec = {name for mod, name in imported if mod == "dyn3d.spec"}

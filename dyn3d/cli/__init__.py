@@ -33,6 +33,7 @@ COMMAND_MODULES: list[str] = [
     "dyn3d.cli.render",
     "dyn3d.cli.bench_build",
     "dyn3d.cli.train",
+    "dyn3d.cli.model",
     "dyn3d.cli.demo",
 ]
 
@@ -40,6 +41,7 @@ GROUP_HELP = {
     "bench": "build and evaluate the Dyn-3D benchmark",
     "scene": "make and inspect scenes",
     "train": "train VLMs (SFT, Kinematic-GSPO)",
+    "model": "make models (the offline tiny VLM)",
 }
 
 

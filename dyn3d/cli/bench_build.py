@@ -181,7 +181,9 @@ def run_export(args: argparse.Namespace) -> int:
         from dyn3d.bench.export_hf import export_hf
 
         res = export_hf(args.out, dest)
-        print(f"{res['rows']} questions in {len(res['configs'])} configs ({', '.join(res['configs'])}) -> {dest}")
+        print(f"{res['rows']} questions in {len(res['configs'])} configs ({', '.join(res['configs'])}) -> {dest} "
+              f"(datasets.load_dataset({str(dest)!r}, {res['configs'][0]!r}, split='test'); "
+              "datasets comes with pip install 'dyn3d[trl]')")
         return 0
     if args.format == "lmms-eval":
         from dyn3d.bench.export_lmms import export_lmms_eval
@@ -200,7 +202,8 @@ def run_export(args: argparse.Namespace) -> int:
         from dyn3d.rl.trl_dataset import export_trl
 
         t = export_trl(Path(res["dest"]) / "rl_train.jsonl", dest)
-        print(f"TRL rows {t['rows']} ({t['images']} frames) -> {dest} (datasets.load_dataset({str(dest)!r}))")
+        print(f"TRL rows {t['rows']} ({t['images']} frames) -> {dest} (datasets.load_dataset({str(dest)!r}, "
+              "split='train'); trl and datasets come with pip install 'dyn3d[trl]')")
     return 0
 
 

@@ -7,9 +7,6 @@ No download: the rooms come from :mod:`dyn3d.scenes` (embedded synthetic rooms),
 
 from __future__ import annotations
 
-import os
-import shutil
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -95,22 +92,9 @@ def prepare_embedded_benchmark(
 def prepare_tiny_vlm(root: str | Path, arch: str = "qwen2_5_vl", seed: int = 0) -> Path:
     """Write the tiny offline VLM once to ``root/models/tiny_<arch>`` (written to a temporary sibling
     and renamed, so an interrupted run never leaves half a checkpoint); returns its directory."""
-    from dyn3d.models.tiny import build_tiny_vlm
+    from dyn3d.models.tiny import ensure_tiny_vlm
 
-    final = Path(root) / "models" / f"tiny_{arch}"
-    if (final / "config.json").is_file():
-        return final
-    final.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".tiny_{arch}.", dir=final.parent))
-    try:
-        build_tiny_vlm(tmp, arch, seed)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    if final.exists():
-        shutil.rmtree(final)
-    os.replace(tmp, final)
-    return final
+    return ensure_tiny_vlm(Path(root) / "models" / f"tiny_{arch}", arch, seed)
 
 
 def tiny_model_options() -> dict[str, Any]:
@@ -122,4 +106,6 @@ def tiny_model_options() -> dict[str, Any]:
         >>> tiny_model_options()["max_pixels"]
         3136
     """
-    return {"dtype": "float32", "max_pixels": 56 * 56, "max_new_tokens": 16}
+    from dyn3d.models.tiny import tiny_eval_options  # one home: the ``tiny`` model spec uses it too
+
+    return tiny_eval_options()

@@ -6,18 +6,31 @@ PIL image processor, so that the real loading path (:func:`dyn3d.models.loading.
 exercised without network access or torchvision. The recipe follows ``rl.md`` §9.
 
 Nothing is downloaded; the output is a function of ``(arch, seed)`` only.
+
+:func:`ensure_tiny_vlm` builds one into a folder once (atomically, so concurrent ranks and an
+interrupted build never leave half a checkpoint); :func:`tiny_vlm_dir` is that folder in dyn3d's
+cache (``$DYN3D_CACHE``, else ``$XDG_CACHE_HOME/dyn3d``, else ``~/.cache/dyn3d``), where the
+``tiny`` model spec of ``dyn3d bench eval`` finds it; ``dyn3d model tiny --out DIR`` writes one
+where a user wants it (the start of the tiny SFT → merge → GSPO path of the README).
+:func:`tiny_eval_options` are the options it is evaluated with.
 """
 
 from __future__ import annotations
 
 import json
+import os
+import shutil
+import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 from dyn3d.spec import ANSWER_LETTERS, MOTION_FIELDS
 
-__all__ = ["TINY_ARCHS", "TINY_SPECIAL_TOKENS", "TINY_CHAT_TEMPLATE", "build_tiny_vlm"]
+__all__ = [
+    "TINY_ARCHS", "TINY_SPECIAL_TOKENS", "TINY_CHAT_TEMPLATE", "build_tiny_vlm", "cache_root", "ensure_tiny_vlm",
+    "tiny_eval_options", "tiny_vlm_dir",
+]
 
 TINY_ARCHS: tuple[str, ...] = ("qwen2_5_vl", "qwen2_vl", "qwen3_vl")
 
@@ -292,3 +305,100 @@ def build_tiny_vlm(
         info.update(text_config=dict(text_config or {}), vision_config=dict(vision_config or {}))
     (out / "dyn3d_tiny.json").write_text(json.dumps(info) + "\n")
     return out
+
+
+def _tiny_info(path: Path) -> dict[str, Any] | None:
+    """The ``dyn3d_tiny.json`` of a complete tiny checkpoint in ``path`` (None if there is none)."""
+    info = path / "dyn3d_tiny.json"
+    if not ((path / "config.json").is_file() and info.is_file()):
+        return None
+    try:
+        return json.loads(info.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def ensure_tiny_vlm(out_dir: str | Path, arch: str = "qwen2_5_vl", seed: int = 0) -> Path:
+    """``out_dir`` holding the tiny VLM of ``(arch, seed)``, built there unless it is already.
+
+    The build goes to a temporary sibling that is renamed into place, so an interrupted build leaves
+    nothing and two processes building at once (two ranks) end with one complete checkpoint.
+
+    Raises:
+        ValueError: ``out_dir`` exists and holds anything else (another tiny model, other files):
+            nothing already written is replaced.
+
+    Example:
+        >>> import tempfile
+        >>> d = Path(tempfile.mkdtemp())
+        >>> _ = (d / "notes.txt").write_text("mine")
+        >>> ensure_tiny_vlm(d)
+        Traceback (most recent call last):
+        ...
+        ValueError: ...: exists and is not a tiny VLM folder; choose another folder
+    """
+    if arch not in TINY_ARCHS:
+        raise ValueError(f"tiny VLM: arch must be one of {TINY_ARCHS}, got {arch!r}")
+    out = Path(out_dir)
+
+    def check() -> bool:
+        info = _tiny_info(out)
+        if info is not None:
+            if (info.get("arch"), info.get("seed")) != (arch, seed) or "text_config" in info:
+                resized = "resized " if "text_config" in info else ""
+                raise ValueError(f"{out}: holds the {resized}tiny {info.get('arch')} of seed {info.get('seed')}, "
+                                 f"not the {arch} of seed {seed}; choose another folder")
+            return True
+        if out.exists() and (not out.is_dir() or any(out.iterdir())):
+            raise ValueError(f"{out}: exists and is not a tiny VLM folder; choose another folder")
+        return False
+
+    if check():
+        return out
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        build_tiny_vlm(tmp, arch, seed)
+        if out.is_dir() and not any(out.iterdir()):
+            out.rmdir()
+        try:
+            os.replace(tmp, out)
+        except OSError:  # another process finished first: keep its checkpoint if it is this one
+            if not check():
+                raise
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return out
+
+
+def cache_root() -> Path:
+    """dyn3d's cache folder: ``$DYN3D_CACHE``, else ``$XDG_CACHE_HOME/dyn3d``, else ``~/.cache/dyn3d``.
+
+    Example:
+        >>> import os
+        >>> os.environ["DYN3D_CACHE"] = "/tmp/dyn3d-cache"; str(cache_root())
+        '/tmp/dyn3d-cache'
+        >>> del os.environ["DYN3D_CACHE"]
+    """
+    if os.environ.get("DYN3D_CACHE"):
+        return Path(os.environ["DYN3D_CACHE"]).expanduser()
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    return (Path(xdg).expanduser() if xdg else Path.home() / ".cache") / "dyn3d"
+
+
+def tiny_vlm_dir(arch: str = "qwen2_5_vl", seed: int = 0) -> Path:
+    """The tiny VLM of ``(arch, seed)`` in :func:`cache_root` ``/models``, built on first use
+    (the ``tiny`` model spec: ``dyn3d bench eval --model tiny``)."""
+    return ensure_tiny_vlm(cache_root() / "models" / f"tiny_{arch}_seed{seed}", arch, seed)
+
+
+def tiny_eval_options() -> dict[str, Any]:
+    """Evaluation options of the tiny VLM: float32 (on the default device: ``cuda:$LOCAL_RANK`` when
+    present, else CPU), a 56×56 pixel budget per frame (the tiny vision tower sees a handful of
+    patches) and 16 new tokens (a random model never stops early).
+
+    Example:
+        >>> tiny_eval_options()["max_pixels"]
+        3136
+    """
+    return {"dtype": "float32", "max_pixels": 56 * 56, "max_new_tokens": 16}

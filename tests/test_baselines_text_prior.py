@@ -107,8 +107,8 @@ def test_text_prior_cannot_be_right_on_both_b4_and_b5(tmp_path_factory, tmp_path
         assert len(stems) == 1 and len(opts) == 1
         assert by[(s, "B4")]["answer_text"] != by[(s, "B5")]["answer_text"]
     # even fitted on these very questions, it answers B4 and B5 with the same text
-    s = evaluate(bench, f"text-prior:{bench / 'questions.jsonl'}", tmp_path / "t", progress=False, plots=False,
-                 types="B4,B5")
+    fitted_here = load_model(f"text-prior:{bench / 'questions.jsonl'}", allow_overlap=True)  # on purpose
+    s = evaluate(bench, fitted_here, tmp_path / "t", progress=False, plots=False, types="B4,B5")
     res = read_results(tmp_path / "t" / "results.jsonl")
     for sc in scenes:
         b4, b5 = (next(r for r in res if r["scene_id"] == sc and r["type_id"] == t) for t in ("B4", "B5"))

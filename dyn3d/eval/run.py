@@ -319,6 +319,9 @@ def evaluate(
         if not rows:
             raise ValueError(f"option_shuffle: no question of type {sorted(wanted)} in {data}")
     mine = shard_rows(rows, rank, world)
+    check_held_out = getattr(model, "check_held_out", None)  # a fitted baseline's own test-set check
+    if callable(check_held_out):
+        check_held_out(rows, str(qfile))
     out.mkdir(parents=True, exist_ok=True)
     # the rows are checked before the settings file is written, so a refused run records nothing;
     # rows written before frames modes and protocols existed were real-frame, generate rows

@@ -25,6 +25,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from dyn3d.models.base import FailedResponse
 from dyn3d.models.images import load_images
 
 __all__ = [
@@ -411,10 +412,37 @@ class HFPolicy:
         ids = [getattr(cfg, k, None) for k in keys]
         return [int(i) for i in ids if i is not None] or None
 
+    def context_length(self) -> int | None:
+        """Positions the language model was built for (``max_position_embeddings``), if it says."""
+        cfg = getattr(self.model, "config", None)
+        for c in (getattr(cfg, "text_config", None), cfg):
+            n = getattr(c, "max_position_embeddings", None)
+            if isinstance(n, int) and n > 0:
+                return n
+        return None
+
+    def _over_context(self, inputs: Any, max_new_tokens: int) -> dict[int, str]:
+        """``{item: reason}`` of the encoded prompts that leave no room for the answer."""
+        limit = self.context_length()
+        mask = inputs.get("attention_mask")
+        if limit is None or mask is None:
+            return {}
+        lengths = [int(n) for n in mask.sum(dim=1).tolist()]
+        return {
+            i: (f"prompt of {n} tokens (frames included) + max_new_tokens {max_new_tokens} exceeds "
+                f"the model's context of {limit} tokens")
+            for i, n in enumerate(lengths) if n + max_new_tokens > limit
+        }  # fmt: skip
+
     def _run(self, items: Sequence[tuple[Frames, str]], gen: dict[str, Any]) -> list[str]:
         import torch
 
         inputs = self.encode(items)
+        over = self._over_context(inputs, int(gen.get("max_new_tokens", self.max_new_tokens)))
+        if over:  # answered silently, a truncated or garbled prompt would score as a real answer
+            keep = [i for i in range(len(items)) if i not in over]
+            done = iter(self._run([items[i] for i in keep], gen) if keep else [])
+            return [FailedResponse(over[i]) if i in over else next(done) for i in range(len(items))]
         dev = _model_device(self.model)
         inputs = {k: (v.to(dev) if hasattr(v, "to") else v) for k, v in inputs.items()}
         kwargs: dict[str, Any] = {
@@ -525,4 +553,4 @@ class HFPolicy:
             if group:
                 for i, r in zip(group, self._run([queries[i] for i in group], gen), strict=True):
                     out[i] = r
-        return [r or "" for r in out]
+        return ["" if r is None else r for r in out]  # a FailedResponse is falsy: keep it

@@ -13,12 +13,23 @@ reads ``type_id``, ``trajectory_name``, ``is_trap`` or any other field of the qu
 time it reads only :attr:`Query.prompt` and :attr:`Query.options`, and in training only the question
 text and the gold answer. B1, B4 and B5 share one stem and one option set, so it answers them alike:
 it cannot be right on both the rotation trap B4 and the translation trap B5 of a scene.
+
+A prior fitted on the questions it is scored on reads its answers back (78.9 % against 35.0 %
+held out, issue 22). :meth:`TextPriorBaseline.check_held_out`, which ``evaluate`` calls before
+asking, refuses a fit file that holds any scored question (same id and text) and warns on stderr
+when it shares only ids or only question texts. The held-out way::
+
+    dyn3d bench export --out B            # writes B/questions_train.jsonl, B/questions_eval.jsonl
+    dyn3d bench eval --data B --questions-file questions_eval.jsonl \
+        --model text-prior:B/questions_train.jsonl --out results/text-prior
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+import sys
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 from dyn3d.bench.stem_prior import StemPrior, mask_numbers
 from dyn3d.bench.stem_prior import normalize_text as normalize_stem
@@ -81,23 +92,80 @@ class TextPriorBaseline:
         # The counting and back-off are the build statistics' stem prior (one home); this class adds
         # only the evaluation side: reading a posed prompt and answering with a letter.
         self.prior = StemPrior(training)
+        self.fit_source: Path | None = None
+        self.fit_ids: set[str] = set()
+        self.fit_questions: set[str] = set()
+        self.fit_pairs: set[tuple[str, str]] = set()
+        self.allow_overlap = False
 
     @classmethod
-    def from_jsonl(cls, path: str | Path) -> TextPriorBaseline:
+    def from_jsonl(cls, path: str | Path, *, allow_overlap: bool = False) -> TextPriorBaseline:
         """Fit on a questions file (benchmark.md §9.1): only ``question`` and the gold answer are read.
+
+        ``allow_overlap`` (``--model-arg allow_overlap=true``) turns :meth:`check_held_out`'s refusal
+        into its warning, for a deliberate measurement on the fit set itself.
 
         Raises:
             ValueError: the file is missing or empty, a line is not JSON, or no row gives an answer.
         """
         path = Path(path)
-        pairs = []
+        pairs, seen = [], []
         for _, row in iter_jsonl(path, what="text-prior: training split"):
             text = gold_text(row)
+            seen.append((str(row.get("id")), str(row.get("question", ""))))
             if text is not None:
                 pairs.append((split_question(str(row.get("question", "")))[0], text))
         if not pairs:
             raise ValueError(f"text-prior: {path} has no training question with an answer (empty file?)")
-        return cls(pairs)
+        prior = cls(pairs)
+        prior.fit_source = path
+        prior.fit_pairs = set(seen)
+        prior.fit_ids = {i for i, _ in seen}
+        prior.fit_questions = {q for _, q in seen}
+        prior.allow_overlap = bool(allow_overlap)
+        return prior
+
+    def check_held_out(self, rows: Sequence[Mapping[str, Any]], source: str) -> None:
+        """Refuse to be scored on a question it was fitted on; warn on a partial overlap.
+
+        Args:
+            rows: the question rows to be scored.
+            source: the file they came from (named in the message).
+
+        Raises:
+            ValueError: the fit file holds a scored question (the same id with the same text).
+
+        Example:
+            >>> import tempfile, pathlib, json
+            >>> p = pathlib.Path(tempfile.mkdtemp()) / "train.jsonl"
+            >>> row = {"id": 1, "question": "Q?\\nA. x\\nB. y", "correct_answer": "B"}
+            >>> _ = p.write_text(json.dumps(row) + "\\n")
+            >>> TextPriorBaseline.from_jsonl(p).check_held_out([row], "eval.jsonl")  # doctest: +ELLIPSIS
+            Traceback (most recent call last):
+            ...
+            ValueError: text-prior: fitted on .../train.jsonl, which holds 1 of the 1 questions scored from eval.jsonl (same id and text, e.g. id 1)...
+        """
+        if self.fit_source is None:
+            return  # fitted from pairs: nothing to compare
+        same = [r for r in rows if (str(r.get("id")), str(r.get("question", ""))) in self.fit_pairs]
+        if same and not self.allow_overlap:
+            raise ValueError(
+                f"text-prior: fitted on {self.fit_source}, which holds {len(same)} of the {len(rows)} "
+                f"questions scored from {source} (same id and text, e.g. id {same[0].get('id')!r}): "
+                "a blind prior fitted on its test set reads its answers back; fit it on a held-out "
+                "split (`dyn3d bench export` writes questions_train.jsonl and questions_eval.jsonl; "
+                "evaluate with --questions-file questions_eval.jsonl; --model-arg allow_overlap=true "
+                "measures the fit set on purpose)"
+            )
+        ids = sum(str(r.get("id")) in self.fit_ids for r in rows)
+        texts = sum(str(r.get("question", "")) in self.fit_questions for r in rows)
+        if ids or texts:
+            print(
+                f"dyn3d: warning: text-prior: its fit file {self.fit_source} shares {ids} ids and "
+                f"{texts} question texts with the {len(rows)} questions scored from {source}; "
+                "a held-out split shares none",
+                file=sys.stderr,
+            )
 
     def choose(self, prompt: str, options: Sequence[str]) -> int:
         """Index of the option the prior picks for ``prompt`` (0 = ``A`` when nothing is known)."""

@@ -94,3 +94,21 @@ def test_replicate_t_interval_by_hand():
             replicate_t_interval(bad)
     with pytest.raises(ValueError, match="level"):
         replicate_t_interval([1.0, 2.0], level=1.0)
+
+
+def test_bootstrap_is_scipys_percentile_bootstrap_with_the_old_numbers():
+    """scipy.stats.bootstrap (percentile, seeded default_rng) reproduces the resampling dyn3d wrote by
+    hand before: the same index draws and the same linear-interpolated quantiles."""
+    rng = np.random.default_rng(7)
+    a = (rng.random(250) < 0.55).astype(float)
+    b = (rng.random(250) < 0.45).astype(float)
+    for seed in (0, 5):
+        idx = np.random.default_rng(seed).integers(0, a.size, size=(2000, a.size))
+        want = np.quantile(a[idx].mean(axis=1), [0.025, 0.975])
+        assert bootstrap_ci(a, seed=seed) == pytest.approx(tuple(want), abs=1e-12)
+        want_d = np.quantile((a - b)[idx].mean(axis=1), [0.025, 0.975])
+        mean, lo, hi = paired_bootstrap_diff(a, b, seed=seed)
+        assert (lo, hi) == pytest.approx(tuple(want_d), abs=1e-12) and mean == pytest.approx((a - b).mean())
+    # degenerate vectors keep a defined interval: one question, or every answer right
+    assert bootstrap_ci([1.0]) == (1.0, 1.0) and bootstrap_ci([1, 1, 1, 1]) == (1.0, 1.0)
+    assert paired_bootstrap_diff([1], [0]) == (1.0, 1.0, 1.0)

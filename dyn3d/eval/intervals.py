@@ -8,8 +8,10 @@
   seeds). A CI over questions treats the trained models as fixed; this one asks whether another seed
   would give the same answer, which a few seeds often cannot say.
 
-Both are seeded and deterministic: the same inputs and seed give the same interval on every
-machine (numpy's ``default_rng``).
+The bootstrap CIs are :func:`scipy.stats.bootstrap` with ``method="percentile"`` (``paired=True``
+for the difference), seeded through numpy's ``default_rng``: the same inputs and seed give the
+same interval on every machine. (The percentile method is the one dyn3d reports; scipy's default
+BCa would widen or shift small-sample intervals and fails on all-equal vectors, e.g. 100 % accuracy.)
 """
 
 from __future__ import annotations
@@ -28,9 +30,24 @@ def _check(level: float, n_boot: int) -> None:
         raise ValueError(f"bootstrap: n_boot must be >= 1, got {n_boot!r}")
 
 
-def _percentiles(boot: np.ndarray, level: float) -> tuple[float, float]:
-    lo, hi = np.quantile(boot, [(1 - level) / 2, 1 - (1 - level) / 2])
-    return float(lo), float(hi)
+def _mean(x: np.ndarray, axis: int = -1) -> np.ndarray:
+    return x.mean(axis=axis)
+
+
+def _mean_diff(x: np.ndarray, y: np.ndarray, axis: int = -1) -> np.ndarray:
+    return (x - y).mean(axis=axis)
+
+
+def _percentile_bootstrap(samples: tuple[np.ndarray, ...], statistic, *, n_boot: int, seed: int, level: float,
+                          paired: bool = False) -> tuple[float, float]:
+    from scipy.stats import bootstrap
+
+    if samples[0].size == 1:  # every resample is the one item (scipy asks for two or more)
+        value = float(statistic(*(x[None] for x in samples))[0])
+        return value, value
+    res = bootstrap(samples, statistic, n_resamples=n_boot, confidence_level=level, method="percentile",
+                    paired=paired, vectorized=True, rng=np.random.default_rng(seed))
+    return float(res.confidence_interval.low), float(res.confidence_interval.high)
 
 
 def bootstrap_ci(
@@ -45,16 +62,14 @@ def bootstrap_ci(
         >>> lo, hi = bootstrap_ci([1, 0] * 50)
         >>> 0.39 < lo < 0.5 < hi < 0.61
         True
-        >>> bootstrap_ci([1, 1, 1])
-        (1.0, 1.0)
+        >>> bootstrap_ci([1, 1, 1]), bootstrap_ci([0.5])
+        ((1.0, 1.0), (0.5, 0.5))
     """
     _check(level, n_boot)
     x = np.asarray(values, dtype=np.float64)
     if x.size == 0:
         raise ValueError("bootstrap_ci: no values")
-    rng = np.random.default_rng(seed)
-    idx = rng.integers(0, x.size, size=(n_boot, x.size))
-    return _percentiles(x[idx].mean(axis=1), level)
+    return _percentile_bootstrap((x,), _mean, n_boot=n_boot, seed=seed, level=level)
 
 
 def paired_bootstrap_diff(
@@ -84,11 +99,8 @@ def paired_bootstrap_diff(
         raise ValueError(f"paired_bootstrap_diff: {x.size} values against {y.size}; align them by question")
     if x.size == 0:
         raise ValueError("paired_bootstrap_diff: no values")
-    d = x - y
-    rng = np.random.default_rng(seed)
-    idx = rng.integers(0, d.size, size=(n_boot, d.size))
-    lo, hi = _percentiles(d[idx].mean(axis=1), level)
-    return float(d.mean()), lo, hi
+    lo, hi = _percentile_bootstrap((x, y), _mean_diff, n_boot=n_boot, seed=seed, level=level, paired=True)
+    return float((x - y).mean()), lo, hi
 
 
 def replicate_t_interval(values: Sequence[float], *, level: float = 0.95) -> tuple[float, float, float]:

@@ -139,3 +139,28 @@ def test_a_question_longer_than_the_context_is_a_failed_row(tmp_path, tiny_vlm_d
     assert "exceeds the model's context of 2048 tokens" in res["q00001"]["error"]
     assert not res["q00000"].get("error") and not res["q00002"].get("error")
     assert s["failed"] == 1 and s["total"] == 2
+
+
+def _shard_scene(out: Path, sid: str, digest: str) -> None:
+    d = out / "scenes" / sid
+    d.mkdir(parents=True)
+    rows = [dict(r, id=f"{sid}_{r['id']}", scene_id=sid, type_id=r["type_name"], dimension="kinematic",
+                 trajectory_type="linear") for r in synthetic_rows(4)]  # fmt: skip
+    (d / "questions.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    (d / "DONE.json").write_text(json.dumps({"scene_id": sid, "config_sha256": digest}))
+
+
+def test_bench_merge_refuses_shards_built_with_different_settings(tmp_path, capsys):
+    out = tmp_path / "build"
+    _shard_scene(out, "s0", "aaaa1111")
+    _shard_scene(out, "s1", "aaaa1111")
+    assert main(["bench", "merge", "--out", str(out)]) == 0  # one build's shards merge
+    merged = (out / "questions.jsonl").read_bytes()
+    assert merged.count(b"\n") == 8
+    _shard_scene(out, "s2", "bbbb2222")  # a shard of a build with another seed / k / sampler
+    capsys.readouterr()
+    rc = main(["bench", "merge", "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1, err
+    assert "different settings" in err[0] and "aaaa1111: s0, s1" in err[0] and "bbbb2222: s2" in err[0]
+    assert (out / "questions.jsonl").read_bytes() == merged  # the earlier merge is kept as it was

@@ -185,24 +185,26 @@ def write_gsplat(root: Path, g: Splat, c2w: np.ndarray, names: list[str], K: np.
     return root
 
 
-def write_room_captures(room_dir: Path, out: Path) -> dict[str, Path]:
+def write_room_captures(room_dir: Path, out: Path, *, layouts=("inria", "nerfstudio", "gsplat", "gsplat_text"),
+                        names: dict[str, str] | None = None) -> dict[str, Path]:
     """The room of ``room_dir`` (a :func:`dyn3d.scenes.make_room` folder) as an INRIA, a nerfstudio and
-    a gsplat capture (binary and text COLMAP), each folder named like the room (the scene id)."""
+    a gsplat capture (binary and text COLMAP), under ``out/<layout>/<name>`` (default name: the room's)."""
     from dyn3d.scenes import load_scene
 
     scene = load_scene(room_dir)
     C = capture_frame()
     g = move_splat(C, room_world_splat(scene))
     c2w = move_poses(C, scene.capture_c2w)
-    names = [f"frame_{i:05d}" for i in range(len(c2w))]
+    cams = [f"frame_{i:05d}" for i in range(len(c2w))]
     K, w, h = scene.intrinsics.K, scene.intrinsics.width, scene.intrinsics.height
-    sid = room_dir.name
-    return {
-        "inria": write_inria(out / "inria" / sid, g, c2w, names, K, w, h),
-        "nerfstudio": write_nerfstudio(out / "nerfstudio" / sid, g, c2w, names, K, w, h),
-        "gsplat": write_gsplat(out / "gsplat" / sid, g, c2w, names, K, w, h),
-        "gsplat_text": write_gsplat(out / "gsplat_text" / sid, g, c2w, names, K, w, h, binary=False),
+    folder = {k: out / k / (names or {}).get(k, room_dir.name) for k in layouts}
+    writers = {
+        "inria": lambda p: write_inria(p, g, c2w, cams, K, w, h),
+        "nerfstudio": lambda p: write_nerfstudio(p, g, c2w, cams, K, w, h),
+        "gsplat": lambda p: write_gsplat(p, g, c2w, cams, K, w, h),
+        "gsplat_text": lambda p: write_gsplat(p, g, c2w, cams, K, w, h, binary=False),
     }
+    return {k: writers[k](folder[k]) for k in layouts}
 
 
 def garden_splat(path: Path, box: float = 2.0, max_points: int = 20_000) -> tuple[Splat, np.ndarray, np.ndarray, int, int]:

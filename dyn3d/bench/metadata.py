@@ -372,6 +372,9 @@ def build_metadata(
     }
     if include_poses:
         meta["camera_to_world"] = poses.tolist()
+    world = getattr(scene, "world", None)
+    if world:  # a capture's metric scale and frame (dyn3d.scenes.captures): additive, schema 1
+        meta["world"] = dict(world)
     return meta
 
 

@@ -107,9 +107,10 @@ class VideoEvidence:
 
     @classmethod
     def from_files(
-        cls, pose_json: str | Path, segments_anno: str | Path, depth_maps: Mapping[int, np.ndarray] | None = None
+        cls, pose_json: str | Path, segments_anno: str | Path | None, depth_maps: Mapping[int, np.ndarray] | None = None
     ) -> VideoEvidence:
-        """Read a ``video_<trajectory>.json`` pose file (geometry.md §5.6) and a ``segments_anno.json``."""
+        """Read a ``video_<trajectory>.json`` pose file (geometry.md §5.6) and a ``segments_anno.json``
+        (None: a scene without annotations, e.g. a capture; no boxes)."""
         path = Path(pose_json)
         with path.open("r", encoding="utf-8") as fh:
             data = json.load(fh)
@@ -117,7 +118,8 @@ class VideoEvidence:
             c2w = np.array([f["camera_to_world"] for f in data["frames"]], dtype=np.float64)
             intr = data["intrinsics"]
             return cls(c2w, float(data["fps"]), int(data["width"]), int(data["height"]), float(intr["fx"]),
-                       float(intr["fy"]), float(intr["cx"]), float(intr["cy"]), load_boxes(segments_anno), depth_maps)
+                       float(intr["fy"]), float(intr["cx"]), float(intr["cy"]),
+                       [] if segments_anno is None else load_boxes(segments_anno), depth_maps)
         except (KeyError, TypeError, ValueError) as exc:
             raise ValueError(f"{path}: cannot read poses/intrinsics ({exc!r})") from exc
 

@@ -214,6 +214,11 @@ def stats_markdown(s: Mapping[str, Any]) -> str:
                 lines.append(f"| {k} | {c['n']} | {c['accuracy']} | {c['chance']} |")
         o = tp["overall"]
         lines.append(f"| all | {o['n']} | {o['accuracy']} | {o['chance']} |")
+    skipped = s.get("skipped_types")
+    if skipped:  # {type: {reason: [scene, ...]}}: types a scene could not answer (captures: no annotations)
+        lines += ["", "## Question types not built", "", "| type | scenes | reason |", "|---|---|---|"]
+        for k in sorted(skipped, key=_type_key):
+            lines += [f"| {k} | {len(sc)} | {why} |" for why, sc in sorted(skipped[k].items())]
     if s.get("extra"):
         lines += ["", "## Extra training types (not in the benchmark)", "", "| type | questions |", "|---|---|"]
         lines += [f"| {k} | {v} |" for k, v in s["extra"].items()]

@@ -4,6 +4,7 @@ Examples::
 
     dyn3d bench build --synthetic 3 --out bench_out            # embedded rooms, no download
     dyn3d bench build --scenes data/scannetpp/data --out OUT --shard 0/4
+    dyn3d bench build --captures my_3dgs_runs/ --metres-per-unit 0.42 --out OUT   # INRIA / nerfstudio / gsplat
     dyn3d bench build --synthetic 1 --out OUT --frame-sets se3fps --frame-sets mine=my_pkg.samplers:MySampler
     dyn3d bench merge --out OUT
     dyn3d bench export --out OUT --split split.json             # Dyn-3D-Instruct RL/SFT rows
@@ -24,6 +25,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("build", help="render counterfactual videos, write frames, metadata, questions")
     p.add_argument("--scenes", nargs="+", default=[], metavar="DIR",
                    help="scene directories or folders of scene directories (ScanNet++ layout + splatfacto run)")
+    p.add_argument("--captures", nargs="+", default=[], metavar="DIR",
+                   help="Gaussian-splatting captures or folders of them: INRIA 3DGS outputs (cameras.json), nerfstudio "
+                        "splatfacto exports (splat.ply + transforms.json + dataparser_transforms.json) or gsplat "
+                        "simple_trainer runs (ckpts/ + sparse/0); kinematic and trajectory questions only; needs a "
+                        "metric scale (docs/scenes.md section 5)")
+    p.add_argument("--metres-per-unit", type=float, default=None, metavar="X",
+                   help="--captures: metres per capture unit (COLMAP's units for INRIA and gsplat)")
+    p.add_argument("--known-distance", nargs=3, default=None, metavar=("CAMERA_A", "CAMERA_B", "METRES"),
+                   help="--captures: the true distance between two capture cameras (image names), instead of "
+                        "--metres-per-unit")
+    p.add_argument("--up", default=None, metavar="X,Y,Z",
+                   help="--captures: the up direction in capture coordinates (default: the cameras' mean up vector)")
+    p.add_argument("--floor", type=float, default=None, metavar="H",
+                   help="--captures: the floor's height along the up direction, capture units (default: the 1st "
+                        "percentile of the splat's heights)")
     p.add_argument("--synthetic", type=int, default=0, metavar="N",
                    help="also make N embedded scenes (seeds 0..N-1, or from --synthetic-seed; a mix of rooms, "
                         "apartments, corridors and halls) under OUT/rooms")
@@ -130,8 +146,9 @@ def _run_build(args: argparse.Namespace) -> int:
         # the default mix of kinds: room, apartment, corridor, hall by seed (docs/scenes.md)
         scenes += make_synthetic_scenes(args.synthetic, rooms, first_seed=args.synthetic_seed,
                                         kind=args.synthetic_kind, num_gaussians=args.room_gaussians)
+    scenes += _capture_scenes(args)
     if not scenes:
-        raise ValueError("give --scenes DIR... and/or --synthetic N")
+        raise ValueError("give --scenes DIR..., --captures DIR... and/or --synthetic N")
     cfg = BuildConfig(
         width=args.width, height=args.height, fps=args.fps, k=args.k, alpha=args.alpha,
         frame_sets=frame_sets,
@@ -161,6 +178,46 @@ def _run_build(args: argparse.Namespace) -> int:
         for traj, why in types.items():
             print(f"  no {traj} video in {sid}: {why}")
     return 1 if report.failed else 0
+
+
+def capture_options(args: argparse.Namespace) -> object:
+    """The :class:`~dyn3d.scenes.captures.CaptureOptions` of ``--metres-per-unit`` / ``--known-distance``
+    / ``--up`` / ``--floor`` (shared with ``dyn3d scene inspect``)."""
+    from dyn3d.scenes.captures import CaptureOptions
+
+    kd = None
+    if args.known_distance is not None:
+        a, b, metres = args.known_distance
+        try:
+            kd = (a, b, float(metres))
+        except ValueError:
+            raise ValueError(f"--known-distance: METRES must be a number, got {metres!r}") from None
+    up = None
+    if args.up is not None:
+        try:
+            up = tuple(float(x) for x in args.up.split(","))
+        except ValueError:
+            raise ValueError(f"--up must be X,Y,Z, got {args.up!r}") from None
+    return CaptureOptions(args.metres_per_unit, kd, up, args.floor)  # type: ignore[arg-type]
+
+
+def _capture_scenes(args: argparse.Namespace) -> list:
+    """One ``OUT/captures/<id>/capture.json`` scene folder per ``--captures`` capture."""
+    from pathlib import Path
+
+    from dyn3d.scenes.captures import discover_captures, write_capture_spec
+
+    opts = capture_options(args)
+    if not args.captures:
+        if any(v is not None for v in (args.metres_per_unit, args.known_distance, args.up, args.floor)):
+            raise ValueError("--metres-per-unit, --known-distance, --up and --floor apply to --captures only")
+        return []
+    caps = discover_captures(args.captures)
+    if not opts.has_scale:  # type: ignore[attr-defined]
+        raise ValueError(f"--captures: no metric scale for {len(caps)} capture(s) ({', '.join(c.name for c in caps[:3])}"
+                         f"{', ...' if len(caps) > 3 else ''}): give --metres-per-unit X or --known-distance CAMERA_A "
+                         "CAMERA_B METRES (kinematic answers are in metres)")
+    return [write_capture_spec(c, Path(args.out) / "captures", opts) for c in caps]  # type: ignore[arg-type]
 
 
 def run_merge(args: argparse.Namespace) -> int:

@@ -1,4 +1,5 @@
-"""``dyn3d scene make`` / ``dyn3d scene inspect``: embedded synthetic rooms and scene summaries."""
+"""``dyn3d scene make`` / ``dyn3d scene inspect``: embedded synthetic rooms and scene summaries (ScanNet++
+scenes and Gaussian-splatting captures)."""
 
 from __future__ import annotations
 
@@ -27,9 +28,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     q = subparsers.add_parser(
         "inspect",
-        help="load a scene directory (ScanNet++ layout) and print its objects and skips",
+        help="load a scene directory (ScanNet++ layout) or a capture (INRIA, nerfstudio, gsplat) and print a summary",
     )
     q.add_argument("scene_dir", nargs="+", metavar="SCENE_DIR")
+    q.add_argument("--metres-per-unit", type=float, default=None, metavar="X",
+                   help="captures: metres per capture unit (shows the metric world)")
+    q.add_argument("--known-distance", nargs=3, default=None, metavar=("CAMERA_A", "CAMERA_B", "METRES"),
+                   help="captures: the true distance between two capture cameras, instead of --metres-per-unit")
+    q.add_argument("--up", default=None, metavar="X,Y,Z", help="captures: up in capture coordinates")
+    q.add_argument("--floor", type=float, default=None, metavar="H", help="captures: floor height along up")
     q.add_argument("--preview", metavar="PNG", default=None,
                    help="write a preview PNG (single scene only)")  # fmt: skip
     q.set_defaults(func=run_inspect)
@@ -53,9 +60,18 @@ def run_make(args: argparse.Namespace) -> int:
 
 
 def run_inspect(args: argparse.Namespace) -> int:
+    from dyn3d.cli.bench_build import capture_options
     from dyn3d.scenes import load_scenes
+    from dyn3d.scenes.captures import describe_capture, is_capture_dir
 
-    scenes, failures = load_scenes(args.scene_dir)
+    captures = [d for d in args.scene_dir if is_capture_dir(d)]
+    scenes, failures = load_scenes([d for d in args.scene_dir if d not in captures])
+    opts = capture_options(args)
+    for d in captures:
+        try:
+            print("\n".join(describe_capture(d, opts)))
+        except (ValueError, OSError) as exc:
+            failures[str(d)] = f"{type(exc).__name__}: {exc}"
     for scene in scenes:
         lo, hi = scene.bounds
         print(f"{scene.scene_id} ({scene.root})")

@@ -37,6 +37,7 @@ from dyn3d.scenes.captures.source import (
     load_capture_spec,
     write_capture_spec,
 )
+from dyn3d.scenes.captures.summary import describe_capture, is_capture_dir
 
 __all__ = [
     "CAPTURE_SKIPPED_TYPES",
@@ -49,8 +50,10 @@ __all__ = [
     "MissingScaleError",
     "RawCapture",
     "capture_inputs_digest",
+    "describe_capture",
     "detect_layout",
     "discover_captures",
+    "is_capture_dir",
     "is_capture_spec",
     "load_any_scene",
     "load_capture",

@@ -142,3 +142,16 @@ def test_the_helpers(tmp_path):
         open_inside(root, "link_out", source="t")
     with pytest.raises(UnsafePathError, match="is a symbolic link"):
         open_no_follow(root / "link_in", os.O_RDONLY, source="t")
+
+
+def test_a_metadata_file_linking_out_of_the_root_is_refused(tmp_path, capsys):
+    outside = tmp_path / "elsewhere.json"
+    outside.write_text('{"fps": 30, "secret": "do not read"}')
+    _jpeg(tmp_path / "bench" / "frames" / "s" / "video_fast" / "frame_0000.jpg")
+    meta = tmp_path / "bench" / "metadata" / "s"
+    meta.mkdir(parents=True)
+    (meta / "video_fast.meta.json").symlink_to(outside)
+    data = _bench(tmp_path, [_row(0)])
+    rc, err = _eval(data, tmp_path / "out", capsys)
+    assert rc == 2 and len(err) == 1, err
+    assert "metadata of s" in err[0] and "leaves its root" in err[0]

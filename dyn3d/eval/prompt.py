@@ -168,7 +168,8 @@ class _MetaCache:
         if key not in self.cache:
             found = None
             for name in (f"video_{traj}.meta.json", f"video_{traj}.json", f"{traj}.json"):
-                p = self.root / scene / name
+                # scene and traj are safe components; the file itself may still be a link out
+                p = resolve_inside(self.root, scene, name, source=f"metadata of {scene}", field=None)
                 if p.is_file():
                     try:
                         found = json.loads(p.read_text(encoding="utf-8"))

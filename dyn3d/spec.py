@@ -20,6 +20,7 @@ Example:
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Sequence
 
 __all__ = [
@@ -60,9 +61,17 @@ __all__ = [
     "FRAME_SETS",
     "DEFAULT_FRAME_SET",
     "NUM_KEYFRAMES",
+    "VIDEO_FPS",
+    "SE3FPS_ALPHA",
+    "MAX_PIXELS",
+    "RL_MAX_PIXELS",
+    "ANSWER_REWARD_WEIGHT",
+    "FORMAT_REWARD_WEIGHT",
+    "KINEMATIC_REWARD_WEIGHT",
     "SH_C0",
     "BACKGROUND_ALPHA",
     "bin_index",
+    "check_fps",
     "delta_d_bucket",
 ]
 
@@ -192,6 +201,22 @@ FRAME_SETS: tuple[str, ...] = ("se3fps", "uniform", "flow")
 DEFAULT_FRAME_SET = "se3fps"
 #: Keyframes per video (k = 8) [paper].
 NUM_KEYFRAMES = 8
+#: Frame rate of the trajectory videos, frames per second (geometry.md §5) [paper]. Check a rate
+#: with :func:`check_fps`.
+VIDEO_FPS = 30.0
+#: SE(3)-FPS translation weight α: d = α·(translation) + (1 − α)·(rotation) (geometry.md §4) [paper].
+SE3FPS_ALPHA = 0.7
+
+# ------------------------------------------------------------------------------ models and reward
+#: Pixel budget per frame of the VLM's image processor in evaluation and SFT: 200,704 = 256·28²
+#: (256 visual tokens of Qwen2.5-VL's 28-pixel merged patches) [code].
+MAX_PIXELS = 200_704
+#: The same budget in RL rollouts: 100,352 = 128·28² [code].
+RL_MAX_PIXELS = 100_352
+#: Weights of R = 1.0·R_ans + γ·R_fmt + λ·R_kin: γ = λ = 0.1; λ = 0 is Base GSPO (rl.md §2) [paper].
+ANSWER_REWARD_WEIGHT = 1.0
+FORMAT_REWARD_WEIGHT = 0.1
+KINEMATIC_REWARD_WEIGHT = 0.1
 
 # ------------------------------------------------------------------------------ formats
 #: Degree-0 real spherical-harmonics basis constant, 1 / (2√π): the 3DGS PLY colour encoding.
@@ -213,6 +238,30 @@ def bin_index(value: float, thresholds: Sequence[float]) -> int:
     """
     v = abs(float(value))
     return sum(1 for t in thresholds if v >= t)
+
+
+def check_fps(value: object, name: str = "fps") -> float:
+    """``value`` as a frame rate (a finite number > 0, not a bool), else a one-line ``ValueError``.
+
+    ``name`` says what is checked, e.g. ``"fps"`` for an argument or ``"poses.json: field 'fps'"``
+    for a file's field: the message reads ``"<name> = <value>: ..."``.
+
+    Example:
+        >>> check_fps(30)
+        30.0
+        >>> check_fps(0, "x.json: field 'fps'")
+        Traceback (most recent call last):
+        ...
+        ValueError: x.json: field 'fps' = 0: must be > 0
+    """
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise ValueError(f"{name} = {value!r}: expected a number")
+    v = float(value)
+    if not math.isfinite(v):
+        raise ValueError(f"{name} = {value!r}: must be finite")
+    if v <= 0:
+        raise ValueError(f"{name} = {value!r}: must be > 0")
+    return v
 
 
 def delta_d_bucket(value: float) -> float:

@@ -11,7 +11,6 @@ centres ``t_0 … t_{N-1}`` and rotations ``R_0 … R_{N-1}`` (camera-to-world, 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, fields
 from typing import Literal
 
@@ -27,6 +26,8 @@ from dyn3d.spec import (
     MIN_TRANSLATION_M,
     MOTION_TRUTH_DECIMALS,
     STRAIGHT_RATIO,
+    VIDEO_FPS,
+    check_fps,
 )
 
 from .se3 import as_poses, geodesic_angle, validate_poses
@@ -143,7 +144,7 @@ class TrajectoryStats:
         return out
 
 
-def trajectory_stats(c2w: Tensor, fps: float = 30.0, *, validate: bool = True) -> TrajectoryStats:
+def trajectory_stats(c2w: Tensor, fps: float = VIDEO_FPS, *, validate: bool = True) -> TrajectoryStats:
     """Kinematic statistics of camera trajectories (computed in float64, without gradients).
 
     Args:
@@ -168,8 +169,7 @@ def trajectory_stats(c2w: Tensor, fps: float = 30.0, *, validate: bool = True) -
         (360.0, 0.0)
     """
     c2w = as_poses(c2w, "c2w")
-    if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
-        raise ValueError(f"fps must be a positive finite number, got {fps!r}")
+    fps = check_fps(fps)
     n = c2w.shape[-3]
     if n == 0:
         raise ValueError("c2w: a trajectory needs at least one frame, got N = 0")
@@ -215,7 +215,7 @@ def motion_type(
     *,
     min_translation: float = MIN_TRANSLATION_M,
     min_rotation: float = MIN_ROTATION_DEG,
-    fps: float = 30.0,
+    fps: float = VIDEO_FPS,
 ) -> MotionType:
     """Classify a trajectory as rotation-, translation-dominated or mixed (benchmark B17).
 
@@ -254,7 +254,7 @@ def trajectory_shape(
     straight_ratio: float = STRAIGHT_RATIO,
     loop_ratio: float = LOOP_RATIO,
     loop_min_length: float = LOOP_MIN_LENGTH_M,
-    fps: float = 30.0,
+    fps: float = VIDEO_FPS,
 ) -> TrajectoryShape:
     """Classify the spatial shape of a trajectory (benchmark B18), on the 6-decimal stored values.
 

@@ -16,6 +16,7 @@ from typing import Any
 import torch
 
 from dyn3d.io.poses import read_camera_path, read_poses_json, write_camera_path, write_poses_json
+from dyn3d.spec import VIDEO_FPS
 
 from .se3 import as_array, opencv_to_opengl, opengl_to_opencv, validate_poses
 
@@ -31,7 +32,7 @@ def save_poses_json(
     path: str | os.PathLike,
     c2w: Any,
     *,
-    fps: float = 30.0,
+    fps: float = VIDEO_FPS,
     width: int | None = None,
     height: int | None = None,
     intrinsics: Mapping[str, float] | None = None,
@@ -80,7 +81,7 @@ def save_camera_path(
     height: int,
     fy: float | None = None,
     fov_deg: float | None = None,
-    fps: float = 30.0,
+    fps: float = VIDEO_FPS,
     transform: Any = None,
     scale: float = 1.0,
 ) -> dict[str, Any]:

@@ -28,6 +28,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from dyn3d.spec import VIDEO_FPS, check_fps
+
 from .se3 import validate_poses
 
 __all__ = [
@@ -190,7 +192,7 @@ def embodied_joint_trajectory(
     scene_max: Any,
     *,
     num_frames: int = 300,
-    fps: float = 30.0,
+    fps: float = VIDEO_FPS,
     seed: int = 0,
     start: Any = None,
     max_speed: float = 0.6,
@@ -224,8 +226,7 @@ def embodied_joint_trajectory(
         raise ValueError(f"scene bounds must be finite with max >= min, got {lo.tolist()}, {hi.tolist()}")
     if isinstance(num_frames, bool) or not isinstance(num_frames, (int, np.integer)) or num_frames < 1:
         raise ValueError(f"num_frames must be a positive integer, got {num_frames!r}")
-    if not fps > 0:
-        raise ValueError(f"fps must be positive, got {fps!r}")
+    fps = check_fps(fps)
     rng = np.random.default_rng(seed)
     dt = 1.0 / fps
     fx0, fy0 = lo[:2] + margin
@@ -271,7 +272,7 @@ def embodied_trajectory(
     scene_max: Any,
     *,
     num_frames: int = 300,
-    fps: float = 30.0,
+    fps: float = VIDEO_FPS,
     seed: int = 0,
     urdf: str | Path | None = None,
     camera_link: str = DEFAULT_CAMERA_LINK,

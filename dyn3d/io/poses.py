@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from dyn3d.io.atomic import atomic_write_text
+from dyn3d.spec import VIDEO_FPS, check_fps
 
 __all__ = ["write_poses_json", "read_poses_json", "write_camera_path", "read_camera_path"]
 
@@ -107,7 +108,7 @@ def write_poses_json(
     path: str | os.PathLike,
     c2w: Any,
     *,
-    fps: float = 30.0,
+    fps: float = VIDEO_FPS,
     width: int | None = None,
     height: int | None = None,
     intrinsics: Mapping[str, float] | None = None,
@@ -205,7 +206,7 @@ def write_camera_path(
     height: int,
     fy: float | None = None,
     fov_deg: float | None = None,
-    fps: float = 30.0,
+    fps: float = VIDEO_FPS,
     transform: Any = None,
     scale: float = 1.0,
 ) -> dict[str, Any]:
@@ -322,7 +323,7 @@ def read_camera_path(path: str | os.PathLike, *, transform: Any = None, scale: f
     seconds = _number(p, "seconds", data["seconds"], low=0, low_inclusive=True)
     fps = data.get("fps")
     if fps is not None:
-        fps = _number(p, "fps", fps, low=0)
+        fps = check_fps(fps, f"{p}: field 'fps'")
     frames = data["camera_path"]
     if not isinstance(frames, list) or not frames:
         raise ValueError(f"{p}: field 'camera_path' must be a non-empty list")

@@ -11,6 +11,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from dyn3d.spec import VIDEO_FPS
+
 __all__ = ["frames_to_uint8", "render_video", "available_memory_bytes"]
 
 
@@ -49,7 +51,7 @@ def render_video(
     path: str | os.PathLike | None = None,
     *,
     frame_indices: Sequence[int] | None = None,
-    fps: float = 30.0,
+    fps: float = VIDEO_FPS,
     batch_size: int = 1,
     progress: bool = True,
     return_frames: bool = True,

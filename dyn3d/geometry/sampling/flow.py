@@ -18,6 +18,7 @@ import torch
 from torch import Tensor
 
 from dyn3d.io.video import read_frames, video_frame_count
+from dyn3d.spec import NUM_KEYFRAMES
 
 from .protocol import check_k
 
@@ -126,7 +127,7 @@ class _FlowMetric:
 
 def flow_fps(
     frames: str | Path | Sequence[np.ndarray] | np.ndarray | Tensor,
-    k: int = 8,
+    k: int = NUM_KEYFRAMES,
     *,
     config: FlowFPSConfig | None = None,
     num_frames: int | None = None,

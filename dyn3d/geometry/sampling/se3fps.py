@@ -18,6 +18,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from dyn3d.spec import NUM_KEYFRAMES, SE3FPS_ALPHA
+
 from ..se3 import as_poses, validate_poses
 from . import percentile as _percentile
 from .percentile import pairwise_distance_percentile
@@ -47,8 +49,8 @@ def _fps_distances(xp: Any, coords: Any, R9: Any, j: int, d_max: float, alpha: f
 
 def se3_fps(
     c2w: Tensor,
-    k: int = 8,
-    alpha: float = 0.7,
+    k: int = NUM_KEYFRAMES,
+    alpha: float = SE3FPS_ALPHA,
     *,
     d_max_mode: Literal["percentile", "max"] = "percentile",
     percentile: float = 95.0,
@@ -139,7 +141,7 @@ class SE3FPSSampler:
         [0, 1, 19]
     """
 
-    alpha: float = 0.7
+    alpha: float = SE3FPS_ALPHA
     d_max_mode: Literal["percentile", "max"] = "percentile"
     percentile: float = 95.0
     name: str = "se3fps"

@@ -9,12 +9,14 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from dyn3d.spec import NUM_KEYFRAMES
+
 from .protocol import check_k
 
 __all__ = ["uniform_frames", "UniformSampler"]
 
 
-def uniform_frames(num_frames: int, k: int = 8) -> Tensor:
+def uniform_frames(num_frames: int, k: int = NUM_KEYFRAMES) -> Tensor:
     """Uniform keyframes ``⌊i·(N−1)/(k−1) + 0.5⌋``, ``i = 0 … k−1`` (first and last included).
 
     Integer arithmetic (no float rounding); de-duplicated; ``N ≤ k`` → all frames; ``N = 0`` → ``[]``;

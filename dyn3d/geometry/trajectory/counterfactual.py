@@ -21,7 +21,13 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from dyn3d.spec import NONLINEAR_TRAJECTORIES, ROTATION_ANGLE_BINS, ROTATION_BIN_MARGIN_DEG
+from dyn3d.spec import (
+    NONLINEAR_TRAJECTORIES,
+    ROTATION_ANGLE_BINS,
+    ROTATION_BIN_MARGIN_DEG,
+    VIDEO_FPS,
+    check_fps,
+)
 
 from ..se3 import as_array, pose_array
 from .paths import retime, smooth_path
@@ -251,7 +257,7 @@ def counterfactual_trajectories(
     scene_min: Any,
     scene_max: Any,
     *,
-    fps: float = 30.0,
+    fps: float = VIDEO_FPS,
     seed: int = 0,
     num_clusters: int = 8,
     vertices: Any = None,
@@ -316,8 +322,7 @@ def counterfactual_trajectories(
     hi = as_array(scene_max, "scene_max", (3,)).reshape(3)
     if np.any(hi < lo):
         raise ValueError(f"scene_max {hi.tolist()} is below scene_min {lo.tolist()}")
-    if not (isinstance(fps, (int, float)) and fps > 0):
-        raise ValueError(f"fps must be positive, got {fps!r}")
+    fps = check_fps(fps)
     counts = dict(TRAJECTORY_FRAMES)
     if frames:
         counts.update({str(k): int(v) for k, v in frames.items()})

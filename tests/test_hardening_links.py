@@ -155,3 +155,25 @@ def test_a_metadata_file_linking_out_of_the_root_is_refused(tmp_path, capsys):
     rc, err = _eval(data, tmp_path / "out", capsys)
     assert rc == 2 and len(err) == 1, err
     assert "metadata of s" in err[0] and "leaves its root" in err[0]
+
+
+def test_a_checkpoint_file_linking_out_is_refused(tmp_path):
+    import hashlib
+
+    from dyn3d.rl.checkpoint import verify_checkpoint
+
+    secret = tmp_path / "secret.bin"
+    secret.write_bytes(b"x" * 10)
+    ckpt = tmp_path / "run" / "checkpoint-2"
+    ckpt.mkdir(parents=True)
+    (ckpt / "trainer_state.json").write_text("{}")
+    (ckpt / "rng_state_0.pt").symlink_to(secret)
+    digest = hashlib.sha256(b"x" * 10).hexdigest()
+    files = {"trainer_state.json": {"size": 2, "sha256": hashlib.sha256(b"{}").hexdigest()},
+             "rng_state_0.pt": {"size": 10, "sha256": digest}}  # fmt: skip
+    (ckpt / "manifest.json").write_text(json.dumps({"version": 1, "step": 2, "world_size": 1, "files": files}))
+    with pytest.raises(UnsafePathError, match=r"manifest\.json: field 'files\.rng_state_0\.pt'.*leaves its root"):
+        verify_checkpoint(ckpt)
+    (ckpt / "rng_state_0.pt").unlink()
+    (ckpt / "rng_state_0.pt").write_bytes(b"x" * 10)
+    assert verify_checkpoint(ckpt)["step"] == 2  # the same checkpoint with the file itself is fine

@@ -43,6 +43,7 @@ from typing import Any
 import torch
 
 from dyn3d.io.atomic import atomic_write_text
+from dyn3d.io.paths import resolve_inside
 
 __all__ = [
     "CHECKPOINT_PREFIX",
@@ -204,7 +205,8 @@ def verify_checkpoint(ckpt: str | Path, world_size: int | None = None) -> dict[s
         if name not in files:
             raise CheckpointError(f"{ckpt}: incomplete checkpoint: {name} is not in its {MANIFEST}")
     for name, entry in files.items():
-        p = ckpt / name
+        # a manifest names its files: none may resolve outside the checkpoint (a link, a "..")
+        p = resolve_inside(ckpt, str(name), source=str(mpath), field=f"files.{name}")
         if not p.is_file():
             raise CheckpointError(f"{ckpt}: incomplete checkpoint: {name} is missing")
         size = p.stat().st_size

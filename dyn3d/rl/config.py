@@ -39,6 +39,13 @@ from dyn3d.rl.gspo import (
     LossAverage,
     RewardScale,
 )
+from dyn3d.spec import (
+    ANSWER_REWARD_WEIGHT,
+    FORMAT_REWARD_WEIGHT,
+    KINEMATIC_REWARD_WEIGHT,
+    MAX_PIXELS,
+    RL_MAX_PIXELS,
+)
 
 __all__ = [
     "TrainerConfig",
@@ -117,7 +124,7 @@ class TrainerConfig:
     )
     trust_remote_code: bool = _f(False, "forwarded to transformers (off: no code from the hub)")
     max_pixels: int | None = _f(
-        100_352, "image pixel budget per frame; None keeps the processor's (RL [code]: 100,352)"
+        RL_MAX_PIXELS, "image pixel budget per frame; None keeps the processor's (RL [code]: 100,352)"
     )
     image_processor_kwargs: dict[str, Any] | None = _f(
         None,
@@ -284,6 +291,11 @@ class GSPOConfig(TrainerConfig):
         "weight of the k3 KL to the reference policy; 0 skips the reference forward (paper: 1e-2)",
     )
     clip_ratio_dual: float | None = _f(None, "dual-clip constant > 1 such as 3.0; None = off")
+    kl_metric: bool = _f(
+        True,
+        "log the k3 KL to the reference every step even when beta = 0 (one more no-grad forward per "
+        "micro-batch; without LoRA a frozen copy of the start model); not in the paper",
+    )
     log_ratio_clamp: float = _f(20.0, "log-ratio clamp before exp ([code]: 20)")
     kl_clamp: float = _f(10.0, "per-token k3 clamp ([code]: 10)")
     advantage_eps: float = _f(1e-6, "added to the group std ([code]: 1e-6)")
@@ -292,13 +304,24 @@ class GSPOConfig(TrainerConfig):
     )
 
     # ------------------------------------------------------------------ reward
-    answer_weight: float = _f(1.0, "weight of R_ans (paper: 1.0)")
-    format_weight: float = _f(0.1, "weight γ of R_fmt (paper: 0.1)")
-    kinematic_weight: float = _f(0.1, "weight λ of R_kin (paper: 0.1; 0 = Base GSPO)")
+    answer_weight: float = _f(ANSWER_REWARD_WEIGHT, "weight of R_ans (paper: 1.0)")
+    format_weight: float = _f(FORMAT_REWARD_WEIGHT, "weight γ of R_fmt (paper: 0.1)")
+    kinematic_weight: float = _f(KINEMATIC_REWARD_WEIGHT, "weight λ of R_kin (paper: 0.1; 0 = Base GSPO)")
     strict_format: bool = _f(False, "the strict format variant (off in every shipped config)")
     field_weights: dict[str, float] | None = _f(
         None, "per-field kinematic weights (default 1 each; <= 0 drops a field)"
     )
+
+    # ------------------------------------------------------------------ validation probe
+    probe_file: str | None = _f(
+        None, "RL rows (JSONL) of a fixed validation probe; rooms the run does not train on"
+    )
+    probe_steps: int = _f(
+        0,
+        "every N optimiser steps (and at step 1) log probe/pass@1 (greedy) and probe/pass@G "
+        "(G samples); 0 = no probe (not in the paper)",
+    )
+    probe_size: int = _f(32, "probe rows used (the file's first N)")
 
     # ------------------------------------------------------------------ LoRA, bookkeeping
     lora_dropout: float = _f(0.0, "LoRA dropout (RL [code]: 0.0, the PEFT default)")
@@ -323,6 +346,10 @@ class GSPOConfig(TrainerConfig):
             self._bad("num_generations", "must be an integer >= 2 (group advantages need a std)")
         if self.warmup_steps < 0:
             self._bad("warmup_steps", "must be >= 0")
+        if not isinstance(self.probe_steps, int) or self.probe_steps < 0:
+            self._bad("probe_steps", "must be an integer >= 0 (0: no probe)")
+        if not isinstance(self.probe_size, int) or self.probe_size < 1:
+            self._bad("probe_size", "must be an integer >= 1")
         if self.temperature <= 0:
             self._bad("temperature", "must be > 0")
         if not 0 < self.top_p <= 1:
@@ -366,7 +393,7 @@ class SFTConfig(TrainerConfig):
     )
     output_dir: str = _f("outputs/sft", "checkpoints, logs and the final adapter go here")
     max_pixels: int | None = _f(
-        200_704, "image pixel budget per frame; None keeps the processor's (SFT [code]: 200,704)"
+        MAX_PIXELS, "image pixel budget per frame; None keeps the processor's (SFT [code]: 200,704)"
     )
     max_length: int = _f(4096, "prompt + answer tokens; longer samples raise")
 

@@ -191,3 +191,11 @@ def test_a_corrupt_summary_gives_one_line_naming_it(tmp_path, capsys, text):
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "summary.json" in err[0], err
     assert (out / "summary.json").read_text() == text
+
+
+def test_settings_never_store_url_credentials():
+    from dyn3d.eval.config import EvalConfig
+    from dyn3d.eval.settings import run_settings
+
+    s = run_settings(EvalConfig(), "openai:http://bob:hunter2222@10.0.0.1:8000/v1@qwen")
+    assert s["model"] == "openai:http://***@10.0.0.1:8000/v1@qwen"

@@ -21,6 +21,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from dyn3d.eval.registry import canonical_spec
 from dyn3d.io.atomic import atomic_write_json
 
 __all__ = ["SETTINGS_NAME", "run_settings", "check_settings", "fresh_folder"]
@@ -75,7 +76,8 @@ def run_settings(config: Any, model_name: str, model: Any = None) -> dict[str, A
         >>> s["model"], s["frames"], "batch_size" in s
         ('random:3', 'se3fps', False)
     """
-    out: dict[str, Any] = {"model": model_name}
+    # the spec is stored: an openai: URL's credentials never are (evaluate passes it scrubbed already)
+    out: dict[str, Any] = {"model": canonical_spec(model_name)}
     for f in dataclasses.fields(config):
         if f.name not in NOT_SETTINGS:
             out[f.name] = _plain(getattr(config, f.name))

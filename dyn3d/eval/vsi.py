@@ -20,8 +20,8 @@ from typing import Any
 from dyn3d.eval.answer_parser import parse_answer, question_options, three_line_valid
 from dyn3d.eval.config import PROTOCOL_VERSION
 from dyn3d.eval.prompt import INSTRUCTION
-from dyn3d.eval.questions import select_rows, shard_rows
-from dyn3d.eval.registry import load_model
+from dyn3d.eval.questions import select_rows
+from dyn3d.eval.registry import canonical_spec, load_model
 from dyn3d.eval.report import group_stats
 from dyn3d.eval.results import (
     done_ids,
@@ -31,7 +31,7 @@ from dyn3d.eval.results import (
     result_files,
     write_summary,
 )
-from dyn3d.eval.run import barrier, dist_env, run_queries
+from dyn3d.eval.run import barrier, dist_env, rank_rows, run_queries
 from dyn3d.io.jsonl import iter_jsonl
 from dyn3d.io.paths import resolve_inside, safe_component
 from dyn3d.models.base import Query
@@ -298,7 +298,8 @@ def evaluate_vsi(
     if isinstance(model, str):
         model_name = model_name or model
         model = load_model(model)
-    model_name = model_name or getattr(model, "name", type(model).__name__)
+    # recorded in every row and the summary: an openai: URL's credentials are scrubbed
+    model_name = canonical_spec(model_name) if model_name else getattr(model, "name", type(model).__name__)
     qpath = Path(questions) if questions else next(
         (p for p in (data / "test.jsonl", data / "vsi_bench" / "test.jsonl") if p.is_file()),
         data / "test.jsonl",
@@ -308,7 +309,7 @@ def evaluate_vsi(
     rows = select_subset(load_vsi(qpath), subset, pruned)
     rows = select_rows(rows, sample_size, seed)
     rank, world = dist_env()
-    mine = shard_rows(rows, rank, world)
+    mine = rank_rows(rows, rank, world)
     out.mkdir(parents=True, exist_ok=True)
     done = done_ids(out, RESULTS_NAME, expect={"model": model_name})
     froot = Path(frames_root) if frames_root else data / "frame_cache"

@@ -56,7 +56,7 @@ def endpoint():
     _Body.seen = []
     srv = ThreadingHTTPServer(("127.0.0.1", 0), _Body)
     srv.daemon_threads = True
-    threading.Thread(target=srv.serve_forever, daemon=True).start()
+    threading.Thread(target=srv.serve_forever, kwargs={"poll_interval": 0.02}, daemon=True).start()
     yield srv.server_address[1]
     srv.shutdown()
     srv.server_close()

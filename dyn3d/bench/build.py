@@ -172,6 +172,8 @@ def _output_summary(out: Path, report: BuildReport) -> None:
             report.built_before.append(sid)
         if d.get("skipped_trajectories"):
             report.skipped_trajectories[sid] = dict(d["skipped_trajectories"])
+        if d.get("skipped_types"):
+            report.skipped_types[sid] = dict(d["skipped_types"])
 
 
 def build_lock_name(shard: tuple[int, int] = (0, 1)) -> str:

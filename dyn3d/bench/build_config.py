@@ -193,6 +193,8 @@ class BuildReport:
         num_questions_built: benchmark questions of the scenes built by this call.
         num_questions: benchmark questions of every finished scene in the output.
         num_scenes: finished scenes in the output.
+        skipped_types: ``{scene: {type: reason}}``: question types a scene cannot answer (a capture
+            has no annotated objects, :mod:`dyn3d.scenes.captures`).
     """
 
     built: list[str] = field(default_factory=list)
@@ -205,6 +207,7 @@ class BuildReport:
     skipped_trajectories: dict[str, dict[str, str]] = field(default_factory=dict)
     num_questions_built: int = 0
     num_scenes: int = 0
+    skipped_types: dict[str, dict[str, str]] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

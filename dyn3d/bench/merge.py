@@ -104,6 +104,16 @@ def _check_one_config(done: list[Path]) -> None:
         )
 
 
+def _skipped_types(done: list[Path]) -> dict[str, dict[str, list[str]]]:
+    """``{type: {reason: [scene, ...]}}`` of the types finished scenes could not answer (captures)."""
+    out: dict[str, dict[str, list[str]]] = {}
+    for sdir in done:
+        d = json.loads((sdir / "DONE.json").read_text(encoding="utf-8"))
+        for t, why in (d.get("skipped_types") or {}).items():
+            out.setdefault(str(t), {}).setdefault(str(why), []).append(sdir.name)
+    return out
+
+
 def merge(out: str | Path) -> dict[str, Any]:
     """Collect every finished scene under ``out/scenes`` into ``questions.jsonl`` (sorted by
     ``str(id)``), ``extra_questions.jsonl``, ``stats.md`` and ``stats.json``.
@@ -144,6 +154,9 @@ def merge(out: str | Path) -> dict[str, Any]:
     stats["profile"] = _merged_profile(done)
     if info is not None:
         stats["balance"] = info
+    skipped = _skipped_types(done)
+    if skipped:
+        stats["skipped_types"] = skipped
     write_stats(stats, out)
     return stats
 

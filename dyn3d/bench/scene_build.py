@@ -64,6 +64,9 @@ def default_trajectories(
         kw["frames"] = varied
     if "translation_view_offset" not in kw:
         kw["translation_view_offset"] = scene_translation_view(get_profile(cfg.profile), scene.scene_id, cfg.seed)
+    defaults = getattr(scene, "trajectory_defaults", None)
+    if defaults is not None:  # a capture: a rotation centre in free space, the splat's support for a mesh
+        kw = {**defaults(), **kw}
     if "vertices" not in kw:
         try:  # exact scene depth along the translation direction (geometry.md §5.5)
             kw["vertices"] = np.asarray(scene.mesh.vertices, dtype=np.float64)
@@ -75,6 +78,11 @@ def default_trajectories(
     )
     for name, why in info.get("infeasible", {}).items():
         out.pop(name, None)
+        if infeasible is not None:
+            infeasible[name] = why
+    problems = getattr(scene, "trajectory_problems", None)
+    for name, why in (problems(out, k=cfg.k) if problems is not None else {}).items():
+        out.pop(name, None)  # a capture: the video leaves the splat's support
         if infeasible is not None:
             infeasible[name] = why
     if cfg.rig_trajectories:
@@ -107,10 +115,13 @@ def _render_setup(scene: Any, embedded: bool, scene_dir: Path, out: Path, cfg: B
     """The scene's Gaussians (registration-checked), render sizes and samplers; and the
     registration error (None when not checked)."""
     W, H = cfg.resolution(embedded)
+    if cfg.width is None and hasattr(scene, "render_size"):  # a capture: its own aspect ratio
+        W, H = scene.render_size(max(W, H))
     K = np.asarray(scene.intrinsics.scaled(W, H).K, dtype=np.float64)
     gaussians = scene.load_gaussians(device=cfg.device)
     reg_err = None
-    if cfg.check_registration:
+    # a capture has no mesh to register against (its cameras-see-the-splat check ran on load)
+    if cfg.check_registration and getattr(scene, "mesh_path", None) is not None:
         from dyn3d.scenes import REGISTRATION_TOLERANCE_M, registration_error
 
         reg_err = registration_error(scene, gaussians)
@@ -315,7 +326,8 @@ def build_scene(
         infeasible.update({k: f"QC failed: {v}" for k, v in acc.render_failed.items()})
         names = [n for n in names if n not in acc.render_failed]
     t0 = time.perf_counter()
-    rows, per_set = _scene_questions(acc, names, out, sid, scene_dir / "scans" / "segments_anno.json", cfg)
+    anno = getattr(scene, "annotations_path", scene_dir / "scans" / "segments_anno.json")  # None: a capture
+    rows, per_set = _scene_questions(acc, names, out, sid, anno, cfg)
     acc.clock["questions_and_qc"] = time.perf_counter() - t0
     if cfg.contact_sheets:
         from dyn3d.bench.stats import contact_sheet
@@ -330,5 +342,8 @@ def build_scene(
             "resolution": [setup.width, setup.height], "frame_sets": acc.sets, "rendered_frames": acc.counts,
             "profile": cfg.profile, "registration_error_m": None if reg_err is None else round(float(reg_err), 6),
             "workers": workers, "timings_s": {k: round(v, 3) for k, v in acc.clock.items()}}
+    if getattr(scene, "skipped_types", None):  # a capture: the types it cannot answer, with reasons
+        done["skipped_types"] = dict(scene.skipped_types)
+        done["world"] = dict(scene.world)
     _write_scene_files(out / "scenes" / sid, rows, per_set, done)
     return rows

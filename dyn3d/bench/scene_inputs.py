@@ -31,8 +31,11 @@ SYNTHETIC_MARKER = "synthetic_room.json"
 
 
 def is_scene_dir(p: Path) -> bool:
-    """Whether ``p`` is a scene directory (it holds ``scans/segments_anno.json``)."""
-    return (p / "scans" / "segments_anno.json").is_file()
+    """Whether ``p`` is a scene directory: it holds ``scans/segments_anno.json``, or the
+    ``capture.json`` of a Gaussian-splatting capture (:mod:`dyn3d.scenes.captures`)."""
+    from dyn3d.scenes.captures.source import is_capture_spec
+
+    return (p / "scans" / "segments_anno.json").is_file() or is_capture_spec(p)
 
 
 def is_embedded(scene_dir: str | Path) -> bool:
@@ -44,7 +47,10 @@ def open_scene(scene_dir: str | Path) -> tuple[Any, bool]:
     """Load one scene: ``(scene, embedded)``, a :class:`~dyn3d.scenes.Scene` and whether the
     embedded defaults (resolution, flow pass) apply."""
     from dyn3d.scenes import load_scene
+    from dyn3d.scenes.captures.source import is_capture_spec, load_capture_spec
 
+    if is_capture_spec(scene_dir):  # a capture: read where it lies, at the capture's own resolution defaults
+        return load_capture_spec(scene_dir), False
     return load_scene(Path(scene_dir)), is_embedded(scene_dir)
 
 
@@ -61,7 +67,8 @@ def discover_scenes(paths: Iterable[str | Path]) -> list[Path]:
             raise ValueError(f"--scenes: {p} is not a directory")
         cands = [p] if is_scene_dir(p) else sorted(c for c in p.iterdir() if c.is_dir() and is_scene_dir(c))
         if not cands:
-            raise ValueError(f"--scenes: {p} is neither a scene (scans/segments_anno.json) nor a folder of scenes")
+            raise ValueError(f"--scenes: {p} is neither a scene (scans/segments_anno.json, or a capture's "
+                             "capture.json) nor a folder of scenes")
         for c in cands:
             # the folder name is the scene id, a path component of every output
             safe_component(c.name, source=f"--scenes {p}", field="scene id")
@@ -94,9 +101,12 @@ def scene_inputs_digest(scene_dir: str | Path) -> str:
         ...     a != scene_inputs_digest(tmp)
         True
     """
+    from dyn3d.scenes.captures.source import capture_inputs_digest, is_capture_spec
     from dyn3d.scenes.scannetpp.files import find_splatfacto_run
 
     root = Path(scene_dir)
+    if is_capture_spec(root):  # capture.json and every file its reader reads
+        return capture_inputs_digest(root)
     files = [root / rel for rel in SCENE_INPUT_FILES if (root / rel).is_file()]
     run = find_splatfacto_run(root)
     if run is not None:

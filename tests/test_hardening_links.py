@@ -177,3 +177,25 @@ def test_a_checkpoint_file_linking_out_is_refused(tmp_path):
     (ckpt / "rng_state_0.pt").unlink()
     (ckpt / "rng_state_0.pt").write_bytes(b"x" * 10)
     assert verify_checkpoint(ckpt)["step"] == 2  # the same checkpoint with the file itself is fine
+
+
+@pytest.mark.parametrize("planted", ["scans/segments_anno.json", "splatfacto/splat.ply", "splatfacto"])
+def test_a_scene_file_linking_out_of_the_scene_is_refused(tmp_path, planted):
+    from dyn3d.scenes.scannetpp.loader import load_scene
+
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (elsewhere / "secret").write_text("{}")
+    scene = tmp_path / "scenes" / "s0"
+    (scene / "scans").mkdir(parents=True)
+    (scene / "scans" / "segments_anno.json").write_text('{"segGroups": []}')
+    if planted == "splatfacto":
+        (elsewhere / "dataparser_transforms.json").write_text("{}")
+        (scene / "splatfacto").symlink_to(elsewhere, target_is_directory=True)
+    else:
+        (scene / "splatfacto").mkdir()
+        (scene / "splatfacto" / "dataparser_transforms.json").write_text("{}")
+        (scene / planted).unlink(missing_ok=True)
+        (scene / planted).symlink_to(elsewhere / "secret")
+    with pytest.raises(UnsafePathError, match=r"^scene .*s0: field '(input file|splatfacto run)': .*leaves its root"):
+        load_scene(scene)

@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from dyn3d.io.paths import resolve_inside
 from dyn3d.io.ply import UnsupportedPlyError, read_ply_vertices
 from dyn3d.scenes.scannetpp.capture import (
     CaptureIntrinsics,
@@ -21,6 +22,8 @@ from dyn3d.scenes.scannetpp.capture import (
 from dyn3d.scenes.scannetpp.files import (
     MESH_FILE,
     SEGMENTS_ANNO_FILE,
+    TRANSFORMS_FILE,
+    TRANSFORMS_UNDISTORTED_FILE,
     SceneFormatError,
     find_splatfacto_run,
     read_json,
@@ -143,6 +146,20 @@ def _mesh_bounds(path: Path) -> np.ndarray:
     return np.stack([verts.min(0), verts.max(0)]).astype(np.float64)
 
 
+def _check_inside(root: Path, run: Path | None) -> None:
+    """Every input a scene folder gives (annotations, poses, mesh, its own splatfacto run) must
+    resolve inside it: a shared scene cannot make a build read, render or quote a file elsewhere.
+    A link to another file of the folder is fine; an explicit ``splat_run`` is the caller's own."""
+    where = f"scene {root}"
+    for rel in (SEGMENTS_ANNO_FILE, TRANSFORMS_FILE, TRANSFORMS_UNDISTORTED_FILE, MESH_FILE):
+        resolve_inside(root, rel, source=where, field="input file")
+    if run is not None:
+        rel_run = run.relative_to(root)
+        resolve_inside(root, rel_run, source=where, field="splatfacto run")
+        for f in sorted(run.rglob("*")):
+            resolve_inside(root, f.relative_to(root), source=where, field="splatfacto run")
+
+
 def load_scene(
     scene_dir: str | Path,
     *,
@@ -171,6 +188,8 @@ def load_scene(
     root = Path(scene_dir)
     if not root.is_dir():
         raise SceneFormatError(f"{root}: scene directory not found")
+    run = Path(splat_run) if splat_run is not None else find_splatfacto_run(root)
+    _check_inside(root, run if splat_run is None else None)
     skipped: Counter = Counter()
     details: list[str] = []
 
@@ -190,7 +209,6 @@ def load_scene(
     )  # fmt: skip
 
     bounds = _mesh_bounds(root / MESH_FILE)
-    run = Path(splat_run) if splat_run is not None else find_splatfacto_run(root)
     if run is not None and not (run / "dataparser_transforms.json").is_file():
         raise SceneFormatError(f"{run / 'dataparser_transforms.json'}: file not found")
     if not objects:

@@ -31,7 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from dyn3d.io.atomic import atomic_write_json
-from dyn3d.spec import TRAJECTORY_NAMES
+from dyn3d.spec import KINEMATIC_REWARD_WEIGHT, TRAJECTORY_NAMES
 
 __all__ = ["run_demo", "DEMO_MODELS", "DEMO_BASELINES", "TRAINED_LABELS"]
 
@@ -165,7 +165,7 @@ def run_demo(
     rl_file = ta._write_jsonl(rows / "rl.jsonl", rl_rows)
     sft_model = ta.train_sft(tiny, sft_file, bench, out / "train" / "sft", st, 1, progress)
     run_dir = out / "train" / "kinematic_gspo"
-    gspo_model = ta.train_gspo(sft_model, rl_file, bench, run_dir, st, 1, 0.1, progress)
+    gspo_model = ta.train_gspo(sft_model, rl_file, bench, run_dir, st, 1, KINEMATIC_REWARD_WEIGHT, progress)
     _log_stage(out, "train", time.perf_counter() - t)
 
     t = stage(5, "evaluating " + ", ".join(TRAINED_LABELS) + " (likelihood protocol; real, swapped, blank frames)")

@@ -50,6 +50,7 @@ from dyn3d.experiments.training_ablation import (
     training_rows,
 )
 from dyn3d.io.atomic import atomic_write_json, atomic_write_text
+from dyn3d.spec import KINEMATIC_REWARD_WEIGHT
 
 __all__ = ["VALIDATION_SEED", "CANDIDATES", "candidate", "sft_key", "run_candidates", "write_report", "main"]
 
@@ -133,7 +134,8 @@ def run_candidates(out: str | Path, names: Sequence[str], *, progress: bool = Fa
         untrained = _build_model(out / "untrained" / "seed_1", st, 1)
         sft = train_sft(untrained, rows / "sft.jsonl", train, out / "sft" / key, st, 1, progress)
         sft_score = _evaluate(out, val, sft, key, st, progress)
-        gspo = train_gspo(sft, rows / "rl.jsonl", train, out / "gspo" / name, st, 1, 0.1, progress)
+        gspo = train_gspo(sft, rows / "rl.jsonl", train, out / "gspo" / name, st, 1, KINEMATIC_REWARD_WEIGHT,
+                          progress)
         score = _evaluate(out, val, gspo, name, st, progress)
         rewards = [json.loads(x).get("reward") for x in
                    (out / "gspo" / name / "logs" / "metrics.jsonl").read_text().splitlines() if x.strip()]

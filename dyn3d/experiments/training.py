@@ -11,6 +11,8 @@ import os
 import shutil
 from pathlib import Path
 
+from dyn3d.spec import KINEMATIC_REWARD_WEIGHT
+
 __all__ = ["train_tiny_gspo", "train_tiny_sft"]
 
 
@@ -25,7 +27,7 @@ def train_tiny_gspo(
     out: str | Path,
     *,
     steps: int = 4,
-    kinematic_weight: float = 0.1,
+    kinematic_weight: float = KINEMATIC_REWARD_WEIGHT,
     progress: bool = True,
     seed: int = 1,
 ) -> Path:

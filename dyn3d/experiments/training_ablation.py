@@ -66,6 +66,7 @@ from pathlib import Path
 from typing import Any
 
 from dyn3d.io.atomic import atomic_write_json, atomic_write_text
+from dyn3d.spec import KINEMATIC_REWARD_WEIGHT
 
 __all__ = [
     "TRAINING_SETTING",
@@ -486,7 +487,8 @@ def _log(out: Path, key: str, seconds: float) -> None:
 #: What each arm starts from (``None``: built from the config) and its GSPO λ (``None``: no GSPO).
 _ARM_PARENT: dict[str, str | None] = {"untrained": None, "sft": "untrained", "base_gspo": "sft",
                                       "kinematic_gspo": "sft"}
-_ARM_LAMBDA: dict[str, float | None] = {"untrained": None, "sft": None, "base_gspo": 0.0, "kinematic_gspo": 0.1}
+_ARM_LAMBDA: dict[str, float | None] = {"untrained": None, "sft": None, "base_gspo": 0.0,
+                                         "kinematic_gspo": KINEMATIC_REWARD_WEIGHT}
 
 
 def _train_arm(out: Path, st: TrainingSetting, seed: int, arm: str, progress: bool) -> Path:

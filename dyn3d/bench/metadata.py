@@ -29,7 +29,9 @@ from dyn3d.spec import (
     DIRECTIONS_4,
     DIRECTIONS_8,
     MOTION_TRUTH_DECIMALS,
+    SE3FPS_ALPHA,
     TRAJECTORY_NAMES,
+    check_fps,
     delta_d_bucket,  # re-exported: docs/scenes.md names it here
 )
 
@@ -185,7 +187,7 @@ def build_metadata(
     keyframe_indices: Sequence[int],
     trajectory_type: str | None = None,
     sampler: str = DEFAULT_FRAME_SET,
-    alpha: float | None = 0.7,
+    alpha: float | None = SE3FPS_ALPHA,
     poses_file: str | None = None,
     generator: Mapping[str, Any] | None = None,
     keyframe_depths: Mapping[int, Any] | None = None,
@@ -259,8 +261,7 @@ def build_metadata(
                 f"(the standard names are {', '.join(TRAJECTORY_NAMES)})"
             )
         trajectory_type = trajectory_name
-    if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not math.isfinite(fps) or fps <= 0:
-        raise ValueError(f"fps must be a positive number, got {fps!r}")
+    check_fps(fps)
     for name, v in (("width", width), ("height", height)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v <= 0:
             raise ValueError(f"{name} must be a positive integer, got {v!r}")

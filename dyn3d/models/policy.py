@@ -27,6 +27,7 @@ from typing import Any
 
 from dyn3d.models.base import FailedResponse
 from dyn3d.models.images import load_images
+from dyn3d.spec import MAX_PIXELS
 
 __all__ = [
     "HFPolicy",
@@ -41,7 +42,7 @@ __all__ = [
 ]
 
 IMAGE_MARKER = "<image>"
-EVAL_MAX_PIXELS = 200_704  # 256 * 28 * 28 (evaluation and SFT; RL rollouts use 100,352)
+EVAL_MAX_PIXELS = MAX_PIXELS  # 256 * 28 * 28 (evaluation and SFT; RL rollouts use 100,352)
 
 Frames = Sequence[Any]  # paths or PIL images of one video, in temporal order
 Item = tuple[Any, ...]  # (frames, prompt) or (frames, prompt, response)

@@ -11,11 +11,13 @@ from torch import Tensor, nn
 from dyn3d.rl.parse import as_parsed
 from dyn3d.rl.rewards.kinematic import KinematicReward
 from dyn3d.rl.rewards.terms import AnswerReward, FormatReward
+from dyn3d.spec import ANSWER_REWARD_WEIGHT, FORMAT_REWARD_WEIGHT, KINEMATIC_REWARD_WEIGHT
 
 __all__ = ["DEFAULT_REWARD_WEIGHTS", "RewardTerm", "CompositeReward", "score_responses"]
 
 #: R = 1.0·R_ans + 0.1·R_fmt + 0.1·R_kin (γ = λ = 0.1; λ = 0 is Base GSPO)
-DEFAULT_REWARD_WEIGHTS: dict[str, float] = {"answer": 1.0, "format": 0.1, "kinematic": 0.1}
+DEFAULT_REWARD_WEIGHTS: dict[str, float] = {
+    "answer": ANSWER_REWARD_WEIGHT, "format": FORMAT_REWARD_WEIGHT, "kinematic": KINEMATIC_REWARD_WEIGHT}
 
 #: A reward term: ``(texts, batch) -> Tensor[B]`` or ``(Tensor[B], {name: Tensor[B]})``.
 RewardTerm = Callable[..., Any]

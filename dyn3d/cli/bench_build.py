@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import argparse
 
+from dyn3d.spec import NUM_KEYFRAMES, SE3FPS_ALPHA, VIDEO_FPS
+
 GROUP = "bench"
 
 
@@ -53,9 +55,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--shard", default="0/1", help="build only shard i of n, as i/n (default 0/1)")
     p.add_argument("--width", type=int, default=None, help="render width (default 1752, embedded rooms 240)")
     p.add_argument("--height", type=int, default=None, help="render height (default 1168, embedded rooms 160)")
-    p.add_argument("--fps", type=float, default=30.0, help="video frame rate (30)")
-    p.add_argument("--k", type=int, default=8, help="frames per frame set (8)")
-    p.add_argument("--alpha", type=float, default=0.7, help="SE(3)-FPS translation weight (0.7)")
+    p.add_argument("--fps", type=float, default=VIDEO_FPS, help=f"video frame rate ({VIDEO_FPS:g})")
+    p.add_argument("--k", type=int, default=NUM_KEYFRAMES, help=f"frames per frame set ({NUM_KEYFRAMES})")
+    p.add_argument("--alpha", type=float, default=SE3FPS_ALPHA, help=f"SE(3)-FPS translation weight ({SE3FPS_ALPHA:g})")
     p.add_argument("--frame-sets", action="append", default=None, metavar="SPEC",
                    help="frame sets, comma-separated or repeated: a built-in name (se3fps, uniform, flow) or "
                         "NAME=module:Class, an importable FrameSampler class made with no arguments; se3fps is required "

@@ -199,3 +199,17 @@ def test_a_scene_file_linking_out_of_the_scene_is_refused(tmp_path, planted):
         (scene / planted).symlink_to(elsewhere / "secret")
     with pytest.raises(UnsafePathError, match=r"^scene .*s0: field '(input file|splatfacto run)': .*leaves its root"):
         load_scene(scene)
+
+
+def test_training_row_images_stay_inside_the_project_root(tmp_path):
+    from dyn3d.models.images import load_images
+
+    secret = _jpeg(tmp_path / "secret.jpg", 200)
+    root = tmp_path / "bench"
+    _jpeg(root / "frames" / "s" / "video_fast" / "frame_0000.jpg")
+    (root / "frames" / "s" / "video_fast" / "frame_0001.jpg").symlink_to(secret)
+    ok = load_images(["__PROJECT_ROOT__/frames/s/video_fast/frame_0000.jpg"], root)
+    assert ok[0].size == (8, 8)
+    for bad in ("__PROJECT_ROOT__/frames/s/video_fast/frame_0001.jpg", "frames/../../secret.jpg"):
+        with pytest.raises(UnsafePathError, match="leaves its root"):
+            load_images([bad], root, where="rl_train.jsonl:3")

@@ -102,13 +102,26 @@ def resolve_image_path(path: str | Path, root: str | Path | None = None) -> Path
         '/data/f/1.jpg'
         >>> resolve_image_path("f/1.jpg", "/data").as_posix(), resolve_image_path("f/1.jpg").as_posix()
         ('/data/f/1.jpg', 'f/1.jpg')
+        >>> resolve_image_path("__PROJECT_ROOT__/../etc/x.jpg", "/data")  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        dyn3d.io.paths.UnsafePathError: image __PROJECT_ROOT__/../etc/x.jpg: path ... leaves its root /data ...
+
+    A path relative to ``root`` or under ``__PROJECT_ROOT__`` must resolve inside ``root`` (links
+    resolved); an absolute path is the row's own choice and is taken as it is.
     """
     text = str(path)
-    if root is not None:
-        text = text.replace(PROJECT_ROOT_PLACEHOLDER, str(root))
+    if root is None:
+        return Path(text)
+    rooted = PROJECT_ROOT_PLACEHOLDER in text or not Path(text).is_absolute()
+    text = text.replace(PROJECT_ROOT_PLACEHOLDER, str(root))
     p = Path(text)
-    if not p.is_absolute() and root is not None:
+    if not p.is_absolute():
         p = Path(root) / p
+    if rooted:  # a path the row places under the root must stay there (no "..", no link out)
+        from dyn3d.io.paths import resolve_inside
+
+        resolve_inside(root, p.absolute(), source=f"image {path}", field=None)
     return p
 
 

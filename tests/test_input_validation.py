@@ -238,8 +238,8 @@ def test_build_fails_a_scene_whose_every_video_shows_only_background(tmp_path):
 
 
 @pytest.mark.parametrize("flags,pattern", [
-    (["--fps", "0"], "BuildConfig.fps must be a number > 0, got 0.0"),
-    (["--fps", "-2"], "BuildConfig.fps must be a number > 0"),
+    (["--fps", "0"], "BuildConfig.fps = 0.0: must be > 0"),
+    (["--fps", "-2"], "BuildConfig.fps = -2.0: must be > 0"),
     (["--width", "0", "--height", "32"], "resolution 0x32 too small"),
 ])
 def test_build_cli_refuses_non_positive_rate_and_size(tmp_path, capsys, flags, pattern):

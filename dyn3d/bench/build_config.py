@@ -9,7 +9,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -18,7 +17,14 @@ from dyn3d.bench.frame_sets import builtin_samplers, custom_samplers, frame_set_
 from dyn3d.bench.profiles import DEFAULT_PROFILE, get_profile
 from dyn3d.bench.questions import GenerationConfig
 from dyn3d.bench.questions.base import DEFAULT_MAX_PER_VIDEO
-from dyn3d.spec import FRAME_SETS, TRAJECTORY_NAMES
+from dyn3d.spec import (
+    FRAME_SETS,
+    NUM_KEYFRAMES,
+    SE3FPS_ALPHA,
+    TRAJECTORY_NAMES,
+    VIDEO_FPS,
+    check_fps,
+)
 
 if TYPE_CHECKING:  # geometry imports torch
     from dyn3d.geometry import FrameSampler
@@ -104,9 +110,9 @@ class BuildConfig:
 
     width: int | None = None
     height: int | None = None
-    fps: float = 30.0
-    k: int = 8
-    alpha: float = 0.7
+    fps: float = VIDEO_FPS
+    k: int = NUM_KEYFRAMES
+    alpha: float = SE3FPS_ALPHA
     frame_sets: Mapping[str, FrameSampler] = field(default_factory=lambda: builtin_samplers(FRAME_SETS))
     flow_max_side: int | None = None
     flow_max_candidates: int | None = None
@@ -132,8 +138,7 @@ class BuildConfig:
             raise ValueError(f"BuildConfig: resolution {self.width}x{self.height} too small")
         if self.k < 2:
             raise ValueError(f"BuildConfig.k must be >= 2, got {self.k}")
-        if not (isinstance(self.fps, int | float) and math.isfinite(self.fps) and self.fps > 0):
-            raise ValueError(f"BuildConfig.fps must be a number > 0, got {self.fps!r}")  # --fps 0: speeds = inf
+        check_fps(self.fps, "BuildConfig.fps")  # --fps 0: speeds = inf
         if not (isinstance(self.workers, int) and self.workers >= 0):
             raise ValueError(f"BuildConfig.workers must be an integer >= 0 (0 = auto), got {self.workers!r}")
         if not 1 <= self.jpeg_quality <= 100:

@@ -26,6 +26,7 @@ from dyn3d.scenes.captures.raw import RawCapture
 from dyn3d.scenes.captures.similarity import apply_to_points, apply_to_poses, rotation_between
 from dyn3d.scenes.scannetpp.capture import CaptureIntrinsics
 from dyn3d.scenes.scannetpp.files import SceneFormatError
+from dyn3d.spec import NUM_KEYFRAMES
 
 if TYPE_CHECKING:  # pragma: no cover
     from dyn3d.render import GaussianScene
@@ -246,7 +247,7 @@ class CaptureScene:
         the rotation centre and the support points (translation depth and clearance checks)."""
         return {"center": self.center, "vertices": self.support_points}
 
-    def trajectory_problems(self, trajectories: dict[str, Any], *, k: int = 8) -> dict[str, str]:
+    def trajectory_problems(self, trajectories: dict[str, Any], *, k: int = NUM_KEYFRAMES) -> dict[str, str]:
         """``{name: reason}`` for every trajectory that leaves the splat's support: in its median
         SE(3)-FPS keyframe more than :data:`MAX_BACKGROUND_FRACTION` of the image shows no support."""
         import torch

@@ -8,6 +8,8 @@ visual-change with real, swapped and blank frames; accuracy per type B1, B3, B4,
 bootstrap CIs, pooled and per set. Writes OUT/collapse.md, OUT/collapse.csv, OUT/collapse.png, OUT/setting.json.
 Your own models beside them: `--model sft=hf:ABL/checkpoints/sft/seed_1 --model sft=hf:ABL/checkpoints/sft/seed_2
 --protocol likelihood` (one name, two replicates averaged per question; never a model trained on the held-out seeds).
+Your own Gaussian-splatting captures as the held-out set: build them with `dyn3d bench build --captures CAPTURES
+--metres-per-unit X --out BENCH` (README, docs/scenes.md §5), then `python examples/table_collapse.py --captures BENCH`.
 Logic: :mod:`dyn3d.experiments.collapse`.
 """
 

@@ -132,3 +132,24 @@ def test_a_bad_capture_fails_alone(builds, tmp_path):
     report = json.loads((tmp_path / "o" / "build_report.json").read_text())
     assert rc == 1 and report["built"] == ["room_inria"] and list(report["failed"]) == ["broken"]
     assert "sh_degree=2" in report["failed"]["broken"] and "\n" not in report["failed"]["broken"]
+
+
+@pytest.mark.timeout(900)
+def test_collapse_experiment_on_a_capture_benchmark(builds, tmp_path):
+    """examples/table_collapse.py --captures BENCH: the baselines fitted on one training room, evaluated
+    on the capture benchmark (the held-out set ``captures_<folder>``) with every frame mode."""
+    from dyn3d.experiments import collapse
+
+    out_cap, _, _ = builds
+    path = collapse.main(["--captures", str(out_cap), "--train-rooms", "1", "--rooms-per-set", "1", "--out",
+                          str(tmp_path / "col"), "--no-progress"])
+    setting = json.loads((tmp_path / "col" / "setting.json").read_text())
+    assert setting["captures"] == {"captures_out_captures": str(out_cap)} and setting["heldout_sets"] == {}
+    n = len(_rows(out_cap / "questions.jsonl"))
+    for model in collapse.MODELS:
+        for frames in collapse.FRAME_MODES:
+            rows = _rows(tmp_path / "col" / "results" / "captures_out_captures" / model / frames / "results.jsonl")
+            assert 0 < len(rows) <= n
+    assert "captures_out_captures" in path.read_text()
+    with pytest.raises(SystemExit, match="not a finished benchmark build"):
+        collapse.main(["--captures", str(tmp_path), "--out", str(tmp_path / "col2"), "--no-progress"])

@@ -179,6 +179,9 @@ def _run_build(args: argparse.Namespace) -> int:
     for sid, types in report.skipped_trajectories.items():
         for traj, why in types.items():
             print(f"  no {traj} video in {sid}: {why}")
+    for sid, skipped in report.skipped_types.items():
+        print(f"  {sid}: {len(skipped)} question types not built ({', '.join(skipped)}): no annotated objects "
+              "(reasons in build_report.json and stats.md)")
     return 1 if report.failed else 0
 
 

@@ -123,9 +123,11 @@ def _check_resume(path: Path, record: Mapping[str, Any]) -> None:
         raise ValueError(f"{path}: unreadable ({e}); use a new --out") from None
     # the baselines' runs were evaluated on the recorded types; a folder from before types were recorded has none
     keys = ("room_setting", "train_seeds", "heldout_sets", *(("types",) if isinstance(old, dict) and "types" in old else ()))
+    if "captures" in record or (isinstance(old, dict) and "captures" in old):  # the capture benchmarks evaluated
+        keys = (*keys, "captures")
     for key in keys:
-        if isinstance(old, dict) and old.get(key) != json.loads(json.dumps(record[key])):
-            raise ValueError(f"{path}: field {key!r} is {old.get(key)!r}, this run's is {record[key]!r}; "
+        if isinstance(old, dict) and old.get(key) != json.loads(json.dumps(record.get(key))):
+            raise ValueError(f"{path}: field {key!r} is {old.get(key)!r}, this run's is {record.get(key)!r}; "
                              "use a new --out (the rooms there belong to the other run)")
 
 
@@ -150,6 +152,7 @@ def run_collapse(
     protocol: str = "generate",
     progress: bool = True,
     echo: Callable[[str], None] = print,
+    captures: Sequence[str | Path] = (),
 ) -> Path:
     """Build the rooms, evaluate every model × frame mode on every held-out set, write the report.
 
@@ -158,7 +161,9 @@ def run_collapse(
     (the thresholds and priors are fitted on it), so the result can be checked across samples.
     ``models`` adds your models beside the baselines: name → model specs (``dyn3d bench eval
     --model``), several specs being replicates averaged per question; they are scored under
-    ``protocol`` (the baselines answer directly).
+    ``protocol`` (the baselines answer directly). ``captures`` adds held-out sets that are benchmarks built from
+    Gaussian-splatting captures (``dyn3d bench build --captures ... --out DIR``; each ``DIR`` is the
+    set ``captures_<DIR name>``); the baselines are still fitted on the training rooms only.
 
     Raises:
         ValueError: bad sizes, held-out seeds that overlap the training seeds or each other, an
@@ -170,7 +175,8 @@ def run_collapse(
 
     out = Path(out)
     sets = [int(s) for s in heldout_sets]
-    if train_rooms < 1 or rooms_per_set < 1 or not sets or train_seed < 0:
+    held_caps = _capture_sets(captures)
+    if train_rooms < 1 or rooms_per_set < 1 or not (sets or held_caps) or train_seed < 0:
         raise ValueError(f"collapse: need train_rooms >= 1, rooms_per_set >= 1 and a held-out set; got "
                          f"{train_rooms}, {rooms_per_set}, {sets}, train_seed {train_seed}")
     spans = [(train_seed, train_seed + train_rooms)] + [(s, s + rooms_per_set) for s in sets]
@@ -189,15 +195,19 @@ def run_collapse(
         "heldout_sets": {f"heldout_{s}": [s, s + rooms_per_set - 1] for s in sets}, "types": list(types),
         "models": list(MODELS), "frame_modes": list(FRAME_MODES), "protocol": "generate",
         "extra_models": {k: list(v) for k, v in added.items()}, "extra_protocol": protocol}
+    if held_caps:  # only then: a rooms-only run keeps the setting.json of earlier runs
+        setting_record["captures"] = {k: str(v) for k, v in held_caps.items()}
     _check_resume(out / "setting.json", setting_record)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_json(out / "setting.json", setting_record)
 
     t = time.perf_counter()
-    echo(f"[collapse] building {train_rooms} training rooms and {len(sets)} held-out sets × {rooms_per_set} rooms")
+    echo(f"[collapse] building {train_rooms} training rooms and {len(sets)} held-out sets × {rooms_per_set} rooms"
+         + (f"; held-out capture benchmarks: {', '.join(held_caps)}" if held_caps else ""))
     train = _build(out / "data" / "train", st, train_rooms, train_seed, progress)
     _check_training(train)
     held = {f"heldout_{s}": _build(out / "data" / f"heldout_{s}", st, rooms_per_set, s, progress) for s in sets}
+    held.update(held_caps)
     _log(out, "build_s", time.perf_counter() - t)
 
     t = time.perf_counter()
@@ -225,6 +235,9 @@ def run_collapse(
               f"there) and {len(sets)} held-out sets of {rooms_per_set} rooms (seeds "
               f"{', '.join(f'{s}–{s + rooms_per_set - 1}' for s in sets)}); types {', '.join(types)}; protocol "
               f"`generate`; 95 % bootstrap CIs over questions. Wall time (s): {json.dumps(timing)}.")
+    if held_caps:
+        detail += (" Held-out capture benchmarks (`dyn3d bench build --captures`): "
+                   + "; ".join(f"`{k}` = `{v}`" for k, v in held_caps.items()) + ".")
     if added:
         detail += (" Added models, scored under the `" + protocol + "` protocol (replicates averaged per question): "
                    + "; ".join(f"`{m}` = {', '.join(f'`{x}`' for x in specs)}" for m, specs in added.items()) + ".")
@@ -233,6 +246,23 @@ def run_collapse(
     return write_report(out, "collapse", "Kinematic Collapse: the visual-change shortcut on held-out rooms", setting,
                         tables, images=[("Pooled held-out accuracy per type with 95 % bootstrap CIs", plot)],
                         extra_markdown=extra)
+
+
+def _capture_sets(captures: Sequence[str | Path]) -> dict[str, Path]:
+    """``{"captures_<name>": folder}`` for benchmark folders built from captures, each checked to hold
+    questions (a folder that is not a finished build gives one line naming it)."""
+    out: dict[str, Path] = {}
+    for c in captures:
+        p = Path(c)
+        if not (p / "questions.jsonl").is_file() or not (p / "build_report.json").is_file():
+            raise ValueError(f"--captures: {p} is not a finished benchmark build (no questions.jsonl / "
+                             "build_report.json): run dyn3d bench build --captures CAPTURE_DIR... --out "
+                             f"{p} first")
+        name = f"captures_{safe_component(p.resolve().name, source='--captures', field='folder name')}"
+        if name in out:
+            raise ValueError(f"--captures: two benchmarks named {p.name!r}; rename one folder")
+        out[name] = p
+    return out
 
 
 def _check_models(models: Mapping[str, Sequence[str]] | None, protocol: str) -> dict[str, tuple[str, ...]]:
@@ -331,6 +361,10 @@ def parser() -> argparse.ArgumentParser:
                    help="how the added models are scored (default generate; the baselines answer directly)")
     p.add_argument("--types", default=None,
                    help=f"comma-separated types to evaluate (default {','.join(COLLAPSE_TYPES)})")
+    p.add_argument("--captures", action="append", default=None, metavar="BENCH_DIR",
+                   help="also evaluate on a benchmark built from Gaussian-splatting captures (dyn3d bench build "
+                   "--captures CAPTURE_DIR... --out BENCH_DIR; docs/scenes.md section 5); repeatable; without "
+                   "--heldout-seeds no held-out rooms are built")
     p.add_argument("--no-progress", action="store_true", help="no tqdm bars")
     return p
 
@@ -357,6 +391,10 @@ def main(argv: Sequence[str] | None = None) -> Path:
             size["heldout_sets"] = tuple(int(x) for x in args.heldout_seeds.split(",") if x.strip())
         except ValueError:
             raise SystemExit(f"--heldout-seeds: expected comma-separated integers, got {args.heldout_seeds!r}") from None
+    if args.captures:
+        size["captures"] = tuple(args.captures)
+        if args.heldout_seeds is None:  # the captures are the held-out sets
+            size["heldout_sets"] = ()
     types = parse_types(args.types)
     if types is not None:
         size["types"] = types

@@ -355,7 +355,55 @@ def _literal(node: ast.AST) -> object:
         return None
 
 
-def _copies(path: Path) -> Iterator[tuple[int, str]]:
+#: Defaults that are a spec constant: a parameter, a config field or a CLI flag of one of these
+#: names whose default literal equals the constant is a second home of it.
+NAMED_DEFAULTS: dict[str, tuple[str, ...]] = {
+    "fps": ("VIDEO_FPS",), "k": ("NUM_KEYFRAMES",), "alpha": ("SE3FPS_ALPHA",),
+    "max_pixels": ("MAX_PIXELS", "RL_MAX_PIXELS"),
+    "answer_weight": ("ANSWER_REWARD_WEIGHT",), "format_weight": ("FORMAT_REWARD_WEIGHT",),
+    "kinematic_weight": ("KINEMATIC_REWARD_WEIGHT",),
+}
+#: (module, name) whose default only looks like the constant: another quantity of the same value.
+NAMED_DEFAULT_LOOKALIKES: set[tuple[str, str]] = {
+    ("dyn3d.geometry.sampling.flow", "alpha"),  # the flow proxy's magnitude weight, not SE(3)-FPS's α
+}
+
+
+def _default_literal(node: ast.AST | None) -> object:
+    """The literal a default is: ``x = 8``, or the first argument / ``default=`` of a field helper
+    (``_f(8, "help")``, ``field(default=8)``); None when it is not a plain number."""
+    if isinstance(node, ast.Call):
+        kw = [k.value for k in node.keywords if k.arg == "default"]
+        node = kw[0] if kw else node.args[0] if node.args else None
+    v = _literal(node) if node is not None else None
+    return v if _is_number(v) else None
+
+
+def _named_defaults(tree: ast.Module) -> Iterator[tuple[int, str, object]]:
+    """(line, name, default) of every parameter, class field and ``add_argument`` flag named in
+    :data:`NAMED_DEFAULTS` that has a literal number as its default."""
+    for node in ast.walk(tree):
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef | ast.Lambda):
+            a = node.args
+            pos = a.posonlyargs + a.args
+            pairs = list(zip(pos[len(pos) - len(a.defaults):], a.defaults, strict=True))
+            pairs += [(x, d) for x, d in zip(a.kwonlyargs, a.kw_defaults, strict=True) if d is not None]
+            for arg, d in pairs:
+                if arg.arg in NAMED_DEFAULTS and (v := _default_literal(d)) is not None:
+                    yield d.lineno, arg.arg, v
+        elif isinstance(node, ast.ClassDef):
+            for stmt in node.body:
+                if (isinstance(stmt, ast.AnnAssign) and isinstance(stmt.target, ast.Name)
+                        and stmt.target.id in NAMED_DEFAULTS and (v := _default_literal(stmt.value)) is not None):
+                    yield stmt.lineno, stmt.target.id, v
+        elif (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr == "add_argument"
+              and node.args and isinstance(node.args[0], ast.Constant) and isinstance(node.args[0].value, str)):
+            name = node.args[0].value.lstrip("-").replace("-", "_")
+            if name in NAMED_DEFAULTS and (v := _default_literal(node)) is not None:
+                yield node.lineno, name, v
+
+
+def _copies(path: Path, module: str = "") -> Iterator[tuple[int, str]]:
     numbers, strings, values = _spec_values()
     edges = spec.DELTA_D_EDGES
     # Δd edges, exact or rounded to 2-6 decimals, as a sequence; the first edge alone (√0.05 is
@@ -364,6 +412,7 @@ def _copies(path: Path) -> Iterator[tuple[int, str]]:
     single = {round(edges[0], k): "DELTA_D_EDGES" for k in (4, 5, 6)}
     single |= {e: "DELTA_D_EDGES" for e in edges}
     single |= {round(spec.SH_C0, k): "SH_C0" for k in range(6, 18)}
+    single |= {float(spec.MAX_PIXELS): "MAX_PIXELS", float(spec.RL_MAX_PIXELS): "RL_MAX_PIXELS"}
     letters = {spec.ANSWER_LETTERS: "ANSWER_LETTERS", spec.OPTION_LETTERS: "OPTION_LETTERS"}
     tree = _parse(path)
     for node in ast.walk(tree):
@@ -397,6 +446,10 @@ def _copies(path: Path) -> Iterator[tuple[int, str]]:
             for name, spec_v in values.items():
                 if isinstance(spec_v, dict) and v == spec_v:
                     yield node.lineno, f"a literal copy of dyn3d.spec.{name}"
+    for line, name, v in _named_defaults(tree):
+        hits = [c for c in NAMED_DEFAULTS[name] if float(v) == float(getattr(spec, c))]  # type: ignore[arg-type]
+        if hits and (module, name) not in NAMED_DEFAULT_LOOKALIKES:
+            yield line, f"the default {name} = {v!r} (use dyn3d.spec.{hits[0]})"
     # a module-level constant named as in spec, bound to a literal: a second home of that constant
     for stmt in tree.body:
         targets = (stmt.targets if isinstance(stmt, ast.Assign)
@@ -412,7 +465,7 @@ def test_spec_constants_have_one_home():
         if module == "dyn3d.spec":
             continue
         try:
-            found = list(dict.fromkeys(_copies(path)))
+            found = list(dict.fromkeys(_copies(path, module)))
         except _Unparsable as err:
             violations.append(str(err))
             continue
@@ -436,6 +489,30 @@ def test_the_copy_check_sees_copies(tmp_path):
     )
     found = [line for line, _ in _copies(src)]
     assert sorted(set(found)) == [2, 3, 4, 5, 7], list(_copies(src))
+
+
+def test_the_copy_check_sees_spec_defaults(tmp_path):
+    # a parameter, a config field or a CLI flag named for a spec constant, with its value as a literal
+    src = tmp_path / "m.py"
+    src.write_text(
+        "def f(c2w, k=8, *, fps=30.0, alpha=0.5):\n"
+        "    plot(alpha=0.7, fps=30)\n"
+        "class C:\n"
+        "    kinematic_weight: float = _f(0.1, 'weight')\n"
+        "    max_pixels: int | None = field(default=100_352)\n"
+        "    fps: float = 24.0\n"
+        "p.add_argument('--alpha', type=float, default=0.7)\n"
+        "p.add_argument('--k', type=int, default=None)\n"
+        "BUDGET = 200_704\n"
+    )
+    got = list(_copies(src))
+    assert sorted({line for line, _ in got}) == [1, 4, 5, 7, 9], got
+    assert "the default fps = 30.0 (use dyn3d.spec.VIDEO_FPS)" in [w for _, w in got]
+    assert "the default max_pixels = 100352 (use dyn3d.spec.RL_MAX_PIXELS)" in [w for _, w in got]
+    # the flow proxy's α is another quantity that happens to be 0.7
+    src.write_text("class FlowFPSConfig:\n    alpha: float = 0.7\n")
+    assert list(_copies(src, "dyn3d.geometry.sampling.flow")) == []
+    assert [line for line, _ in _copies(src, "dyn3d.geometry.sampling.se3fps")] == [2]
 
 
 def test_the_import_check_resolves_relative_and_lazy_imports(tmp_path):

@@ -136,7 +136,12 @@ def _render_setup(scene: Any, embedded: bool, scene_dir: Path, out: Path, cfg: B
     shrink = min(1.0, side / max(W, H))
     wl, hl = max(8, round(W * shrink)), max(8, round(H * shrink))
     Kl = np.asarray(scene.intrinsics.scaled(wl, hl).K, dtype=np.float64)
-    setup = RenderSetup(gaussians, W, H, K, wl, hl, Kl, samplers, cfg.k, out, scene.scene_id, cfg.jpeg_quality)
+    # The embedded rooms' low-resolution pass holds 2-7 Gaussians per pixel, where GaussianScene's
+    # rule picks 16-px tiles; 8-px tiles render it 1.6-2.3x faster (docs/benchmarks.md, issue 23).
+    # Real scenes keep the rule (not measured there).
+    low_tile = 8 if embedded else None
+    setup = RenderSetup(gaussians, W, H, K, wl, hl, Kl, samplers, cfg.k, out, scene.scene_id, cfg.jpeg_quality,
+                        low_tile)
     return setup, reg_err
 
 

@@ -52,6 +52,7 @@ class RenderSetup:
         k: frames per set.
         out, scene_id: output root and scene id (frame files go to ``out/frames*/scene_id/``).
         jpeg_quality: JPEG quality of the frame files.
+        low_tile_size: rasterizer tile size of the low-resolution pass (None: the scene's default).
     """
 
     gaussians: Any
@@ -66,6 +67,7 @@ class RenderSetup:
     out: Path
     scene_id: str
     jpeg_quality: int
+    low_tile_size: int | None = None
 
 
 @dataclass
@@ -95,6 +97,7 @@ class VideoFrames:
 
 def render_frames(
     gaussians: Any, c2w: np.ndarray, idx: list[int], width: int, height: int, K: np.ndarray, *, depth: bool,
+    tile_size: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray | None, list[float], list[bool]]:
     """Render frames ``idx`` of a trajectory in batches of :data:`RENDER_BATCH` cameras.
 
@@ -104,6 +107,7 @@ def render_frames(
         idx: the frames to render.
         K: ``[3, 3]`` intrinsics of the ``width`` × ``height`` image.
         depth: also return the expected depth.
+        tile_size: rasterizer tile size (None: :meth:`~dyn3d.render.GaussianScene.render`'s rule).
 
     Returns:
         ``rgb [F, H, W, 3]`` uint8, ``depth [F, H, W]`` float64 (or None), and per frame its
@@ -116,10 +120,12 @@ def render_frames(
     vm = torch.linalg.inv(torch.as_tensor(c2w[idx], dtype=torch.float64)).to(dtype)
     Ks = torch.as_tensor(K, dtype=dtype)
     rgbs, deps, alpha_max, finite = [], [], [], []
+    # the dense layout: the build reads no meta, and packing it costs a search per render
+    opts: dict[str, Any] = {"packed": False} if tile_size is None else {"packed": False, "tile_size": int(tile_size)}
     with torch.no_grad():
         for s in range(0, len(idx), RENDER_BATCH):
             col, acc, _ = gaussians.render(vm[s:s + RENDER_BATCH], Ks, width, height,
-                                           render_mode="RGB+ED" if depth else "RGB")
+                                           render_mode="RGB+ED" if depth else "RGB", **opts)
             alpha_max += acc.flatten(1).amax(1).tolist()
             finite += torch.isfinite(col).flatten(1).all(1).tolist()
             rgbs.append((col[..., :3].clamp(0, 1) * 255.0 + 0.5).to(torch.uint8).cpu().numpy())
@@ -136,7 +142,7 @@ def select_frames(setup: RenderSetup, c2w: np.ndarray) -> tuple[dict[str, list[i
     n = len(c2w)
     poses = torch.as_tensor(c2w)
     lazy = LowResFrames(lambda idx: render_frames(setup.gaussians, c2w, idx, setup.low_width, setup.low_height,
-                                                  setup.low_K, depth=False)[0], n)
+                                                  setup.low_K, depth=False, tile_size=setup.low_tile_size)[0], n)
     sets: dict[str, list[int]] = {}
     for set_name, sampler in setup.samplers.items():
         lazy.expect(sampler.candidates(n))

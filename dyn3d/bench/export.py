@@ -38,6 +38,7 @@ from typing import Any
 
 from dyn3d.bench.questions.base import EXTRA_TYPES
 from dyn3d.io.atomic import atomic_write_text
+from dyn3d.io.jsonl import write_jsonl
 from dyn3d.io.paths import resolve_inside, safe_component
 from dyn3d.spec import ANSWER_LETTERS
 
@@ -338,11 +339,8 @@ def export_instruct(
     rl.sort(key=lambda x: x["sample_id"])
     sft.sort(key=lambda x: x["id"])
 
-    def dump(path: Path, items: list[dict[str, Any]]) -> None:
-        atomic_write_text(path, "".join(json.dumps(x, ensure_ascii=False) + "\n" for x in items))
-
-    dump(dest / "rl_train.jsonl", rl)
-    dump(dest / "sft_train.jsonl", sft)
+    write_jsonl(dest / "rl_train.jsonl", rl)
+    write_jsonl(dest / "sft_train.jsonl", sft)
     atomic_write_text(dest / "stats.md", instruct_stats(rl, sft))
     info = {
         "format": "dyn3d-instruct", "version": 1, "project_root": relative_root(out, dest),
@@ -351,12 +349,12 @@ def export_instruct(
     }
     # written last: an export.json names a finished export
     atomic_write_text(dest / EXPORT_INFO_NAME, json.dumps(info, indent=1) + "\n")
-    dump(out / "questions_eval.jsonl", [r for r in rows if str(r["scene_id"]) in ev])
-    dump(out / "questions_train.jsonl", [r for r in rows if str(r["scene_id"]) in train])
+    write_jsonl(out / "questions_eval.jsonl", [r for r in rows if str(r["scene_id"]) in ev])
+    write_jsonl(out / "questions_train.jsonl", [r for r in rows if str(r["scene_id"]) in train])
     for name in built_frame_sets(out):  # the sampling ablation evaluates each set's own questions
         set_rows = read_jsonl(out / f"questions_{name}.jsonl")
-        dump(out / f"questions_eval_{name}.jsonl", [r for r in set_rows if str(r["scene_id"]) in ev])
-        dump(out / f"questions_train_{name}.jsonl", [r for r in set_rows if str(r["scene_id"]) in train])
+        write_jsonl(out / f"questions_eval_{name}.jsonl", [r for r in set_rows if str(r["scene_id"]) in ev])
+        write_jsonl(out / f"questions_train_{name}.jsonl", [r for r in set_rows if str(r["scene_id"]) in train])
     return {"rl_rows": len(rl), "sft_rows": len(sft), "train_scenes": sorted(train & set(scenes)),
             "eval_scenes": sorted(ev & set(scenes)), "dest": str(dest), "split": str(split_path)}
 

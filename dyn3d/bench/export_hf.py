@@ -43,6 +43,7 @@ from pathlib import Path
 from typing import Any
 
 from dyn3d.io.atomic import atomic_write_text
+from dyn3d.io.jsonl import write_jsonl
 from dyn3d.io.paths import resolve_inside
 from dyn3d.spec import DEFAULT_FRAME_SET, FRAME_SETS
 
@@ -315,7 +316,7 @@ def export_hf(out: str | Path, dest: str | Path | None = None, *,
     counts: dict[str, int] = {}
     n_images = 0
     for fs in frame_sets:
-        lines = []
+        records = []
         for r in rows:
             idx = frame_set_indices(r, fs)
             if idx is None:
@@ -330,9 +331,9 @@ def export_hf(out: str | Path, dest: str | Path | None = None, *,
                     n_images += 1
                 link_or_copy(src, dest / fs / rel)
                 names.append(rel)
-            lines.append(json.dumps(question_record(r, fs, names), ensure_ascii=False) + "\n")
-        atomic_write_text(dest / fs / "metadata.jsonl", "".join(lines))
-        counts[fs] = len(lines)
+            records.append(question_record(r, fs, names))
+        write_jsonl(dest / fs / "metadata.jsonl", records)
+        counts[fs] = len(records)
     # the card is written last: it names the configs that are complete
     digest = export_digest(qpath)
     atomic_write_text(dest / "README.md", _card(out, frame_sets, counts, digest))

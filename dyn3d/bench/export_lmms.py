@@ -45,6 +45,7 @@ from dyn3d.bench.export_hf import (
     shared_frame_sets,
 )
 from dyn3d.io.atomic import atomic_write_text
+from dyn3d.io.jsonl import write_jsonl
 from dyn3d.spec import DEFAULT_FRAME_SET
 
 __all__ = ["LMMS_QUESTIONS", "LMMS_TASK", "export_lmms_eval", "task_yaml", "visual_function"]
@@ -212,8 +213,8 @@ def export_lmms_eval(out: str | Path, dest: str | Path | None = None, *,
     for r in rows:
         rec = question_record(r, DEFAULT_FRAME_SET, [])
         del rec["file_names"]
-        records.append(json.dumps(rec, ensure_ascii=False) + "\n")
-    atomic_write_text(dest / LMMS_QUESTIONS, "".join(records))
+        records.append(rec)
+    write_jsonl(dest / LMMS_QUESTIONS, records)
     visual_fns = "\n".join(f"def {fns[s]}(doc):\n    return _visual(doc, {s!r})\n\n" for s in frame_sets)
     agg_fns = "\n".join(
         [f"def aggregate_dimension_{d}(results):\n    return _accuracy(results, 'dimension', {d!r})\n\n"

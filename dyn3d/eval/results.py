@@ -23,6 +23,7 @@ from dyn3d.eval.answer_parser import parse_answer
 from dyn3d.eval.config import PROTOCOL_VERSION
 from dyn3d.eval.questions import question_digest
 from dyn3d.io.atomic import atomic_write_text, json_text
+from dyn3d.io.jsonl import write_jsonl
 from dyn3d.io.paths import UnsafePathError
 from dyn3d.models.base import Query
 
@@ -292,7 +293,7 @@ def merge_results(out: str | Path, name: str = RESULTS_NAME) -> list[dict[str, A
         for r in read_results(p):
             merged[str(r["id"])] = r
     rows = [merged[k] for k in sorted(merged)]
-    atomic_write_text(out / name, "".join(json.dumps(r, ensure_ascii=False) + "\n" for r in rows))
+    write_jsonl(out / name, rows, allow_nan=True)  # rows as run_queries appended them
     return rows
 
 

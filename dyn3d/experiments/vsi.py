@@ -5,7 +5,7 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
-from dyn3d.io.atomic import atomic_write_text, json_text
+from dyn3d.io.jsonl import write_jsonl
 from dyn3d.spec import ANSWER_LETTERS
 
 __all__ = ["vsi_from_benchmark"]
@@ -56,5 +56,5 @@ def vsi_from_benchmark(bench: str | Path, dest: str | Path, *, split: str = "eva
                     "question": str(r["question"]).split("\n")[0].strip(),
                     "options": [f"{ANSWER_LETTERS[k]}. {o}" for k, o in enumerate(r["options"])],
                     "ground_truth": r["correct_answer"]})
-    atomic_write_text(dest / "test.jsonl", "".join(json_text(o, indent=None) for o in out))
+    write_jsonl(dest / "test.jsonl", out)
     return dest

@@ -1,4 +1,5 @@
-"""Multi-process evaluation: two CPU ranks under torchrun (gloo) cover every question once."""
+"""Multi-process evaluation: two CPU ranks under torchrun (gloo, through accelerate's PartialState)
+cover every question once, split and synchronised by accelerate."""
 
 import os
 import socket
@@ -42,6 +43,10 @@ def test_torchrun_two_ranks_tiny_vlm(tmp_path_factory, tiny_vlm_dir, tmp_path):
     assert shards[0] and shards[1], "both ranks must have worked"
     assert not set(shards[0]) & set(shards[1])
     assert sorted(shards[0] + shards[1]) == want  # every question exactly once
+    # accelerate's split_between_processes: contiguous blocks in question order, rank 0 the larger
+    order = [str(q["id"]) for q in load_questions(bench / "questions.jsonl")]
+    half = (len(order) + 1) // 2
+    assert [[str(i) for i in s] for s in shards] == [order[:half], order[half:]]
     merged = [r["id"] for r in read_results(out / "results.jsonl")]
     assert merged == want
     assert (out / "summary.json").is_file()

@@ -6,13 +6,13 @@ The pipeline of :func:`evaluate`:
    (:mod:`dyn3d.eval.questions`);
 2. keep the requested ``types``, select rows (``sample_size``/``seed`` or ``sample_file``), expand B17 rows into option-shuffled
    variants when ``option_shuffle`` > 0 (evaluation.md §5), take this rank's shard
-   ``rows[rank::world_size]``;
+   (:func:`rank_rows`: accelerate's ``split_between_processes`` under torchrun / accelerate launch);
 3. skip ids already present in any result file under ``out`` (resume, :mod:`dyn3d.eval.results`);
 4. for each batch: pose the :class:`~dyn3d.models.base.Query` objects (:mod:`dyn3d.eval.prompt`),
    with their frames replaced by the vision ablation ``frames_mode`` (:mod:`dyn3d.eval.frames_mode`),
    ask the model (``generate``) or score each option's text (``likelihood``), parse the responses (:func:`dyn3d.eval.answer_parser.parse_answer`), append one JSON line per question
    to ``results.jsonl`` and flush — a killed run loses at most the batch in flight;
-5. with several ranks: barrier, then rank 0 merges ``shard_<i>/results.jsonl`` (de-duplicated by id,
+5. with several ranks: barrier (accelerate's ``wait_for_everyone``), then rank 0 merges ``shard_<i>/results.jsonl`` (de-duplicated by id,
    later shard wins, sorted by ``str(id)``) into ``out/results.jsonl``;
 6. write ``summary.json``, ``tables.md`` and the plots (:mod:`dyn3d.eval.report`).
 """
@@ -22,7 +22,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import functools
-import json
 import os
 import time
 from collections import Counter
@@ -48,10 +47,11 @@ from dyn3d.eval.results import (
     result_files,
 )
 from dyn3d.eval.settings import check_settings, run_settings
+from dyn3d.io.jsonl import append_jsonl
 from dyn3d.io.lock import exclusive_lock
 from dyn3d.models.base import FailedResponse, ModelUnavailableError, Query, respond
 
-__all__ = ["run_queries", "dist_env", "barrier", "evaluate", "LikelihoodScorer", "filter_types"]
+__all__ = ["run_queries", "dist_env", "barrier", "rank_rows", "evaluate", "LikelihoodScorer", "filter_types"]
 
 
 class LikelihoodScorer:
@@ -172,6 +172,7 @@ def run_queries(
             t0 = time.perf_counter()
             responses = respond(model, batch)
             dt = (time.perf_counter() - t0) / len(batch)
+            batch_rows = []
             for q, resp in zip(batch, responses):
                 r = make_row(q, resp, model_name, dt)
                 if extra_fields:
@@ -183,10 +184,10 @@ def run_queries(
                     failures = 0
                 correct += bool(r.get("is_correct"))
                 parsed += r.get("predicted_answer") is not None
-                f.write(json.dumps(r, ensure_ascii=False) + "\n")
-                written.append(r)
-            f.flush()
-            os.fsync(f.fileno())
+                batch_rows.append(r)
+            # one durable append per batch; a model's score may be -inf (likelihood), so NaN/inf pass
+            append_jsonl(f, batch_rows, allow_nan=True)
+            written.extend(batch_rows)
             if bar is not None:
                 bar.update(len(batch))
                 n = len(written)
@@ -212,25 +213,55 @@ def dist_env() -> tuple[int, int]:
         raise ValueError(f"RANK/WORLD_SIZE must be integers: {err}") from err
 
 
+def _launched(world_size: int) -> bool:
+    """Several processes with a rendezvous (torchrun, accelerate launch): a process group can form."""
+    return world_size > 1 and "MASTER_ADDR" in os.environ
+
+
+def _process_state(rank: int, world_size: int) -> Any:
+    """accelerate's ``PartialState`` of this launch, checked against ``(rank, world_size)``."""
+    try:
+        from accelerate import PartialState
+    except ImportError as err:
+        raise ValueError(f"evaluation with {world_size} processes needs accelerate: pip install "
+                         "'dyn3d[vlm]'") from err
+    import torch
+
+    # without an accelerator, accelerate forms a (gloo) group only when told it runs on CPU
+    state = PartialState(cpu=not torch.accelerator.is_available())
+    if (state.process_index, state.num_processes) != (rank, world_size):
+        raise ValueError(f"rank {rank} of {world_size} (RANK/WORLD_SIZE) disagrees with accelerate's process "
+                         f"{state.process_index} of {state.num_processes}")
+    return state
+
+
+def rank_rows(rows: Sequence[Any], rank: int, world_size: int) -> list[Any]:
+    """This rank's share of ``rows``: every row goes to exactly one rank.
+
+    Launched processes (torchrun, accelerate launch: ``MASTER_ADDR`` set) split with accelerate's
+    ``PartialState.split_between_processes`` (contiguous blocks, the first ``len % world`` ranks one
+    row more). A shard run by hand (``rank`` / ``world_size`` given, no rendezvous) takes
+    ``rows[rank::world_size]`` (:func:`dyn3d.eval.questions.shard_rows`). Either way a resume reads
+    every shard's results, so rows are never asked twice.
+
+    Example:
+        >>> rank_rows(list(range(7)), 0, 1), rank_rows(list(range(7)), 1, 3)
+        ([0, 1, 2, 3, 4, 5, 6], [1, 4])
+    """
+    if not _launched(world_size):
+        return shard_rows(rows, rank, world_size)
+    with _process_state(rank, world_size).split_between_processes(list(rows)) as mine:
+        return list(mine)
+
+
 def barrier(world_size: int) -> bool:
-    """Synchronise the ranks through torch.distributed (gloo) if a rendezvous is configured."""
+    """Wait for every rank (accelerate's ``wait_for_everyone``) when the processes were launched
+    together; ``False`` for a shard run by hand (no rendezvous: its rows are merged later)."""
     if world_size <= 1:
         return True
-    if "MASTER_ADDR" not in os.environ:
+    if not _launched(world_size):
         return False
-    import torch.distributed as dist
-
-    if not dist.is_available():
-        return False
-    if dist.is_initialized():  # e.g. accelerate already set one up
-        dist.barrier()
-        return True
-    # One sync point is all the merge needs: create a gloo group, meet, and tear it down again.
-    dist.init_process_group("gloo")
-    try:
-        dist.barrier()
-    finally:
-        dist.destroy_process_group()
+    _process_state(*dist_env()).wait_for_everyone()
     return True
 
 
@@ -318,7 +349,7 @@ def evaluate(
         ]
         if not rows:
             raise ValueError(f"option_shuffle: no question of type {sorted(wanted)} in {data}")
-    mine = shard_rows(rows, rank, world)
+    mine = rank_rows(rows, rank, world) if cfg.rank is None else shard_rows(rows, rank, world)
     check_held_out = getattr(model, "check_held_out", None)  # a fitted baseline's own test-set check
     if callable(check_held_out):
         check_held_out(rows, str(qfile))

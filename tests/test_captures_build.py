@@ -153,3 +153,14 @@ def test_collapse_experiment_on_a_capture_benchmark(builds, tmp_path):
     assert "captures_out_captures" in path.read_text()
     with pytest.raises(SystemExit, match="not a finished benchmark build"):
         collapse.main(["--captures", str(tmp_path), "--out", str(tmp_path / "col2"), "--no-progress"])
+
+
+def test_plan_only_predicts_the_built_capture_questions(builds):
+    from dyn3d.bench.plan import plan_questions
+
+    out_cap, _, _ = builds
+    cfg = BuildConfig(width=48, height=32, k=4, frame_sets=builtin_samplers(("se3fps", "uniform")), profile="all",
+                      trajectory_kwargs={"frames": FRAMES}, contact_sheets=False)
+    plan = plan_questions([out_cap / "captures"], cfg, progress=False)
+    built = {r["id"]: r["answer_text"] for r in _rows(out_cap / "questions.jsonl")}
+    assert {r["id"]: r["answer_text"] for r in plan["rows"]} == built

@@ -128,13 +128,15 @@ def plan_scene(
     import torch
 
     from dyn3d.bench.metadata import build_metadata
+    from dyn3d.bench.scene_inputs import open_scene
     from dyn3d.geometry import BUILTIN_SAMPLERS
-    from dyn3d.scenes import load_scene
 
     cfg = config or BuildConfig()
     scene_dir = Path(scene_dir)
-    scene = load_scene(scene_dir)
-    W, H = cfg.resolution((scene_dir / _SYNTHETIC_MARKER).is_file())
+    scene, embedded = open_scene(scene_dir)  # a ScanNet++ scene, an embedded room or a capture
+    W, H = cfg.resolution(embedded)
+    if cfg.width is None and hasattr(scene, "render_size"):  # a capture: its own aspect ratio, as the build
+        W, H = scene.render_size(max(W, H))
     K = np.asarray(scene.intrinsics.scaled(W, H).K, dtype=np.float64)
     trajs = {k: np.asarray(v, dtype=np.float64)
              for k, v in (trajectory_fn(scene, cfg) if trajectory_fn else _default_trajectories(scene, cfg)).items()}
@@ -143,7 +145,8 @@ def plan_scene(
     qcfg = cfg.question_config()
     metas = []
     mesh = None
-    if plan_b16 and "B16" in qcfg.types and qcfg.cap("B16") > 0:  # only then read the mesh
+    # only then read the mesh (a capture has none, and no objects to ask B16 about)
+    if plan_b16 and "B16" in qcfg.types and qcfg.cap("B16") > 0 and getattr(scene, "mesh_path", None) is not None:
         m = scene.mesh
         mesh = (np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64))
     for name in names:

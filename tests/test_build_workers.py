@@ -79,3 +79,28 @@ def test_workers_do_not_change_outputs(room, one_worker, tmp_path):
 def test_worker_count_is_checked():
     with pytest.raises(ValueError, match="workers"):
         BF.tiny_config(workers=-1)
+
+
+def test_cli_keyframes_only_and_workers(room, tmp_path, capsys):
+    from dyn3d.cli import main
+
+    base = ["bench", "build", "--scenes", str(room), "--width", "48", "--height", "32", "--trajectories", "rotation",
+            "--trajectory-frames", "rotation=16", "--no-progress"]
+    for extra, message in ((["--keyframes-only", "--frame-sets", "se3fps"], "--keyframes-only"),
+                           (["--workers", "-1"], "workers")):
+        assert main([*base, "--out", str(tmp_path / "bad"), *extra]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("dyn3d bench build: error: ") and message in err and err.count("\n") == 1, err
+    out = tmp_path / "kf"
+    assert main([*base, "--out", str(out), "--keyframes-only", "--workers", "2"]) == 0
+    videos = out / "frames" / room.name
+    assert sorted(p.name for p in out.glob("frames_*")) == ["frames_se3fps"]
+    assert len(list((videos / "video_rotation").glob("*.jpg"))) == 8  # the keyframes alone were rendered
+    assert not (out / "contact_sheets").exists()
+    assert all(set(r["frame_sets"]) == {"se3fps"} for r in _rows(out / "questions.jsonl"))
+
+
+def _rows(path: Path) -> list[dict]:
+    from dyn3d.io.jsonl import read_jsonl
+
+    return read_jsonl(path)

@@ -70,6 +70,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="add N embodied robot-rig videos rig_0..rig_{N-1} per scene (pan-tilt camera on a mobile base)")
     p.add_argument("--seed", type=int, default=0, help="seed of trajectories and questions (0)")
     p.add_argument("--device", default="cpu", help="torch device for rendering (cpu)")
+    p.add_argument("--workers", type=int, default=0, metavar="N",
+                   help="videos of a scene rendered at once, one thread each (default 0: torch's thread budget, i.e. "
+                        "the cores or OMP_NUM_THREADS; the outputs do not depend on it)")
     p.add_argument("--profile", default="paper", metavar="NAME",
                    help="question proportions: paper (default; the paper's trap and per-type rates), balanced "
                         "(no answer text above 40 %% of a stem's questions of one type; varied durations and translation views), all")
@@ -77,6 +80,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="compute the question plan from trajectories and metadata without rendering: "
                         "OUT/plan.json and OUT/plan.md (B16 from mesh depths; the flow set is left out)")
     p.add_argument("--no-contact-sheets", action="store_true", help="skip the per-video PNG contact sheets")
+    p.add_argument("--keyframes-only", action="store_true",
+                   help="only what the benchmark's questions need: the SE(3)-FPS keyframes (no uniform or flow frame "
+                        "set, so no low-resolution flow pass) and no contact sheets (README: what each output costs)")
     p.add_argument("--no-progress", action="store_true", help="no tqdm bars")
     p.set_defaults(func=run_build)
 
@@ -135,11 +141,13 @@ def _run_build(args: argparse.Namespace) -> int:
 
     from dyn3d.bench.build import BuildConfig, build, parse_frame_sets, parse_shard
     from dyn3d.bench.profiles import get_profile
-    from dyn3d.spec import FRAME_SETS
+    from dyn3d.spec import DEFAULT_FRAME_SET, FRAME_SETS
 
     shard = parse_shard(args.shard)
     get_profile(args.profile)  # an unknown name fails before any scene is made
-    frame_sets = parse_frame_sets(args.frame_sets or [",".join(FRAME_SETS)])
+    if args.keyframes_only and args.frame_sets:
+        raise ValueError("--keyframes-only builds the se3fps frame set only: leave out --frame-sets")
+    frame_sets = parse_frame_sets(args.frame_sets or [DEFAULT_FRAME_SET if args.keyframes_only else ",".join(FRAME_SETS)])
     scenes = list(args.scenes)
     if args.synthetic:
         from dyn3d.scenes.synthetic import make_synthetic_scenes
@@ -155,7 +163,7 @@ def _run_build(args: argparse.Namespace) -> int:
         width=args.width, height=args.height, fps=args.fps, k=args.k, alpha=args.alpha,
         frame_sets=frame_sets,
         trajectories=tuple(t for t in args.trajectories.split(",") if t), seed=args.seed, rig_trajectories=args.rig,
-        contact_sheets=not args.no_contact_sheets, device=args.device, profile=args.profile,
+        contact_sheets=not (args.no_contact_sheets or args.keyframes_only), device=args.device, workers=args.workers, profile=args.profile,
         trajectory_kwargs={"frames": _trajectory_frames(args.trajectory_frames)} if args.trajectory_frames else {},
     )
     if args.plan_only:

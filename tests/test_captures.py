@@ -253,3 +253,20 @@ def test_colmap_text_with_distortion_reads_pinhole_part(tmp_path):
     m = read_colmap_model(tmp_path)
     assert m.cameras[1].pinhole == (100.0, 90.0, 50.0, 40.0)
     np.testing.assert_allclose(m.camera_to_world(), c2w, atol=1e-12)
+
+
+def test_rebuild_digest_follows_the_capture_files(room, tmp_path):
+    from dyn3d.scenes.captures import capture_input_files, capture_inputs_digest, write_capture_spec
+
+    _, caps = room
+    src = _copy(caps["gsplat"], tmp_path / "cap")
+    names = sorted(p.name for p in capture_input_files(src))
+    assert names == ["cameras.bin", "ckpt_6999_rank0.pt", "images.bin", "points3D.bin"]
+    spec = write_capture_spec(src, tmp_path / "specs", CaptureOptions(metres_per_unit=METRES_PER_UNIT))
+    a = capture_inputs_digest(spec)
+    assert capture_inputs_digest(spec) == a
+    ck = next((src / "ckpts").glob("*.pt"))
+    ck.write_bytes(ck.read_bytes() + b"\0")
+    b = capture_inputs_digest(spec)
+    write_capture_spec(src, tmp_path / "specs", CaptureOptions(metres_per_unit=0.5))  # another scale
+    assert len({a, b, capture_inputs_digest(spec)}) == 3

@@ -29,7 +29,7 @@ from dyn3d.scenes.captures.similarity import apply_to_points, rotation_between
 from dyn3d.scenes.scannetpp.capture import CaptureIntrinsics
 from dyn3d.scenes.scannetpp.files import SceneFormatError
 
-__all__ = ["gsplat_normalizations", "is_gsplat", "latest_checkpoints", "read_gsplat", "sparse_dir"]
+__all__ = ["gsplat_input_files", "gsplat_normalizations", "is_gsplat", "latest_checkpoints", "read_gsplat", "sparse_dir"]
 
 #: Largest median distance (as a fraction of the Gaussians' robust extent) from a COLMAP point to the
 #: nearest Gaussian under the chosen normalisation; beyond it the checkpoint and sparse/0 disagree.
@@ -61,6 +61,22 @@ def latest_checkpoints(root: Path) -> tuple[int, list[Path]]:
         raise SceneFormatError(f"{root / 'ckpts'}: no ckpt_<step>[_rank<r>].pt")
     step = max(by_step)
     return step, sorted(by_step[step])
+
+
+def gsplat_input_files(root: Path) -> list[Path]:
+    """The files a gsplat capture is read from (those that exist), without reading them."""
+    files: list[Path] = []
+    try:
+        sdir = sparse_dir(root)
+        binary = (sdir / "cameras.bin").is_file() and (sdir / "images.bin").is_file()
+        files += [p for n in ("cameras", "images", "points3D") if (p := sdir / f"{n}{'.bin' if binary else '.txt'}").is_file()]
+    except SceneFormatError:
+        pass
+    try:
+        files += latest_checkpoints(root)[1]
+    except SceneFormatError:
+        pass
+    return files + ([root / "cfg.yml"] if (root / "cfg.yml").is_file() else [])
 
 
 def _load_splats(files: list[Path]) -> GaussianPly:
@@ -197,7 +213,7 @@ def read_gsplat(root: Path) -> RawCapture:
                  f"(median point distance {errs[best]:.4f} of the extent)")
     mode = "antialiased" if cfg.get("antialiased") is True else "classic"
     bg = None
-    files = list(model.files) + list(ckpts) + ([root / "cfg.yml"] if (root / "cfg.yml").is_file() else [])
+    files = gsplat_input_files(root)
     return RawCapture("gsplat", root, c2w, names, intr, splats, cands[best], mode, bg,
                       declared if isinstance(declared, int) else None, files, notes)
 

@@ -29,7 +29,7 @@ from dyn3d.scenes.captures.raw import (
 from dyn3d.scenes.scannetpp.capture import CaptureIntrinsics
 from dyn3d.scenes.scannetpp.files import SceneFormatError, float_array, read_json
 
-__all__ = ["is_inria", "latest_iteration_ply", "read_cfg_args", "read_inria"]
+__all__ = ["inria_input_files", "is_inria", "latest_iteration_ply", "read_cfg_args", "read_inria"]
 
 
 def is_inria(root: Path) -> bool:
@@ -47,6 +47,16 @@ def latest_iteration_ply(root: Path) -> Path:
     if not found:
         raise SceneFormatError(f"{root / 'point_cloud'}: no iteration_N/point_cloud.ply (INRIA layout)")
     return max(found)[1]
+
+
+def inria_input_files(root: Path) -> list[Path]:
+    """The files an INRIA capture is read from (those that exist), without reading them."""
+    files = [p for p in (root / "cameras.json", root / "cfg_args") if p.is_file()]
+    try:
+        files.append(latest_iteration_ply(root))
+    except SceneFormatError:
+        pass
+    return files
 
 
 def read_cfg_args(path: Path) -> dict[str, Any]:
@@ -127,7 +137,7 @@ def read_inria(root: Path) -> RawCapture:
     check_sh_degree(ply_path, ply.sh_degree, declared, "cfg_args", rgb=rgb)
     if not cfg_path.is_file():
         notes.append(f"{cfg_path}: not found; SH degree not checked, black background")
-    files = [cams_path, ply_path] + ([cfg_path] if cfg_path.is_file() else [])
+    files = inria_input_files(root)
     notes.append(f"splat: {ply_path.relative_to(root)}")
     bg = (1.0, 1.0, 1.0) if cfg.get("white_background") is True else None
     return RawCapture("inria", root, c2w, names, intr, ply, np.eye(4), "classic", bg, declared, files, notes)

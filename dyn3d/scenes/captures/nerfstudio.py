@@ -28,7 +28,7 @@ from dyn3d.scenes.captures.similarity import apply_to_poses
 from dyn3d.scenes.scannetpp.capture import parse_frames, parse_intrinsics
 from dyn3d.scenes.scannetpp.files import SceneFormatError, float_array, read_json
 
-__all__ = ["is_nerfstudio", "read_nerfstudio"]
+__all__ = ["is_nerfstudio", "nerfstudio_input_files", "read_nerfstudio"]
 
 
 def is_nerfstudio(root: Path) -> bool:
@@ -43,6 +43,16 @@ def _splat_path(root: Path) -> Path:
     if len(plys) != 1:
         raise SceneFormatError(f"{root}: expected splat.ply or exactly one *.ply, found {[p.name for p in plys]}")
     return plys[0]
+
+
+def nerfstudio_input_files(root: Path) -> list[Path]:
+    """The files a splatfacto export is read from (those that exist), without reading them."""
+    files = [p for p in (root / "transforms.json", root / "dataparser_transforms.json") if p.is_file()]
+    try:
+        files.append(_splat_path(root))
+    except SceneFormatError:
+        pass
+    return files + ([root / "config.yml"] if (root / "config.yml").is_file() else [])
 
 
 def _frames_to_orig(path: Path, data: dict) -> np.ndarray | None:
@@ -108,5 +118,5 @@ def read_nerfstudio(root: Path) -> RawCapture:
                     rgb="f_dc_0" not in ply_property_names(ply_path))
     if back is not None:
         notes.append(f"{tf_path}: frames moved back by applied_transform / applied_scale")
-    files = [tf_path, dp_path, ply_path] + ([cfg_path] if cfg_path.is_file() else [])
+    files = nerfstudio_input_files(root)
     return RawCapture("nerfstudio", root, c2w, names, intr, ply, w2n, mode, bg, declared, files, notes)

@@ -19,9 +19,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from dyn3d.scenes.captures.gsplat_ckpt import is_gsplat, read_gsplat
-from dyn3d.scenes.captures.inria import is_inria, read_inria
-from dyn3d.scenes.captures.nerfstudio import is_nerfstudio, read_nerfstudio
+from dyn3d.scenes.captures.gsplat_ckpt import gsplat_input_files, is_gsplat, read_gsplat
+from dyn3d.scenes.captures.inria import inria_input_files, is_inria, read_inria
+from dyn3d.scenes.captures.nerfstudio import is_nerfstudio, nerfstudio_input_files, read_nerfstudio
 from dyn3d.scenes.captures.raw import RawCapture
 from dyn3d.scenes.captures.similarity import apply_to_points, apply_to_poses, rotation_between
 from dyn3d.scenes.scannetpp.capture import CaptureIntrinsics
@@ -37,6 +37,7 @@ __all__ = [
     "CaptureOptions",
     "CaptureScene",
     "MissingScaleError",
+    "capture_input_files",
     "detect_layout",
     "load_capture",
     "read_raw_capture",
@@ -154,6 +155,19 @@ def detect_layout(root: str | Path) -> str | None:
     if len(found) > 1:
         raise SceneFormatError(f"{root}: holds files of several capture layouts ({', '.join(found)}); keep one per folder")
     return found[0] if found else None
+
+
+def capture_input_files(root: str | Path) -> list[Path]:
+    """The files a capture's reader reads (for the rebuild digest), found without reading them.
+
+    Raises:
+        SceneFormatError: the folder is not a capture, or has the markers of several layouts.
+    """
+    root = Path(root)
+    layout = detect_layout(root)
+    if layout is None:
+        raise SceneFormatError(f"{root}: not a capture")
+    return {"inria": inria_input_files, "nerfstudio": nerfstudio_input_files, "gsplat": gsplat_input_files}[layout](root)
 
 
 def read_raw_capture(root: str | Path) -> RawCapture:

@@ -21,9 +21,9 @@ from dyn3d.io.paths import safe_component
 from dyn3d.scenes.captures.scene import (
     CaptureOptions,
     CaptureScene,
+    capture_input_files,
     detect_layout,
     load_capture,
-    read_raw_capture,
 )
 from dyn3d.scenes.scannetpp.files import SceneFormatError, read_json
 
@@ -46,6 +46,15 @@ def is_capture_spec(folder: str | Path) -> bool:
     return (Path(folder) / CAPTURE_SPEC).is_file()
 
 
+def _looks_like_capture(p: Path) -> bool:
+    """A capture folder, or one with the markers of several layouts (kept, so that it fails alone
+    with the reader's message instead of stopping the whole command)."""
+    try:
+        return detect_layout(p) is not None
+    except SceneFormatError:
+        return True
+
+
 def discover_captures(paths: Iterable[str | Path]) -> list[Path]:
     """Capture folders from paths that are captures or folders of captures (sorted by name).
 
@@ -57,7 +66,7 @@ def discover_captures(paths: Iterable[str | Path]) -> list[Path]:
         p = Path(raw)
         if not p.is_dir():
             raise ValueError(f"--captures: {p} is not a directory")
-        cands = [p] if detect_layout(p) else sorted(c for c in p.iterdir() if c.is_dir() and detect_layout(c))
+        cands = [p] if _looks_like_capture(p) else sorted(c for c in p.iterdir() if c.is_dir() and _looks_like_capture(c))
         if not cands:
             raise ValueError(f"--captures: {p} is neither a capture (INRIA, nerfstudio or gsplat output) nor a folder of captures")
         for c in cands:
@@ -72,7 +81,11 @@ def write_capture_spec(capture: str | Path, parent: str | Path, options: Capture
     """Write ``parent/<capture name>/capture.json`` and return that folder (a scene folder of a build)."""
     capture = Path(capture).resolve()
     folder = Path(parent) / capture.name
-    spec = {"format": _FORMAT, "version": 1, "source": str(capture), "layout": detect_layout(capture),
+    try:
+        layout = detect_layout(capture)
+    except SceneFormatError:
+        layout = None  # several layouts' markers: the build reports the reader's one-line error
+    spec = {"format": _FORMAT, "version": 1, "source": str(capture), "layout": layout,
             "options": options.as_dict()}
     atomic_write_text(folder / CAPTURE_SPEC, json.dumps(spec, indent=1) + "\n")
     return folder
@@ -116,7 +129,7 @@ def capture_inputs_digest(folder: str | Path) -> str:
     h = hashlib.sha256((folder / CAPTURE_SPEC).read_bytes())
     source, _ = _spec(folder)
     try:
-        files = read_raw_capture(source).files
+        files = capture_input_files(source)
     except (ValueError, OSError):
         return h.hexdigest()[:16]
     for f in sorted(files):

@@ -35,6 +35,8 @@ misbehaves in many ways; each request is guarded:
 from __future__ import annotations
 
 import base64
+import heapq
+import itertools
 import json
 import os
 import socket
@@ -112,8 +114,48 @@ def build_messages(frames: Sequence[str | Path], prompt: str) -> list[dict[str, 
 _local = threading.local()  # the deadline of the attempt this thread is making
 
 
+class _Watchdog:
+    """One thread for every deadline of the process: it sleeps until the earliest one and, if that
+    attempt is still running, shuts its socket. (A timer thread per attempt cost more than the
+    request itself on a local server.)"""
+
+    def __init__(self) -> None:
+        self._cv = threading.Condition()
+        self._heap: list[tuple[float, int, _Deadline]] = []
+        self._seq = itertools.count()
+        self._thread: threading.Thread | None = None
+
+    def arm(self, deadline: _Deadline, conn: HTTPConnection) -> None:
+        with self._cv:
+            if self._thread is None:
+                self._thread = threading.Thread(target=self._run, name="dyn3d-http-deadline", daemon=True)
+                self._thread.start()
+            token = next(self._seq)
+            deadline.token, deadline.conn = token, conn
+            heapq.heappush(self._heap, (time.monotonic() + deadline.seconds, token, deadline))
+            self._cv.notify()
+
+    def disarm(self, deadline: _Deadline) -> None:
+        with self._cv:
+            deadline.token, deadline.conn = None, None  # its heap entry is dropped when it comes up
+
+    def _run(self) -> None:
+        with self._cv:
+            while True:
+                now = time.monotonic()
+                while self._heap and (self._heap[0][0] <= now or self._heap[0][2].token != self._heap[0][1]):
+                    when, token, deadline = heapq.heappop(self._heap)
+                    if deadline.token == token and when <= now:
+                        deadline.token = None
+                        deadline.cut()
+                self._cv.wait(self._heap[0][0] - now if self._heap else None)
+
+
+_WATCHDOG = _Watchdog()
+
+
 class _Deadline:
-    """The total deadline of one attempt: at ``seconds`` a timer shuts the connection's socket.
+    """The total deadline of one attempt: when it passes, the connection's socket is shut.
 
     urllib3's timeouts bound each socket operation; this bounds their sum. The connection classes
     below arm it when they send a request, on the thread that makes the attempt.
@@ -122,28 +164,23 @@ class _Deadline:
     def __init__(self, seconds: float) -> None:
         self.seconds = seconds
         self.expired = threading.Event()
-        self._timer: threading.Timer | None = None
+        self.token: int | None = None
+        self.conn: HTTPConnection | None = None
 
     def arm(self, conn: HTTPConnection) -> None:
-        self.cancel()
+        _WATCHDOG.arm(self, conn)
 
-        def cut() -> None:  # unblock whatever recv() the attempt is waiting in
-            self.expired.set()
-            sock = conn.sock
-            if sock is not None:
-                try:
-                    sock.shutdown(socket.SHUT_RDWR)
-                except OSError:
-                    pass
-
-        self._timer = threading.Timer(self.seconds, cut)
-        self._timer.daemon = True
-        self._timer.start()
+    def cut(self) -> None:  # on the watchdog thread: unblock whatever recv() the attempt waits in
+        self.expired.set()
+        sock = self.conn.sock if self.conn is not None else None
+        if sock is not None:
+            try:
+                sock.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
 
     def cancel(self) -> None:
-        if self._timer is not None:
-            self._timer.cancel()
-            self._timer = None
+        _WATCHDOG.disarm(self)
 
 
 class _DeadlineHTTPConnection(HTTPConnection):

@@ -270,3 +270,17 @@ def test_rebuild_digest_follows_the_capture_files(room, tmp_path):
     b = capture_inputs_digest(spec)
     write_capture_spec(src, tmp_path / "specs", CaptureOptions(metres_per_unit=0.5))  # another scale
     assert len({a, b, capture_inputs_digest(spec)}) == 3
+
+
+def test_scene_inspect_prints_a_capture(room, capsys):
+    from dyn3d.cli import main
+
+    _, caps = room
+    assert main(["scene", "inspect", str(caps["nerfstudio"])]) == 0
+    out = capsys.readouterr().out
+    assert "nerfstudio capture" in out and "62 (images/frame_00000.png" in out and "metric scale: not given" in out
+    assert main(["scene", "inspect", str(caps["gsplat_text"]), "--metres-per-unit", str(METRES_PER_UNIT)]) == 0
+    out = capsys.readouterr().out
+    assert "normalisation cameras+pca" in out and "0.37 m per unit" in out and "rotation centre" in out
+    assert main(["scene", "inspect", str(caps["inria"]), "--known-distance", "frame_00000", "nope", "1"]) == 1
+    assert "FAILED" in capsys.readouterr().out

@@ -39,7 +39,7 @@ from dyn3d.io.jsonl import iter_jsonl
 from dyn3d.models.base import Query
 from dyn3d.spec import OPTION_LETTERS
 
-__all__ = ["TextPriorBaseline", "normalize_stem", "mask_numbers", "prompt_stem", "gold_text"]
+__all__ = ["FitSet", "TextPriorBaseline", "normalize_stem", "mask_numbers", "prompt_stem", "gold_text"]
 
 FALLBACK_LETTER = OPTION_LETTERS[0]
 
@@ -72,6 +72,59 @@ def gold_text(row: dict) -> str | None:
     return opts[i] if 0 <= i < len(opts) else None
 
 
+class FitSet:
+    """The questions a baseline was fitted on, to refuse scoring it on them (one home for every
+    fitted baseline: ``text-prior``, ``type-prior``, ``visual-change``).
+
+    Args:
+        source: the fit file.
+        rows: its question rows (only ``id`` and ``question`` are kept).
+        who: the baseline's name in messages.
+        allow_overlap: warn instead of refusing (a deliberate measurement on the fit set).
+
+    Example:
+        >>> fit = FitSet("train.jsonl", [{"id": 1, "question": "Q?"}], who="text-prior")
+        >>> fit.check([{"id": 2, "question": "R?"}], "eval.jsonl")  # held out: nothing said
+        >>> fit.check([{"id": 1, "question": "Q?"}], "eval.jsonl")  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        ValueError: text-prior: fitted on train.jsonl, which holds 1 of the 1 questions scored from eval.jsonl (same id and text, e.g. id 1)...
+    """
+
+    def __init__(self, source: str | Path, rows: Iterable[Mapping[str, Any]], *, who: str,
+                 allow_overlap: bool = False) -> None:  # fmt: skip
+        self.source, self.who, self.allow_overlap = Path(source), who, bool(allow_overlap)
+        self.pairs = {(str(r.get("id")), str(r.get("question", ""))) for r in rows}
+        self.ids = {i for i, _ in self.pairs}
+        self.questions = {q for _, q in self.pairs}
+
+    def check(self, rows: Sequence[Mapping[str, Any]], source: str) -> None:
+        """Refuse when a scored row is a fitted one (same id and text); warn on a partial overlap.
+
+        Raises:
+            ValueError: naming the fit file, the count and an example id, and the held-out way.
+        """
+        same = [r for r in rows if (str(r.get("id")), str(r.get("question", ""))) in self.pairs]
+        if same and not self.allow_overlap:
+            raise ValueError(
+                f"{self.who}: fitted on {self.source}, which holds {len(same)} of the {len(rows)} "
+                f"questions scored from {source} (same id and text, e.g. id {same[0].get('id')!r}): "
+                "a baseline fitted on its test set reads its answers back; fit it on a held-out "
+                "split (`dyn3d bench export` writes questions_train.jsonl and questions_eval.jsonl; "
+                "evaluate with --questions-file questions_eval.jsonl; --model-arg allow_overlap=true "
+                "measures the fit set on purpose)"
+            )
+        ids = sum(str(r.get("id")) in self.ids for r in rows)
+        texts = sum(str(r.get("question", "")) in self.questions for r in rows)
+        if ids or texts:
+            print(
+                f"dyn3d: warning: {self.who}: its fit file {self.source} shares {ids} ids and "
+                f"{texts} question texts with the {len(rows)} questions scored from {source}; "
+                "a held-out split shares none",
+                file=sys.stderr,
+            )
+
+
 class TextPriorBaseline:
     """Most frequent answer text per question stem (back-off: masked stem, overall, letter A).
 
@@ -92,11 +145,7 @@ class TextPriorBaseline:
         # The counting and back-off are the build statistics' stem prior (one home); this class adds
         # only the evaluation side: reading a posed prompt and answering with a letter.
         self.prior = StemPrior(training)
-        self.fit_source: Path | None = None
-        self.fit_ids: set[str] = set()
-        self.fit_questions: set[str] = set()
-        self.fit_pairs: set[tuple[str, str]] = set()
-        self.allow_overlap = False
+        self.fit: FitSet | None = None  # set by from_jsonl
 
     @classmethod
     def from_jsonl(cls, path: str | Path, *, allow_overlap: bool = False) -> TextPriorBaseline:
@@ -112,28 +161,18 @@ class TextPriorBaseline:
         pairs, seen = [], []
         for _, row in iter_jsonl(path, what="text-prior: training split"):
             text = gold_text(row)
-            seen.append((str(row.get("id")), str(row.get("question", ""))))
+            seen.append(row)
             if text is not None:
                 pairs.append((split_question(str(row.get("question", "")))[0], text))
         if not pairs:
             raise ValueError(f"text-prior: {path} has no training question with an answer (empty file?)")
         prior = cls(pairs)
-        prior.fit_source = path
-        prior.fit_pairs = set(seen)
-        prior.fit_ids = {i for i, _ in seen}
-        prior.fit_questions = {q for _, q in seen}
-        prior.allow_overlap = bool(allow_overlap)
+        prior.fit = FitSet(path, seen, who="text-prior", allow_overlap=allow_overlap)
         return prior
 
     def check_held_out(self, rows: Sequence[Mapping[str, Any]], source: str) -> None:
-        """Refuse to be scored on a question it was fitted on; warn on a partial overlap.
-
-        Args:
-            rows: the question rows to be scored.
-            source: the file they came from (named in the message).
-
-        Raises:
-            ValueError: the fit file holds a scored question (the same id with the same text).
+        """:meth:`FitSet.check` of the fit file (nothing when fitted from pairs); ``evaluate``
+        calls it before asking.
 
         Example:
             >>> import tempfile, pathlib, json
@@ -145,27 +184,8 @@ class TextPriorBaseline:
             ...
             ValueError: text-prior: fitted on .../train.jsonl, which holds 1 of the 1 questions scored from eval.jsonl (same id and text, e.g. id 1)...
         """
-        if self.fit_source is None:
-            return  # fitted from pairs: nothing to compare
-        same = [r for r in rows if (str(r.get("id")), str(r.get("question", ""))) in self.fit_pairs]
-        if same and not self.allow_overlap:
-            raise ValueError(
-                f"text-prior: fitted on {self.fit_source}, which holds {len(same)} of the {len(rows)} "
-                f"questions scored from {source} (same id and text, e.g. id {same[0].get('id')!r}): "
-                "a blind prior fitted on its test set reads its answers back; fit it on a held-out "
-                "split (`dyn3d bench export` writes questions_train.jsonl and questions_eval.jsonl; "
-                "evaluate with --questions-file questions_eval.jsonl; --model-arg allow_overlap=true "
-                "measures the fit set on purpose)"
-            )
-        ids = sum(str(r.get("id")) in self.fit_ids for r in rows)
-        texts = sum(str(r.get("question", "")) in self.fit_questions for r in rows)
-        if ids or texts:
-            print(
-                f"dyn3d: warning: text-prior: its fit file {self.fit_source} shares {ids} ids and "
-                f"{texts} question texts with the {len(rows)} questions scored from {source}; "
-                "a held-out split shares none",
-                file=sys.stderr,
-            )
+        if self.fit is not None:
+            self.fit.check(rows, source)
 
     def choose(self, prompt: str, options: Sequence[str]) -> int:
         """Index of the option the prior picks for ``prompt`` (0 = ``A`` when nothing is known)."""

@@ -26,7 +26,7 @@ def test_oracle_100_percent_on_every_frame_set(built, tmp_path):
     n = len(load_questions(built / "questions.jsonl"))
     assert n > 0
     for frames in ("se3fps", "uniform", "flow"):
-        s = evaluate(built, "oracle", tmp_path / frames, progress=False, plots=False, frames=frames)
+        s = evaluate(built, "oracle", tmp_path / frames, progress=False, plots=False, frame_set=frames)
         assert (s["total"], s["accuracy"], s["parse_rate"]) == (n, 1.0, 1.0), frames
         rows = read_results(tmp_path / frames / "results.jsonl")
         assert all(len(r["frame_paths"]) == 8 for r in rows)

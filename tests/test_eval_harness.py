@@ -170,7 +170,7 @@ def test_frame_sets(bench, tmp_path):
     for name in ("se3fps", "uniform", "flow"):
         paths = frame_paths(bench / "frames", row, name)
         assert [int(p.stem.split("_")[1]) for p in paths] == sorted(row["frame_sets"][name])
-    s = evaluate(bench, "oracle", tmp_path / "u", progress=False, plots=False, frames="uniform")
+    s = evaluate(bench, "oracle", tmp_path / "u", progress=False, plots=False, frame_set="uniform")
     assert s["protocol"]["frames"] == "uniform" and s["accuracy"] == 1.0
     r = read_results(tmp_path / "u" / "results.jsonl")[0]
     assert [int(Path(p).stem.split("_")[1]) for p in r["frame_paths"]] == sorted(row["frame_sets"]["uniform"])
@@ -179,8 +179,24 @@ def test_frame_sets(bench, tmp_path):
         frame_paths(bench / "frames", bad, "se3fps")
     with pytest.raises(ValueError, match="'flow'"):
         frame_paths(bench / "frames", {k: v for k, v in row.items() if k != "frame_sets"}, "flow")
-    with pytest.raises(ValueError, match="frames"):
-        EvalConfig(frames="../random")  # any set the build made is accepted, but only a folder name
+    with pytest.raises(ValueError, match="frame_set"):
+        EvalConfig(frame_set="../random")  # any set the build made is accepted, but only a folder name
+
+
+def test_eval_config_frames_is_a_deprecated_alias_of_frame_set(bench, tmp_path):
+    # EvalConfig.frames (the frame set, not the CLI's --frames mode) was renamed frame_set in issue 21
+    import dataclasses
+
+    with pytest.warns(DeprecationWarning, match="EvalConfig.frame_set"):
+        cfg = EvalConfig(frames="uniform")
+    assert cfg.frame_set == "uniform" and dataclasses.replace(cfg, batch_size=2).frame_set == "uniform"
+    with pytest.warns(DeprecationWarning):
+        assert cfg.frames == "uniform"
+    with pytest.warns(DeprecationWarning), pytest.raises(ValueError, match="disagree"):
+        EvalConfig(frames="flow", frame_set="uniform")
+    with pytest.warns(DeprecationWarning):  # evaluate(..., frames=) still reaches frame_set
+        s = evaluate(bench, "oracle", tmp_path / "u", progress=False, plots=False, frames="uniform")
+    assert s["protocol"]["frames"] == "uniform" and s["accuracy"] == 1.0
 
 
 def test_empty_frame_folder_still_scores_a_row(tmp_path):
@@ -316,7 +332,7 @@ def test_resume_refuses_another_model_or_frame_set(tmp_path):
     with pytest.raises(ValueError, match="model='random'"):
         evaluate(data, "oracle", tmp_path / "o", progress=False, plots=False)
     with pytest.raises(ValueError, match="frame_set='se3fps'"):
-        evaluate(data, "random", tmp_path / "o", progress=False, plots=False, frames="uniform")
+        evaluate(data, "random", tmp_path / "o", progress=False, plots=False, frame_set="uniform")
 
 
 def test_oracle_answers_vsi_style_lettered_options():

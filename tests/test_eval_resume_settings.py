@@ -38,13 +38,13 @@ def test_settings_are_stored_and_a_different_resume_refuses_naming_them(tmp_path
     out = tmp_path / "o"
     _eval(data, out, Counting())
     stored = json.loads((out / SETTINGS_NAME).read_text())
-    assert stored["model"] == "counting" and stored["max_new_tokens"] == 256 and stored["frames"] == "se3fps"
+    assert stored["model"] == "counting" and stored["max_new_tokens"] == 256 and stored["frame_set"] == "se3fps"
     assert "batch_size" not in stored  # how the work is done is no setting
     before = (out / "results.jsonl").read_bytes()
     with pytest.raises(ValueError, match=r"max_new_tokens=256 \(this run: 16\), temperature=0\.0 \(this run: 0\.7\)"):
         _eval(data, out, Counting(max_new_tokens=16, temperature=0.7))
     with pytest.raises(ValueError, match=r"frame.*'se3fps'.*'uniform'.*--force-new"):
-        _eval(data, out, Counting(), frames="uniform")
+        _eval(data, out, Counting(), frame_set="uniform")
     with pytest.raises(ValueError, match=r"sample_size=None \(this run: 2\)"):
         _eval(data, out, Counting(), sample_size=2)
     assert (out / "results.jsonl").read_bytes() == before  # nothing was mixed in
@@ -103,3 +103,14 @@ def test_complete_last_row_without_newline_is_kept_on_resume(tmp_path):
     assert len(m.asked) == 1 and s["total"] == 3
     ids = [json.loads(line)["id"] for line in text.splitlines()]
     assert [r["id"] for r in read_results(path)] == ids
+
+
+def test_a_folder_stored_under_the_old_frames_key_still_guards_its_frame_set(tmp_path):
+    # eval_settings.json written before EvalConfig.frames became frame_set (issue 21) holds "frames"
+    from dyn3d.eval.settings import check_settings
+
+    (tmp_path / SETTINGS_NAME).write_text(json.dumps({"model": "counting", "frames": "se3fps"}))
+    with pytest.raises(ValueError, match=r"frame_set='se3fps' \(this run: 'uniform'\)"):
+        check_settings(tmp_path, {"model": "counting", "frame_set": "uniform"})
+    check_settings(tmp_path, {"model": "counting", "frame_set": "se3fps", "seed": 42})
+    assert json.loads((tmp_path / SETTINGS_NAME).read_text()) == {"model": "counting", "frame_set": "se3fps", "seed": 42}

@@ -103,11 +103,11 @@ def test_eval_reads_the_sets_file(built, tmp_path):
     from dyn3d.eval import evaluate
 
     out, _ = built
-    s = evaluate(out, "oracle", tmp_path / "late", progress=False, plots=False, frames="late")
+    s = evaluate(out, "oracle", tmp_path / "late", progress=False, plots=False, frame_set="late")
     late = read_jsonl(out / "questions_late.jsonl")
     assert s["accuracy"] == 1.0 and s["total"] == len(late)
     res = {r["id"]: r for r in read_jsonl(tmp_path / "late" / "results.jsonl")}
     b7 = next(r for r in late if r["type_id"] == "B7")
     assert res[b7["id"]]["correct_answer"] == b7["correct_answer"]
     with pytest.raises(ValueError, match=r"frame set 'flow' was not built \(built: \['late', 'se3fps', 'uniform'\]\)"):
-        evaluate(out, "oracle", tmp_path / "flow", progress=False, plots=False, frames="flow")
+        evaluate(out, "oracle", tmp_path / "flow", progress=False, plots=False, frame_set="flow")

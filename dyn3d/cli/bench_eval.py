@@ -134,7 +134,7 @@ def run_eval(args: argparse.Namespace) -> int:
     if args.protocol == "likelihood" and kind not in ("hf", "tiny"):
         raise ValueError(f"--protocol likelihood needs an hf: model, got {args.model!r}")
     cfg = EvalConfig(
-        frames=args.frame_set,
+        frame_set=args.frame_set,
         frames_mode=args.frames,
         protocol=args.protocol,
         types=parse_types(args.types),

@@ -7,7 +7,10 @@
 
 from __future__ import annotations
 
+import functools
 import hashlib
+import warnings
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -17,7 +20,8 @@ from dyn3d.eval.frames_mode import check_frames_mode
 from dyn3d.eval.prompt import INSTRUCTION, build_prompt
 from dyn3d.spec import DEFAULT_FRAME_SET, FRAME_SETS
 
-__all__ = ["PROTOCOL_VERSION", "PROTOCOLS", "EvalConfig", "protocol_info", "model_protocol", "parse_types"]
+__all__ = ["PROTOCOL_VERSION", "PROTOCOLS", "EvalConfig", "protocol_info", "model_protocol", "parse_types",
+           "renamed_frames"]
 
 #: Stored in every result row and summary; bump it when a change alters what a row means.
 PROTOCOL_VERSION = "dyn3d-eval-1"
@@ -45,7 +49,7 @@ class EvalConfig:
     """Options of one Dyn-3D evaluation run (defaults = the paper's protocol, D3).
 
     Attributes:
-        frames: frame set fed to the model: ``"se3fps"`` (paper, D3), ``"uniform"`` or ``"flow"``
+        frame_set: frame set fed to the model: ``"se3fps"`` (paper, D3), ``"uniform"`` or ``"flow"``
             (the authors' README default; sampling ablation, Table 6), or a user sampler's set built
             with ``--frame-sets name=module:Class``. A set other than se3fps reads the build's
             ``questions_<set>.jsonl`` (its keyframe-dependent questions are about its own frames). CLI ``--frame-set``.
@@ -73,12 +77,16 @@ class EvalConfig:
             after this many failed questions in a row, e.g. a remote endpoint that is down;
             0 = never.
 
+    ``frames`` is the deprecated name of ``frame_set`` (it read like the CLI's ``--frames``, which is
+    ``frames_mode``): ``EvalConfig(frames=...)`` and ``cfg.frames`` still work, with a
+    ``DeprecationWarning``.
+
     Example:
-        >>> EvalConfig(frames="flow", batch_size=4).frames
+        >>> EvalConfig(frame_set="flow", batch_size=4).frame_set
         'flow'
     """
 
-    frames: str = DEFAULT_FRAME_SET
+    frame_set: str = DEFAULT_FRAME_SET
     frames_mode: str = "real"
     protocol: str = "generate"
     types: tuple[str, ...] | None = None
@@ -100,8 +108,8 @@ class EvalConfig:
 
     def __post_init__(self) -> None:
         # any set the build made (a user sampler's too); evaluate() checks it against the data
-        if not isinstance(self.frames, str) or not FRAME_SET_NAME.fullmatch(self.frames):
-            raise ValueError(f"EvalConfig.frames must be a frame-set name such as {FRAME_SETS}, got {self.frames!r}")
+        if not isinstance(self.frame_set, str) or not FRAME_SET_NAME.fullmatch(self.frame_set):
+            raise ValueError(f"EvalConfig.frame_set must be a frame-set name such as {FRAME_SETS}, got {self.frame_set!r}")
         check_frames_mode(self.frames_mode)
         if self.protocol not in PROTOCOLS:
             raise ValueError(
@@ -120,13 +128,65 @@ class EvalConfig:
                 f"EvalConfig.max_consecutive_failures must be >= 0 (0 = never give up), got {self.max_consecutive_failures}"
             )
 
+    @property
+    def frames(self) -> str:
+        """Deprecated: :attr:`frame_set`."""
+        _warn_frames(3)
+        return self.frame_set
+
+    @frames.setter
+    def frames(self, value: str) -> None:
+        _warn_frames(3)
+        self.frame_set = value
+
+
+def _warn_frames(stacklevel: int) -> None:
+    warnings.warn("EvalConfig.frames is deprecated: it is the frame set, now EvalConfig.frame_set (--frame-set); "
+                  "the CLI's --frames is EvalConfig.frames_mode", DeprecationWarning, stacklevel=stacklevel)
+
+
+def renamed_frames(kwargs: Mapping[str, Any]) -> dict[str, Any]:
+    """``kwargs`` of :class:`EvalConfig` with the deprecated ``frames`` moved to ``frame_set``, warned
+    at the caller of the function that calls this (``EvalConfig(...)``, ``evaluate(...)``).
+
+    Raises:
+        ValueError: both are given, with different values.
+
+    Example:
+        >>> import warnings
+        >>> with warnings.catch_warnings():
+        ...     warnings.simplefilter("ignore")
+        ...     renamed_frames({"frames": "flow", "batch_size": 2})
+        {'batch_size': 2, 'frame_set': 'flow'}
+    """
+    out = dict(kwargs)
+    if "frames" in out:
+        _warn_frames(4)
+        value = out.pop("frames")
+        if "frame_set" in out and out["frame_set"] != value:
+            raise ValueError(f"EvalConfig: frames={value!r} (deprecated) and frame_set={out['frame_set']!r} disagree; "
+                             "pass frame_set only")
+        out["frame_set"] = value
+    return out
+
+
+_dataclass_init = EvalConfig.__init__
+
+
+@functools.wraps(_dataclass_init)
+def _init(self: EvalConfig, *args: Any, **kwargs: Any) -> None:
+    _dataclass_init(self, *args, **renamed_frames(kwargs))
+
+
+EvalConfig.__init__ = _init  # type: ignore[method-assign]  # accepts the deprecated frames=
+
 
 def protocol_info(cfg: EvalConfig, model_name: str, **extra: Any) -> dict[str, Any]:
     """The protocol block stored in ``summary.json``."""
     return {
         "protocol_version": PROTOCOL_VERSION,
         "model": model_name,
-        "frames": cfg.frames,
+        "frames": cfg.frame_set,  # the summary keeps its key (evaluation.md §4.2)
         "frames_mode": cfg.frames_mode,
         "protocol": cfg.protocol,
         "types": list(cfg.types) if cfg.types else None,

@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from dyn3d.bench.questions.per_frame_set import questions_file_for
-from dyn3d.eval.config import EvalConfig, model_protocol, protocol_info
+from dyn3d.eval.config import EvalConfig, model_protocol, protocol_info, renamed_frames
 from dyn3d.eval.frames_mode import apply_frames_mode
 from dyn3d.eval.prompt import make_queries, shuffle_options
 from dyn3d.eval.questions import load_questions, question_digest, select_rows, shard_rows
@@ -323,7 +323,7 @@ def evaluate(
         >>> evaluate(d, "oracle", d / "res", progress=False, plots=False)["accuracy"]
         1.0
     """
-    cfg = dataclasses.replace(config or EvalConfig(), **overrides)
+    cfg = dataclasses.replace(config or EvalConfig(), **renamed_frames(overrides))  # frames: the old frame_set
     data, out = Path(data), Path(out)
     if isinstance(model, str):
         model_name = model_name or model
@@ -335,7 +335,7 @@ def evaluate(
     rank = cfg.rank if cfg.rank is not None else rank
     world = cfg.world_size if cfg.world_size is not None else world
 
-    qfile = questions_file_for(data, cfg.frames, cfg.questions_file)  # questions_<set>.jsonl, checked
+    qfile = questions_file_for(data, cfg.frame_set, cfg.questions_file)  # questions_<set>.jsonl, checked
     all_rows = load_questions(qfile)
     rows = filter_types(all_rows, cfg.types, str(qfile))
     rows = select_rows(rows, cfg.sample_size, cfg.seed, cfg.sample_file)
@@ -358,7 +358,7 @@ def evaluate(
     # rows written before frames modes and protocols existed were real-frame, generate rows
     done = done_ids(
         out,
-        expect={"model": model_name, "frame_set": cfg.frames, "frames_mode": cfg.frames_mode,
+        expect={"model": model_name, "frame_set": cfg.frame_set, "frames_mode": cfg.frames_mode,
                 "protocol": cfg.protocol},
         defaults={"frames_mode": "real", "protocol": "generate"},
         digests={str(r["id"]): question_digest(r) for r in mine},  # a changed question is re-asked
@@ -372,9 +372,9 @@ def evaluate(
     results_path = out / (RESULTS_NAME if world == 1 else f"shard_{rank}/{RESULTS_NAME}")
     frames_root = Path(cfg.frames_root) if cfg.frames_root else data / "frames"
     meta_root = Path(cfg.metadata_root) if cfg.metadata_root else data / "metadata"
-    queries = make_queries([r for r in mine if str(r["id"]) not in done], frames_root, cfg.frames, meta_root)
+    queries = make_queries([r for r in mine if str(r["id"]) not in done], frames_root, cfg.frame_set, meta_root)
     queries = apply_frames_mode(
-        queries, cfg.frames_mode, all_rows=all_rows, frames_root=frames_root, frame_set=cfg.frames,
+        queries, cfg.frames_mode, all_rows=all_rows, frames_root=frames_root, frame_set=cfg.frame_set,
         metadata_root=meta_root, seed=cfg.seed, blank_dir=out / "blank_frames",
     )
     run_queries(
@@ -384,7 +384,7 @@ def evaluate(
         model_name=model_name,
         batch_size=cfg.batch_size,
         make_row=make_row,
-        extra_fields={"frame_set": cfg.frames, "frames_mode": cfg.frames_mode, "protocol": cfg.protocol},
+        extra_fields={"frame_set": cfg.frame_set, "frames_mode": cfg.frames_mode, "protocol": cfg.protocol},
         progress=cfg.progress,
         desc=f"eval[{rank}/{world}]" if world > 1 else "eval",
         max_consecutive_failures=cfg.max_consecutive_failures,

@@ -73,7 +73,7 @@ def run_settings(config: Any, model_name: str, model: Any = None) -> dict[str, A
     Example:
         >>> from dyn3d.eval.config import EvalConfig
         >>> s = run_settings(EvalConfig(batch_size=2), "random:3")
-        >>> s["model"], s["frames"], "batch_size" in s
+        >>> s["model"], s["frame_set"], "batch_size" in s
         ('random:3', 'se3fps', False)
     """
     # the spec is stored: an openai: URL's credentials never are (evaluate passes it scrubbed already)
@@ -119,6 +119,8 @@ def check_settings(out: str | Path, settings: Mapping[str, Any]) -> Path:
             raise ValueError(
                 f"{path}: expected a JSON object of settings; delete it or use --force-new"
             )
+        if "frames" in stored and "frame_set" not in stored:  # written when EvalConfig.frame_set was "frames"
+            stored["frame_set"] = stored.pop("frames")
         differ = [
             f"{k}={stored[k]!r} (this run: {settings[k]!r})"
             for k in settings

@@ -116,7 +116,7 @@ def evaluate_models(
     res = {}
     for label, model in models.items():
         res[label] = evaluate(
-            bench, model, Path(out) / _slug(label), frames=frames, option_shuffle=option_shuffle,
+            bench, model, Path(out) / _slug(label), frame_set=frames, option_shuffle=option_shuffle,
             questions_file=questions_file, progress=progress, model_name=label, batch_size=batch_size,
         )
     return res

@@ -45,6 +45,9 @@ Output layout under ``out``::
     questions.jsonl, extra_questions.jsonl, stats.md, stats.json, build_report.json   (merge)
     questions_<set>.jsonl, extra_questions_<set>.jsonl  one pair per built frame set (merge; the
                                                         se3fps pair repeats questions.jsonl)
+    captures/<scene_id>/capture.json                    ``dyn3d bench build --captures``: the capture's
+                                                        path and scale (a scene folder of the build;
+                                                        docs/scenes.md §5)
 
 Per-frame-set files (:mod:`dyn3d.bench.questions.per_frame_set`): the keyframe-dependent types
 (B7, B8, B9, B10, B13, B15, B16, appearance order) are generated from the frames that set shows

@@ -164,3 +164,20 @@ def test_plan_only_predicts_the_built_capture_questions(builds):
     plan = plan_questions([out_cap / "captures"], cfg, progress=False)
     built = {r["id"]: r["answer_text"] for r in _rows(out_cap / "questions.jsonl")}
     assert {r["id"]: r["answer_text"] for r in plan["rows"]} == built
+
+
+def test_a_video_leaving_the_support_is_left_out_with_its_reason(builds, tmp_path, monkeypatch):
+    """The build's wiring of CaptureScene.trajectory_problems (its geometry: tests/test_captures.py)."""
+    from dyn3d.scenes.captures import CaptureScene
+
+    _, _, caps = builds
+    monkeypatch.setattr(CaptureScene, "trajectory_problems",
+                        lambda self, trajs, k=8: {"translation": "leaves the splat's support: (test)"})
+    rc = main(["bench", "build", "--captures", str(caps["inria"]), "--metres-per-unit", str(METRES_PER_UNIT),
+               "--out", str(tmp_path / "o"), "--width", "24", "--height", "16", "--k", "2", "--frame-sets", "se3fps",
+               "--trajectories", "rotation,translation", "--trajectory-frames", "rotation=16,translation=8",
+               "--no-contact-sheets", "--no-progress"])
+    report = json.loads((tmp_path / "o" / "build_report.json").read_text())
+    assert rc == 0 and report["skipped_trajectories"] == {"room_inria": {"translation": "leaves the splat's support: (test)"}}
+    assert not (tmp_path / "o" / "metadata" / "room_inria" / "video_translation.meta.json").exists()
+    assert (tmp_path / "o" / "metadata" / "room_inria" / "video_rotation.meta.json").exists()

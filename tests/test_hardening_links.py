@@ -213,3 +213,18 @@ def test_training_row_images_stay_inside_the_project_root(tmp_path):
     for bad in ("__PROJECT_ROOT__/frames/s/video_fast/frame_0001.jpg", "frames/../../secret.jpg"):
         with pytest.raises(UnsafePathError, match="leaves its root"):
             load_images([bad], root, where="rl_train.jsonl:3")
+
+
+def test_review_sheets_refuse_a_frame_linking_out_of_the_build(tmp_path, capsys):
+    secret = _jpeg(tmp_path / "secret.jpg", 200)
+    out = tmp_path / "OUT"
+    frames = out / "frames" / "s" / "video_fast"
+    frames.mkdir(parents=True)
+    (frames / "frame_0000.jpg").symlink_to(secret)
+    row = {"id": "s_fast_B1_0", "scene_id": "s", "trajectory_name": "fast", "type_id": "B1",
+           "question": "Q?\nA. a\nB. b", "correct_answer": "A", "facts": {}, "keyframe_indices": [0]}  # fmt: skip
+    (out / "questions.jsonl").write_text(json.dumps(row) + "\n")
+    rc = main(["bench", "review", "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "review of question 's_fast_B1_0'" in err[0] and "leaves its root" in err[0]
+    assert not (out / "review").exists() or not any((out / "review").iterdir())

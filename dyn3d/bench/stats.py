@@ -330,12 +330,14 @@ def review_sheets(
             f = r["facts"].get("keyframe_index")
             frame = int(f) if f is not None else int(r["keyframe_indices"][0])
             sid, traj = r["scene_id"], r["trajectory_name"]
-            img_path = out / "frames" / sid / f"video_{traj}" / f"frame_{frame:04d}.jpg"
+            # the review reads the build's own files: none may resolve outside it (a planted link)
+            where = f"review of question {r.get('id')!r}"
+            img_path = resolve_inside(out, "frames", sid, f"video_{traj}", f"frame_{frame:04d}.jpg", source=where)
             if img_path.is_file():
                 with Image.open(img_path) as im:
                     ax.imshow(np.asarray(im.convert("RGB")))
-            meta_path = out / "metadata" / sid / f"video_{traj}.meta.json"
-            pose_path = out / "videos" / f"{sid}_hq" / f"video_{traj}.json"
+            meta_path = resolve_inside(out, "metadata", sid, f"video_{traj}.meta.json", source=where)
+            pose_path = resolve_inside(out, "videos", f"{sid}_hq", f"video_{traj}.json", source=where)
             ids = list(r["facts"].get("object_ids") or []) + list(r["facts"].get("reference_object_ids") or [])
             if ids and meta_path.is_file() and pose_path.is_file():
                 meta = json.loads(meta_path.read_text(encoding="utf-8"))

@@ -228,3 +228,18 @@ def test_review_sheets_refuse_a_frame_linking_out_of_the_build(tmp_path, capsys)
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "review of question 's_fast_B1_0'" in err[0] and "leaves its root" in err[0]
     assert not (out / "review").exists() or not any((out / "review").iterdir())
+
+
+def test_hf_export_replaces_a_link_planted_in_its_destination(tmp_path):
+    from dyn3d.bench.export_hf import export_hf
+
+    secret = _jpeg(tmp_path / "secret.jpg", 200)
+    _jpeg(tmp_path / "bench" / "frames" / "s" / "video_fast" / "frame_0000.jpg", 7)
+    data = _bench(tmp_path, [_row(0)])
+    planted = tmp_path / "hf" / "se3fps" / "frames" / "s" / "video_fast" / "frame_0000.jpg"
+    planted.parent.mkdir(parents=True)
+    planted.symlink_to(secret)
+    export_hf(data, tmp_path / "hf")
+    assert not planted.is_symlink()
+    assert planted.read_bytes() == (data / "frames" / "s" / "video_fast" / "frame_0000.jpg").read_bytes()
+    assert secret.read_bytes() != planted.read_bytes()

@@ -86,7 +86,7 @@ def link_or_copy(src: Path, dst: Path) -> None:
     The link is made under a temporary name and renamed, so a killed export never leaves a
     truncated frame.
     """
-    if dst.exists():
+    if dst.exists() and not dst.is_symlink():  # a link planted in the export is replaced, not kept
         return
     dst.parent.mkdir(parents=True, exist_ok=True)
     tmp = dst.with_name(f".{dst.name}.partial")

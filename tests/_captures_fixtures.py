@@ -161,22 +161,43 @@ def write_colmap(sparse: Path, c2w: np.ndarray, names: list[str], K: np.ndarray,
         f"{j + 1} {float(p[0])!r} {float(p[1])!r} {float(p[2])!r} 128 128 128 0.5 1 0 2 0\n" for j, p in enumerate(points)))
 
 
+def gsplat_normalization(c2w: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """gsplat ``simple_trainer``'s normalised frame (``normalize_world_space``), written here from
+    gsplat's published steps and independently of dyn3d's reader: the mean camera up (−y) turned onto
+    (0, −1, 0) by an axis-angle rotation; the median over cameras of the point of each optical axis
+    closest to the origin moved to the origin; scaled by 1 / the median camera distance; then the
+    points' principal axes (numpy ``eigh``, as gsplat; largest first, det +1) about their median; a
+    half turn about x when the points' median height exceeds their mean."""
+    up = (-c2w[:, :3, 1]).mean(0)
+    up /= np.linalg.norm(up)
+    target = np.array([0.0, -1.0, 0.0])
+    axis = np.cross(up, target)
+    R = Rotation.from_rotvec(axis / np.linalg.norm(axis) * math.acos(float(np.clip(up @ target, -1, 1)))).as_matrix()
+    centres, fwd = c2w[:, :3, 3] @ R.T, (R @ c2w[:, :3, :3])[:, :, 2]
+    focus = np.median([c - (c @ f) * f for c, f in zip(centres, fwd)], axis=0)
+    k = 1.0 / np.median(np.linalg.norm(centres - focus, axis=1))
+    T1 = similarity(k, R, -k * focus)
+    p1 = points @ T1[:3, :3].T + T1[:3, 3]
+    med = np.median(p1, axis=0)
+    vals, vecs = np.linalg.eigh(np.cov((p1 - med).T))
+    vecs = vecs[:, np.argsort(vals)[::-1]]
+    if np.linalg.det(vecs) < 0:
+        vecs[:, 0] = -vecs[:, 0]
+    T2 = similarity(1.0, vecs.T, -vecs.T @ med)
+    T = T2 @ T1
+    z = (points @ T[:3, :3].T + T[:3, 3])[:, 2]
+    return np.diag([1.0, -1.0, -1.0, 1.0]) @ T if np.median(z) > np.mean(z) else T
+
+
 def write_gsplat(root: Path, g: Splat, c2w: np.ndarray, names: list[str], K: np.ndarray, w: int, h: int,
                  *, binary: bool = True, step: int = 6999) -> Path:
     """sparse/0 in the capture frame; the checkpoint's Gaussians in gsplat's normalised frame."""
     import torch
 
-    from dyn3d.scenes.captures.colmap import read_colmap_model
-    from dyn3d.scenes.captures.gsplat_ckpt import gsplat_normalizations
-
     rng = np.random.Generator(np.random.PCG64(5))
     pts = g.means[rng.choice(len(g.means), min(800, len(g.means)), replace=False)]
     write_colmap(root / "sparse" / "0", c2w, names, K, w, h, pts, binary=binary)
-    model = read_colmap_model(root / "sparse" / "0")
-    order = np.argsort(model.image_names)
-    cands = gsplat_normalizations(model, model.camera_to_world()[order])
-    T = cands.get("cameras+pca+flip", cands["cameras+pca"])
-    gn = move_splat(T, g)
+    gn = move_splat(gsplat_normalization(c2w, pts), g)
     splats = {"means": gn.means, "quats": gn.quats, "scales": gn.log_scales, "opacities": gn.logit_opacities,
               "sh0": gn.sh[:, :1], "shN": gn.sh[:, 1:]}
     (root / "ckpts").mkdir(parents=True, exist_ok=True)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import struct
 import threading
+import time
 import zlib
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
@@ -199,3 +200,37 @@ def test_settings_never_store_url_credentials():
 
     s = run_settings(EvalConfig(), "openai:http://bob:hunter2222@10.0.0.1:8000/v1@qwen")
     assert s["model"] == "openai:http://***@10.0.0.1:8000/v1@qwen"
+
+
+class _SlowHeaders(BaseHTTPRequestHandler):
+    """Sends its status line and headers one byte every 0.1 s (a per-read timeout never fires)."""
+
+    protocol_version = "HTTP/1.1"
+
+    def do_POST(self):  # noqa: N802 (http.server API)
+        self.rfile.read(int(self.headers["Content-Length"]))
+        try:
+            for b in b"HTTP/1.1 200 OK\r\nContent-Type: application/json\r\nX-Pad: " + b"a" * 500:
+                self.wfile.write(bytes([b]))
+                self.wfile.flush()
+                time.sleep(0.1)
+        except OSError:
+            pass  # the client hung up at its deadline
+
+    def log_message(self, *args):
+        pass
+
+
+def test_the_total_deadline_also_cuts_trickled_headers():
+    srv = ThreadingHTTPServer(("127.0.0.1", 0), _SlowHeaders)
+    srv.daemon_threads = True
+    threading.Thread(target=srv.serve_forever, kwargs={"poll_interval": 0.02}, daemon=True).start()
+    try:
+        model = OpenAIChat(f"http://127.0.0.1:{srv.server_address[1]}/v1", "m", retries=0, timeout=0.5)
+        t0 = time.perf_counter()
+        (out,) = model.generate([([], "Q?")])
+        assert time.perf_counter() - t0 < 2.0
+        assert isinstance(out, FailedResponse) and "0.5 s deadline" in out.error
+    finally:
+        srv.shutdown()
+        srv.server_close()

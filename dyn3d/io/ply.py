@@ -15,6 +15,7 @@ import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 
@@ -81,12 +82,32 @@ def read_ply_vertices(path: str | os.PathLike) -> np.ndarray:
             the message names the file.
     """
     path = Path(path)
-    data = path.read_bytes()
-    end = data.find(b"end_header")
-    if not data.startswith(b"ply") or end < 0:
-        raise ValueError(f"{path}: not a PLY file (missing 'ply' magic or 'end_header')")
-    body_start = data.index(b"\n", end) + 1
-    lines = data[:end].decode("ascii", errors="replace").splitlines()
+    with path.open("rb") as fh:
+        size = os.fstat(fh.fileno()).st_size
+        data = _read_header(fh, size)
+        end = data.find(b"end_header")
+        if not data.startswith(b"ply") or end < 0:
+            raise ValueError(f"{path}: not a PLY file (missing 'ply' magic or 'end_header')")
+        nl = data.find(b"\n", end)
+        body_start = nl + 1 if nl >= 0 else len(data)
+        return _read_vertex(path, fh, size, data[:end], body_start)
+
+
+def _read_header(fh: BinaryIO, size: int, chunk: int = 1 << 16) -> bytes:
+    """The file's first bytes up to the newline after ``end_header`` (or all of it without one)."""
+    data = fh.read(min(size, chunk))
+    while len(data) < size:
+        end = data.find(b"end_header")
+        if end >= 0 and data.find(b"\n", end) >= 0:
+            break
+        data += fh.read(chunk)
+    return data
+
+
+def _read_vertex(path: Path, fh: BinaryIO, size: int, header: bytes, body_start: int) -> np.ndarray:
+    # the vertex block is read straight into its array (np.fromfile): no whole-file bytes object and
+    # no structured copy, ~10x faster on a garden-sized 3DGS file (docs/benchmarks.md, PLY reading)
+    lines = header.decode("ascii", errors="replace").splitlines()
     fmt = None
     elements: list[tuple[str, int, list[tuple[str, str]], bool]] = []
     for line in lines[1:]:
@@ -121,14 +142,15 @@ def read_ply_vertices(path: str | os.PathLike) -> np.ndarray:
                 raise UnsupportedPlyError(f"{path}: element 'vertex' has list properties")
             dtype = np.dtype([(p, endian + t) for p, t in props])
             need = count * dtype.itemsize
-            avail = len(data) - offset
+            avail = size - offset
             if avail < need:
                 raise ValueError(f"{path}: truncated: element 'vertex' declares {count} vertices of "
                                  f"{dtype.itemsize} bytes ({need} bytes) but only {avail} bytes follow")
             if avail > need and name == elements[-1][0]:
                 raise ValueError(f"{path}: element 'vertex' count {count} does not match the data "
                                  f"size ({avail} bytes = {avail / dtype.itemsize:.3f} vertices)")
-            return np.frombuffer(data, dtype=dtype, count=count, offset=offset).copy()
+            fh.seek(offset)
+            return np.fromfile(fh, dtype=dtype, count=count)
         if has_list:
             raise UnsupportedPlyError(f"{path}: element {name!r} with list properties precedes 'vertex'")
         offset += count * np.dtype([(p, endian + t) for p, t in props]).itemsize

@@ -117,3 +117,5 @@ def test_dev_extra_holds_the_vlm_extra(setup_cfg):
     assert vlm <= dev, f"[dev] lacks {sorted(vlm - dev)} of [vlm]"
     assert "pytest" in dev
     assert "trl" in _requirement_names(extras["test"])
+    # the export hints name [trl]: TRL's trainer and the datasets library that loads the exports
+    assert {"trl", "datasets"} <= _requirement_names(extras["trl"]) <= _requirement_names(extras["test"])

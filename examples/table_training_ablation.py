@@ -9,7 +9,7 @@ Paper setting: `python examples/table_training_ablation.py --data DYN3D_BENCH --
 Logic: :mod:`dyn3d.experiments.training_ablation`.
 """
 
-from dyn3d.experiments.training_ablation import main
+from dyn3d.experiments.training_ablation_cli import main
 
 if __name__ == "__main__":
     main()

@@ -44,7 +44,7 @@ FORBIDDEN: set[tuple[str, str]] = {("dyn3d.geometry", "dyn3d.render")}
 #: Each is removed with its fix; a listed edge that is gone fails the test, so the list cannot go stale.
 #: - the training ablation builds its rooms through ``dyn3d.cli.main`` (cli → demo → experiments →
 #:   cli); the lead replaces it by ``dyn3d.bench.build.build`` and removes this entry.
-ALLOWED_FOR_NOW: set[tuple[str, str]] = {("dyn3d.experiments.training_ablation", "dyn3d.cli")}
+ALLOWED_FOR_NOW: set[tuple[str, str]] = set()
 
 
 def _modules() -> dict[str, Path]:
@@ -186,17 +186,6 @@ def test_imports_point_down_only():
 #: group of modules that import each other passes only when it is made of listed loops; a listed
 #: loop that is no longer inside such a group fails the test, so each entry goes with its fix.
 KNOWN_CYCLES: list[frozenset[str]] = [
-    # the lead removes both: the training ablation builds its rooms through dyn3d.cli.main
-    # (cli -> cli.demo -> demo -> experiments -> cli), and runners imports the ablation's runner,
-    # which imports runners' helpers back
-    frozenset({"dyn3d.cli", "dyn3d.cli.demo", "dyn3d.demo", "dyn3d.experiments",
-               "dyn3d.experiments.training_ablation"}),
-    frozenset({"dyn3d.experiments.runners", "dyn3d.experiments.training_ablation"}),
-    # issue 21 "rollout and update": the functions of rollout.py and update.py take the trainer,
-    # and trainer.py imports them back
-    frozenset({"dyn3d.rl.rollout", "dyn3d.rl.trainer", "dyn3d.rl.update"}),
-    # CompositeReward.as_trl() imports the TRL adapter, which wraps a CompositeReward
-    frozenset({"dyn3d.rl.rewards.composite", "dyn3d.rl.rewards.trl"}),
 ]
 
 

@@ -9,6 +9,8 @@ import json
 import pytest
 
 from dyn3d.experiments import training_ablation as ta
+from dyn3d.experiments.training_ablation_cli import main as ablation_main
+from dyn3d.experiments.training_rows import _option_orders
 
 
 def test_settings_are_named_and_reproducible():
@@ -21,6 +23,15 @@ def test_settings_are_named_and_reproducible():
     args = build_parser().parse_args(["bench", "build", *s.build_args(), "--synthetic", "2", "--out", "x"])
     assert (args.width, args.height, args.fps, args.room_gaussians) == (s.width, s.height, s.fps, s.room_gaussians)
     assert s.eval_args() == ["--protocol", "likelihood", "--types", "B1,B3,B4,B5,B6,B17,B18,B19"]
+    # the ablation builds through dyn3d.bench.build with the setting's own BuildConfig: the recorded
+    # command gives the very same build (digest), so rooms made with build_args match the trained ones
+    from dyn3d.bench.build import parse_frame_sets
+    from dyn3d.cli.bench_build import build_config
+
+    for name in ("cpu-kinematic-v1", "micro"):
+        st = ta.get_setting(name)
+        a = build_parser().parse_args(["bench", "build", *st.build_args(), "--synthetic", "2", "--out", "x"])
+        assert build_config(a, parse_frame_sets(a.frame_sets)).digest() == st.build_config().digest()
     assert ta.get_setting("micro", seeds=(4,)).seeds == (4,)
     with pytest.raises(ValueError, match="unknown training setting 'nope'; known: cpu-kinematic-v1"):
         ta.get_setting("nope")
@@ -37,12 +48,12 @@ def test_bench_build_trajectory_frames_flag():
 def test_option_orders_keep_the_answer_text():
     row = {"id": "q1", "question": "How far?\nA. near\nB. far\nC. very far\nD. none", "correct_answer": "B",
            "options": ["A. near", "B. far", "C. very far", "D. none"]}
-    orders = ta._option_orders(row, 4, seed=0)
+    orders = _option_orders(row, 4, seed=0)
     assert len(orders) == 4 and len({tuple(o) for o, _ in orders}) == 4
     assert orders[0] == (["near", "far", "very far", "none"], "B")
     for opts, letter in orders:  # the letter always points at the same answer text
         assert opts["ABCD".index(letter)] == "far"
-    assert ta._option_orders(row, 4, seed=0) == orders  # seeded
+    assert _option_orders(row, 4, seed=0) == orders  # seeded
 
 
 def test_response_layout_is_read_by_both_parsers():
@@ -124,7 +135,7 @@ def test_an_out_of_another_setting_is_not_resumed(tmp_path, capsys):
     (tmp_path / "setting.json").write_text(json.dumps({"name": v1.name, "setting": v1.to_dict()}))
     with pytest.raises(SystemExit, match=r"^table_training_ablation: error: .*setting\.json: field 'setting' "
                                          r"differs from 'cpu-kinematic-v1-long' in gspo_steps, name; use a new OUT"):
-        ta.main(["--out", str(tmp_path), "--setting", "cpu-kinematic-v1-long", "--no-progress"])
+        ablation_main(["--out", str(tmp_path), "--setting", "cpu-kinematic-v1-long", "--no-progress"])
     assert sorted(p.name for p in tmp_path.iterdir()) == [".ablation.lock", "setting.json"] or \
         sorted(p.name for p in tmp_path.iterdir()) == ["setting.json"]
     assert json.loads((tmp_path / "setting.json").read_text())["name"] == v1.name  # not overwritten

@@ -17,8 +17,12 @@ Examples::
 from __future__ import annotations
 
 import argparse
+from typing import TYPE_CHECKING
 
 from dyn3d.spec import NUM_KEYFRAMES, SE3FPS_ALPHA, VIDEO_FPS
+
+if TYPE_CHECKING:
+    from dyn3d.bench.build import BuildConfig
 
 GROUP = "bench"
 
@@ -136,10 +140,24 @@ def run_build(args: argparse.Namespace) -> int:
         return _run_build(args)
 
 
+def build_config(args: argparse.Namespace, frame_sets: object) -> BuildConfig:
+    """The :class:`~dyn3d.bench.build.BuildConfig` that ``dyn3d bench build`` arguments ask for (the
+    training ablation's ``build_args`` and its own ``build_config()`` give the same digest)."""
+    from dyn3d.bench.build import BuildConfig  # noqa: F811 (the runtime import of the annotation)
+
+    return BuildConfig(
+        width=args.width, height=args.height, fps=args.fps, k=args.k, alpha=args.alpha,
+        frame_sets=frame_sets,  # type: ignore[arg-type]
+        trajectories=tuple(t for t in args.trajectories.split(",") if t), seed=args.seed, rig_trajectories=args.rig,
+        contact_sheets=not (args.no_contact_sheets or args.keyframes_only), device=args.device, workers=args.workers, profile=args.profile,
+        trajectory_kwargs={"frames": _trajectory_frames(args.trajectory_frames)} if args.trajectory_frames else {},
+    )
+
+
 def _run_build(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from dyn3d.bench.build import BuildConfig, build, parse_frame_sets, parse_shard
+    from dyn3d.bench.build import build, parse_frame_sets, parse_shard
     from dyn3d.bench.profiles import get_profile
     from dyn3d.spec import DEFAULT_FRAME_SET, FRAME_SETS
 
@@ -159,13 +177,7 @@ def _run_build(args: argparse.Namespace) -> int:
     scenes += _capture_scenes(args)
     if not scenes:
         raise ValueError("give --scenes DIR..., --captures DIR... and/or --synthetic N")
-    cfg = BuildConfig(
-        width=args.width, height=args.height, fps=args.fps, k=args.k, alpha=args.alpha,
-        frame_sets=frame_sets,
-        trajectories=tuple(t for t in args.trajectories.split(",") if t), seed=args.seed, rig_trajectories=args.rig,
-        contact_sheets=not (args.no_contact_sheets or args.keyframes_only), device=args.device, workers=args.workers, profile=args.profile,
-        trajectory_kwargs={"frames": _trajectory_frames(args.trajectory_frames)} if args.trajectory_frames else {},
-    )
+    cfg = build_config(args, frame_sets)
     if args.plan_only:
         from dyn3d.bench.plan import plan_questions, write_plan
 

@@ -1,7 +1,9 @@
 """The training ablation on a CPU: a small VLM learns ego-motion (issue 11 §2).
 
-(About 750 lines: the named settings, the room builds, the arms' training and the table are one
-experiment, read top to bottom.)
+(About 650 lines: the room builds, the arms' training, their evaluation and the table are one
+experiment, read top to bottom. The settings live in :mod:`~dyn3d.experiments.training_setting`, the
+rows in :mod:`~dyn3d.experiments.training_rows`, the command line in
+:mod:`~dyn3d.experiments.training_ablation_cli`.)
 
 A ≈ 1 M-parameter Qwen2.5-VL is built from a config (:func:`dyn3d.models.build_tiny_vlm`), saved,
 and trained from scratch through the real trainer path (``from_pretrained``, full fine-tuning,
@@ -52,20 +54,33 @@ Output layout under ``out``::
 
 from __future__ import annotations
 
-import argparse
 import json
-import math
 import os
-import random
 import shutil
-import statistics
 import time
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field, replace
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from dyn3d.io.atomic import atomic_write_json, atomic_write_text
+from dyn3d.experiments.training_rows import response_text, training_rows, write_rows
+from dyn3d.experiments.training_setting import (
+    _TRAIN_EVERYTHING,
+    ARM_LABELS,
+    ARMS,
+    FRAME_MODES,
+    KINEMATIC_TYPES,
+    SETTINGS,
+    TRAINING_SETTING,
+    TrainingSetting,
+    get_setting,
+)
+from dyn3d.experiments.training_table import (
+    _param_count,
+    _reward_curves,
+    _tables,
+    kinematic_components,
+)
+from dyn3d.io.atomic import atomic_write_json
 from dyn3d.spec import KINEMATIC_REWARD_WEIGHT
 
 __all__ = [
@@ -86,242 +101,28 @@ __all__ = [
     "kinematic_components",
     "run_training_ablation_embedded",
     "default_jobs",
-    "main",
 ]
-
-#: The name of the embedded setting of the training ablation (the default of the example).
-TRAINING_SETTING = "cpu-kinematic-v1"
-#: Kinematic (B1–B6) and trajectory (B17–B19) types: what the frames' motion decides. B2 asks for the
-#: duration, which the prompt does not state, so it is left out.
-KINEMATIC_TYPES: tuple[str, ...] = ("B1", "B3", "B4", "B5", "B6", "B17", "B18", "B19")
-#: The four arms, in table order.
-ARMS: tuple[str, ...] = ("untrained", "sft", "base_gspo", "kinematic_gspo")
-ARM_LABELS: dict[str, str] = {
-    "untrained": "(a) untrained",
-    "sft": "(b) SFT only",
-    "base_gspo": "(c) Base GSPO (λ = 0)",
-    "kinematic_gspo": "(d) Kinematic-GSPO (λ = 0.1)",
-}
-#: Frame modes every model is evaluated with (real = the video's own keyframes).
-FRAME_MODES: tuple[str, ...] = ("real", "swapped", "blank")
-#: Trajectory frame counts of the setting: the paper's durations at 6 fps (five times fewer poses).
-_FRAMES = {"fast": 30, "smooth": 90, "slow": 180, "rotation": 24, "translation": 24}
-#: ≈ 1.2 M parameters: a 4-layer, 128-wide language model and a 2-block, 64-wide vision tower.
-_TEXT = {"hidden_size": 128, "intermediate_size": 384, "num_hidden_layers": 4, "num_attention_heads": 8,
-         "num_key_value_heads": 4}
-_VISION = {"hidden_size": 64, "intermediate_size": 128, "out_hidden_size": 128, "num_heads": 2}
-#: Matches no parameter name: full fine-tuning trains the vision tower too (the model is from scratch).
-_TRAIN_EVERYTHING = r"(?!)"
-
-
-@dataclass(frozen=True)
-class TrainingSetting:
-    """One embedded setting of the training ablation (every field is recorded in ``setting.json``).
-
-    Rooms: training seeds ``0 .. train_rooms-1``, held-out seeds ``heldout_seed ..
-    heldout_seed+eval_rooms-1`` (disjoint, so no held-out room is ever trained on). Renders
-    ``width``×``height``, videos of ``trajectory_frames`` at ``fps``, SE(3)-FPS keyframes only
-    (k = 8), build profile ``profile`` (``all``: every question that passes the filters, so the rooms
-    do not move when the ``paper`` profile's fitted keep rates do). Model: :func:`~dyn3d.models.build_tiny_vlm` with ``text_config`` / ``vision_config``.
-    Training: SFT ``sft_steps`` × ``sft_batch`` rows at ``sft_lr`` (cosine), then GSPO
-    ``gspo_steps`` × (``gspo_prompts`` × ``gspo_generations``) at ``gspo_lr`` (constant), β = ``gspo_beta``.
-    Every training question appears ``option_orders`` times, with seeded option orders. The
-    ``generate`` protocol (parse rate, R_kin of the truth line; ~150 generated tokens per question) is
-    run for the first ``generate_seeds`` seeds; the headline ``likelihood`` protocol for every seed.
-
-    Example:
-        >>> s = get_setting("cpu-kinematic-v1")
-        >>> s.build_args()[:4], s.eval_args()[:2]
-        (['--width', '96', '--height', '64'], ['--protocol', 'likelihood'])
-    """
-
-    name: str
-    train_rooms: int
-    eval_rooms: int
-    heldout_seed: int = 1000
-    width: int = 96
-    height: int = 64
-    fps: float = 6.0
-    trajectory_frames: Mapping[str, int] = field(default_factory=lambda: dict(_FRAMES))
-    room_gaussians: int = 4000
-    profile: str = "all"
-    types: tuple[str, ...] = KINEMATIC_TYPES
-    option_orders: int = 4
-    arch: str = "qwen2_5_vl"
-    text_config: Mapping[str, Any] = field(default_factory=lambda: dict(_TEXT))
-    vision_config: Mapping[str, Any] = field(default_factory=lambda: dict(_VISION))
-    sft_steps: int = 600
-    sft_batch: int = 4
-    sft_lr: float = 2e-3
-    gspo_steps: int = 30
-    gspo_prompts: int = 4
-    gspo_generations: int = 4
-    gspo_lr: float = 2e-4
-    gspo_beta: float = 0.0
-    gspo_max_new_tokens: int = 160
-    eval_max_new_tokens: int = 160
-    seeds: tuple[int, ...] = (1, 2, 3)
-    generate_seeds: int = 3
-
-    def build_args(self) -> list[str]:
-        """``dyn3d bench build`` arguments (besides ``--synthetic``, ``--synthetic-seed``, ``--out``)
-        that make rooms of this setting."""
-        frames = ",".join(f"{k}={v}" for k, v in self.trajectory_frames.items())
-        return ["--width", str(self.width), "--height", str(self.height), "--fps", f"{self.fps:g}",
-                "--trajectory-frames", frames, "--frame-sets", "se3fps", "--room-gaussians",
-                str(self.room_gaussians), "--profile", self.profile, "--no-contact-sheets"]
-
-    def eval_args(self) -> list[str]:
-        """``dyn3d bench eval`` arguments of the headline protocol."""
-        return ["--protocol", "likelihood", "--types", ",".join(self.types)]
-
-    def to_dict(self) -> dict[str, Any]:
-        d = asdict(self)
-        d["trajectory_frames"] = dict(self.trajectory_frames)
-        return d
-
-
-#: The named settings. ``cpu-kinematic-v1`` is the default (about 30 min on 2 free cores with two
-#: worker processes): 600 SFT steps × 4 rows, then 30 GSPO steps per arm; only its first seed runs
-#: the slow ``generate`` protocol (≈ 120 generated tokens per question). ``cpu-kinematic-v1-long`` is
-#: the same with 150 GSPO steps (about an hour more). ``cpu-kinematic-v1-quick`` is
-#: ``--quick`` (under 5 min: the pipeline, not a result); ``micro`` is the test suite's (seconds of
-#: training; numbers meaningless). docs/benchmarks.md records every run of them, in order.
-SETTINGS: dict[str, TrainingSetting] = {
-    TRAINING_SETTING: TrainingSetting(TRAINING_SETTING, train_rooms=16, eval_rooms=6, generate_seeds=1),
-    # registered before it ran (2026-12-16, session 4): v1 with 5x the GSPO steps (2,400 responses per
-    # arm and seed; the paper's 3,000 steps are 6,000 or 144,000), the most two cores run in an hour;
-    # v1's SFT is the same, so its SFT checkpoints can seed this one's OUT (docs/benchmarks.md)
-    f"{TRAINING_SETTING}-long": TrainingSetting(f"{TRAINING_SETTING}-long", train_rooms=16, eval_rooms=6,
-                                                generate_seeds=1, gspo_steps=150),
-    f"{TRAINING_SETTING}-quick": TrainingSetting(
-        f"{TRAINING_SETTING}-quick", train_rooms=2, eval_rooms=1, sft_steps=40, sft_batch=2, gspo_steps=3,
-        gspo_prompts=2, option_orders=2, generate_seeds=1,
-    ),
-    "micro": TrainingSetting(
-        "micro", train_rooms=1, eval_rooms=1, room_gaussians=1500, sft_steps=2, sft_batch=2, gspo_steps=1,
-        gspo_prompts=1, gspo_generations=2, gspo_max_new_tokens=8, eval_max_new_tokens=8, option_orders=1, seeds=(1,),
-        text_config={"hidden_size": 32, "intermediate_size": 64, "num_attention_heads": 2,
-                     "num_key_value_heads": 1},
-        vision_config={"hidden_size": 16, "intermediate_size": 32, "out_hidden_size": 32, "num_heads": 1},
-    ),
-}
-
-
-def get_setting(name: str, **overrides: Any) -> TrainingSetting:
-    """The named setting, with ``overrides`` (e.g. ``seeds=(1, 2)``); ValueError lists the names."""
-    if name not in SETTINGS:
-        raise ValueError(f"unknown training setting {name!r}; known: {', '.join(SETTINGS)}")
-    return replace(SETTINGS[name], **overrides) if overrides else SETTINGS[name]
-
-
-# ---------------------------------------------------------------------------------- training rows
-
-
-def _truth_line(mt: Mapping[str, Any]) -> str:
-    v = [float(x) for x in mt["displacement_vector"]]
-    return (f"truth: total_distance: {float(mt['total_distance']):.2f} m; displacement_distance: "
-            f"{float(mt['displacement_distance']):.2f} m; displacement_vector: [{v[0]:.2f}, {v[1]:.2f}, {v[2]:.2f}] m; "
-            f"rotation_angle: {float(mt['rotation_angle']):.1f} deg; average_speed: {float(mt['average_speed']):.2f} m/s")
-
-
-def response_text(answer_text: str, letter: str, motion_truth: Mapping[str, Any]) -> str:
-    """The training response: the answer text, then ``<reasoning>`` (truth line, cot, answer) and
-    ``<answer>`` (``rl.md`` §1.1), which both parsers read.
-
-    Example:
-        >>> mt = {"total_distance": 2, "displacement_distance": 1, "displacement_vector": [0, 0, 1],
-        ...       "rotation_angle": 5, "average_speed": 0.4}
-        >>> r = response_text("1.5 m to under 3 m", "C", mt)
-        >>> r.splitlines()[0], r.splitlines()[-1]
-        ('1.5 m to under 3 m', '<answer>C</answer>')
-        >>> from dyn3d.eval.answer_parser import parse_answer
-        >>> from dyn3d.rl.parse import parse_one
-        >>> parse_answer(r).letter, parse_one(r).answer, parse_one(r).scalars["average_speed"]
-        ('C', 'C', 0.4)
-    """
-    return (f"{answer_text}\n<reasoning>\n{_truth_line(motion_truth)}\ncot: {answer_text}\n"
-            f"answer: {letter}\n</reasoning>\n<answer>{letter}</answer>")
-
-
-def _option_orders(row: Mapping[str, Any], n: int, seed: int) -> list[tuple[list[str], str]]:
-    """``n`` option orders of a question (the original first, then seeded distinct shuffles) as
-    ``(options, correct letter)``."""
-    from dyn3d.eval.answer_parser import question_options
-    from dyn3d.spec import OPTION_LETTERS
-
-    opts = question_options(dict(row))
-    gold = opts[OPTION_LETTERS.index(str(row["correct_answer"]).strip().upper())]
-    rng = random.Random(f"{seed}|{row['id']}")
-    orders = [list(opts)]
-    seen = {tuple(opts)}
-    for _ in range(20 * n):
-        if len(orders) >= min(n, math.factorial(len(opts))):
-            break
-        o = list(opts)
-        rng.shuffle(o)
-        if tuple(o) not in seen:
-            seen.add(tuple(o))
-            orders.append(o)
-    return [(o, OPTION_LETTERS[o.index(gold)]) for o in orders]
-
-
-def training_rows(bench: str | Path, setting: TrainingSetting, seed: int = 0,
-                  questions_file: str = "questions.jsonl") -> tuple[list[dict], list[dict]]:
-    """SFT and RL rows from ``bench/questions_file`` (the setting's types, every option order).
-
-    The prompt is the evaluation's (:func:`dyn3d.eval.prompt.build_prompt`, frames first), so a
-    trained model is evaluated on what it was trained on; image paths are relative to ``bench``.
-    """
-    from dyn3d.eval.answer_parser import split_question
-    from dyn3d.eval.prompt import build_mcq_text, build_prompt, frame_paths
-    from dyn3d.io.jsonl import read_jsonl
-    from dyn3d.models.policy import IMAGE_MARKER
-    from dyn3d.spec import OPTION_LETTERS
-
-    bench = Path(bench)
-    rows = [r for r in read_jsonl(bench / questions_file) if str(r.get("type_id")) in setting.types]
-    if not rows:
-        raise ValueError(f"{bench / questions_file}: no question of types {list(setting.types)}")
-    sft, rl = [], []
-    for r in rows:
-        imgs = [str(p.relative_to(bench)) for p in frame_paths(bench / "frames", r)]
-        stem, _ = split_question(str(r["question"]))
-        for j, (opts, letter) in enumerate(_option_orders(r, setting.option_orders, seed)):
-            prompt = IMAGE_MARKER * len(imgs) + build_prompt(build_mcq_text(stem, opts))
-            text = opts[OPTION_LETTERS.index(letter)]
-            sid = f"{r['id']}#o{j}"
-            sft.append({"messages": [{"role": "user", "content": prompt},
-                                     {"role": "assistant", "content": response_text(text, letter, r["motion_truth"])}],
-                        "images": imgs, "id": sid})
-            rl.append({"prompt": prompt, "images": imgs, "sample_id": sid, "task_type": r["type_id"],
-                       "answer": json.dumps({"ground_truth_answer": letter, "motion_truth": r["motion_truth"],
-                                             "question_type": r["type_id"], "answer_text": text})})
-    return sft, rl
-
-
-def _write_jsonl(path: Path, rows: Sequence[Mapping[str, Any]]) -> Path:
-    atomic_write_text(path, "".join(json.dumps(x, ensure_ascii=False) + "\n" for x in rows))
-    return path
-
 
 # ---------------------------------------------------------------------------------- data and models
 
 
 def _build(out: Path, setting: TrainingSetting, n: int, first_seed: int, progress: bool) -> Path:
-    """``dyn3d bench build <build_args> --synthetic n --synthetic-seed first_seed --out out``, through
-    the command line itself, so ``build_args`` reproduces exactly what was trained on."""
-    from dyn3d.cli import main as cli_main
+    """Build ``n`` embedded rooms of seeds ``first_seed..`` into ``out`` with the setting's
+    :meth:`TrainingSetting.build_config` (through :func:`dyn3d.bench.build.build`, as ``dyn3d bench
+    build <build_args>`` does: both give the same ``BuildConfig.digest()``, which the tests check)."""
+    from dyn3d.bench.build import build, build_lock_name, parse_shard
+    from dyn3d.io.lock import exclusive_lock
+    from dyn3d.scenes.synthetic import make_synthetic_scenes
 
     if (out / "questions.jsonl").is_file() and (out / "build_report.json").is_file():
         done = json.loads((out / "build_report.json").read_text(encoding="utf-8"))
         if len(done.get("built", [])) + len(done.get("skipped", [])) >= n:
             return out
-    argv = ["bench", "build", *setting.build_args(), "--synthetic", str(n), "--synthetic-seed", str(first_seed),
-            "--out", str(out)] + ([] if progress else ["--no-progress"])
-    rc = cli_main(argv)
-    if rc:
-        raise RuntimeError(f"dyn3d {' '.join(argv)} failed (exit {rc})")
+    with exclusive_lock(out, build_lock_name(parse_shard("0/1"))):
+        scenes = make_synthetic_scenes(n, out / "rooms", first_seed=first_seed, num_gaussians=setting.room_gaussians)
+        report = build(scenes, out, setting.build_config(), progress=progress)
+    if report.failed:
+        raise RuntimeError(f"{out}: {len(report.failed)} room(s) failed to build: {dict(report.failed)}")
     return out
 
 
@@ -442,30 +243,6 @@ def hf_loader(path: Path, max_new_tokens: int) -> Callable[[], Any]:
         return cache[0]
 
     return load
-
-
-def kinematic_components(rows: Sequence[Mapping[str, Any]], questions: Mapping[str, Mapping[str, Any]]) -> dict:
-    """Mean R_kin and its per-field scores (``dyn3d.rl.rewards``) of generated responses, and the
-    parse rate of the answer letter and of the reasoning block."""
-    from dyn3d.rl.parse import parse_response
-    from dyn3d.rl.rewards import kinematic_reward
-    from dyn3d.rl.rewards.truth import MotionTruth
-
-    texts = [str(r.get("raw_response") or "") for r in rows]
-    truths = [dict(questions[str(r["id"])]["motion_truth"]) for r in rows]
-    parsed = parse_response(texts)
-    reward, scores = kinematic_reward(parsed, MotionTruth.from_dicts(truths))
-    out = {"r_kin": float(reward.mean()), "n": len(rows),
-           "parse_rate": sum(r.get("predicted_answer") is not None for r in rows) / max(len(rows), 1),
-           "reasoning_rate": float(parsed.has_reasoning.double().mean())}
-    for f, s in scores.items():
-        ok = s[~s.isnan()]
-        out[f] = float(ok.mean()) if len(ok) else None
-    return out
-
-
-def _acc(rows: Sequence[Mapping[str, Any]]) -> list[float]:
-    return [1.0 if r.get("is_correct") else 0.0 for r in rows]
 
 
 # ---------------------------------------------------------------------------------- the runner
@@ -702,8 +479,8 @@ def _run_embedded(out: Path, st: TrainingSetting, jobs: int, progress: bool, ech
     train = _build(out / "data" / "train", st, st.train_rooms, 0, progress)
     heldout = _build(out / "data" / "heldout", st, st.eval_rooms, st.heldout_seed, progress)
     sft_rows, rl_rows = training_rows(train, st)
-    _write_jsonl(out / "rows" / "sft.jsonl", sft_rows)
-    _write_jsonl(out / "rows" / "rl.jsonl", rl_rows)
+    write_rows(out / "rows" / "sft.jsonl", sft_rows)
+    write_rows(out / "rows" / "rl.jsonl", rl_rows)
     _log(out, "build_s", time.perf_counter() - t)
 
     t = time.perf_counter()
@@ -764,201 +541,3 @@ def _run_embedded(out: Path, st: TrainingSetting, jobs: int, progress: bool, ech
 
     return write_report(out, "table", "Training ablation: a small VLM learns ego-motion on a CPU", s, tables,
                         paper=[paper_training_table()] if paper else (), images=images, extra_markdown=extra)
-
-
-def _param_count(model_dir: Path) -> int:
-    from safetensors import safe_open
-
-    n = 0
-    with safe_open(str(model_dir / "model.safetensors"), framework="pt") as f:
-        for k in f.keys():
-            n += math.prod(f.get_slice(k).get_shape())
-    return n
-
-
-def _fmt(xs: Sequence[float]) -> str:
-    """``mean ± sd`` in percent over seeds (sd omitted for one seed)."""
-    m = 100 * statistics.fmean(xs)
-    return f"{m:.1f} ± {100 * statistics.stdev(xs):.1f}" if len(xs) > 1 else f"{m:.1f}"
-
-
-def _per_question(runs: Mapping[int, Sequence[Mapping[str, Any]]], keep: Callable[[Mapping[str, Any]], bool]) -> list[float]:
-    """Correctness per question averaged over seeds (the unit of the bootstrap over questions)."""
-    seeds = list(runs)
-    ids = [str(r["id"]) for r in runs[seeds[0]] if keep(r)]
-    by = {s: {str(r["id"]): (1.0 if r.get("is_correct") else 0.0) for r in runs[s]} for s in seeds}
-    return [statistics.fmean(by[s][i] for s in seeds) for i in ids]
-
-
-def _tables(out: Path, st: TrainingSetting, acc: Mapping[str, Any], gen: Mapping[str, Any],
-            questions: Mapping[str, Mapping[str, Any]]) -> tuple[list[Any], list[str]]:
-    from dyn3d.eval.intervals import bootstrap_ci, paired_bootstrap_diff
-    from dyn3d.experiments.table_report import Table
-
-    def dim(r: Mapping[str, Any]) -> str:
-        return str(questions[str(r["id"])].get("dimension"))
-
-    groups: list[tuple[str, Callable[[Mapping[str, Any]], bool]]] = [("overall", lambda r: True)]
-    dims = sorted({str(q.get("dimension")) for q in questions.values() if str(q.get("type_id")) in st.types})
-    groups += [(d, (lambda r, d=d: dim(r) == d)) for d in dims]
-    cols = ["model", "frames", "n"] + [f"{g} (mean ± sd)" for g, _ in groups] + ["overall 95 % CI"]
-    rows = []
-    for name, modes in acc.items():
-        label = ARM_LABELS.get(name, name)
-        for m in FRAME_MODES:
-            runs = modes[m]
-            cells = []
-            for _, keep in groups:
-                per_seed = [statistics.fmean(_acc([r for r in rs if keep(r)]) or [float("nan")]) for rs in runs.values()]
-                cells.append(_fmt(per_seed))
-            pq = _per_question(runs, lambda r: True)
-            lo, hi = bootstrap_ci(pq)
-            rows.append([label, m, len(pq), *cells, f"[{100 * lo:.1f}, {100 * hi:.1f}]"])
-    main = Table(f"Held-out accuracy (%), {len(st.seeds)} seeds per arm; protocol: trained arms `likelihood`, "
-                 "baselines `generate` (they answer with a letter)", cols, rows)
-
-    diffs = []
-    prior = {str(r["id"]): (1.0 if r.get("is_correct") else 0.0) for r in acc["text-prior"]["real"][0]}
-    targets: list[str] = []
-    for arm in ARMS:
-        real = _per_question(acc[arm]["real"], lambda r: True)
-        ids = [str(r["id"]) for r in acc[arm]["real"][st.seeds[0]]]
-        cells = []
-        for other in ("swapped", "blank"):
-            d, lo, hi = paired_bootstrap_diff(real, _per_question(acc[arm][other], lambda r: True))
-            cells.append(f"{100 * d:+.1f} [{100 * lo:+.1f}, {100 * hi:+.1f}]")
-        d, lo, hi = paired_bootstrap_diff(real, [prior[i] for i in ids])
-        cells.append(f"{100 * d:+.1f} [{100 * lo:+.1f}, {100 * hi:+.1f}]")
-        diffs.append([ARM_LABELS[arm], len(real), *cells])
-    diff_t = Table("Differences in points (paired bootstrap over questions, 95 % CI; seeds averaged per question)",
-                   ["model", "n", "real − swapped", "real − blank", "real − text-prior (real)"], diffs)
-
-    kin_rows = []
-    for arm in ARMS:
-        comps = [kinematic_components(rs, questions) for rs in gen[arm].values()]
-        accs = [statistics.fmean(_acc(rs)) for rs in gen[arm].values()]
-        from dyn3d.spec import MOTION_FIELDS
-
-        row = [ARM_LABELS[arm], comps[0]["n"], _fmt(accs), _fmt([c["parse_rate"] for c in comps]),
-               _fmt([c["reasoning_rate"] for c in comps]),
-               f"{statistics.fmean(c['r_kin'] for c in comps):+.3f}"]
-        for f in MOTION_FIELDS:
-            vals = [c[f] for c in comps if c[f] is not None]
-            row.append(f"{statistics.fmean(vals):+.3f}" if vals else "–")
-        kin_rows.append(row)
-    from dyn3d.spec import MOTION_FIELDS
-
-    kin_t = Table(f"Generate protocol with real frames: accuracy, parse rates and the truth line's R_kin (mean over "
-                  f"the first {st.generate_seeds} seed(s); each field scored in [−1, 1] by dyn3d.rl.rewards)",
-                  ["model", "n", "accuracy %", "letter parsed %", "reasoning parsed %", "R_kin", *MOTION_FIELDS],
-                  kin_rows)
-
-    # targets, exactly as measured
-    k = ARMS[-1]
-    real = _per_question(acc[k]["real"], lambda r: True)
-    d, lo, hi = paired_bootstrap_diff(real, _per_question(acc[k]["swapped"], lambda r: True))
-    ok = d >= 0.03 and lo > 0
-    targets.append(f"- real − swapped for Kinematic-GSPO ≥ 3 points with CI > 0: {100 * d:+.1f} "
-                   f"[{100 * lo:+.1f}, {100 * hi:+.1f}] → **{'met' if ok else 'not met'}**")
-    ids = [str(r["id"]) for r in acc[k]["real"][st.seeds[0]]]
-    d, lo, hi = paired_bootstrap_diff(real, [prior[i] for i in ids])
-    targets.append(f"- Kinematic-GSPO (real) − text-prior: {100 * d:+.1f} [{100 * lo:+.1f}, {100 * hi:+.1f}] → "
-                   f"**{'met' if lo > 0 else 'not met'}**")
-    targets.extend(_reward_targets(out, st))
-    d, lo, hi = paired_bootstrap_diff(real, _per_question(acc["base_gspo"]["real"], lambda r: True))
-    targets.append(f"- (d) Kinematic-GSPO − (c) Base GSPO, real frames: {100 * d:+.1f} [{100 * lo:+.1f}, "
-                   f"{100 * hi:+.1f}] points")
-    return [main, diff_t, kin_t], targets
-
-
-def _metric_rows(out: Path, seed: int, arm: str) -> list[dict[str, Any]]:
-    from dyn3d.rl.tracking import read_metrics
-
-    p = out / "runs" / f"seed_{seed}" / arm / "logs" / "metrics.jsonl"
-    return [r for r in read_metrics(p) if "reward" in r] if p.is_file() else []
-
-
-def _fifths(rewards: Sequence[float]) -> tuple[float, float]:
-    """Mean reward over the first and over the last fifth of the steps (at least one step each)."""
-    k = max(1, len(rewards) // 5)
-    return statistics.fmean(rewards[:k]), statistics.fmean(rewards[-k:])
-
-
-def _reward_targets(out: Path, st: TrainingSetting) -> list[str]:
-    lines = []
-    for arm in ("base_gspo", "kinematic_gspo"):
-        rises = []
-        for seed in st.seeds:
-            rw = [float(r["reward"]) for r in _metric_rows(out, seed, arm)]
-            if rw:
-                first, last = _fifths(rw)
-                rises.append((seed, first, last))
-        if not rises:
-            continue
-        mean_rise = statistics.fmean(last - first for _, first, last in rises)
-        per = "; ".join(f"seed {s}: {f:+.3f} → {la:+.3f}" for s, f, la in rises)
-        verdict = ("**met**" if mean_rise >= 0.1 else "**not met**") if arm == "kinematic_gspo" else "(reference)"
-        lines.append(f"- {ARM_LABELS[arm]} GSPO reward, last fifth − first fifth of the steps ≥ 0.1: "
-                     f"{mean_rise:+.3f} (mean over seeds; {per}) → {verdict}")
-    return lines
-
-
-def _reward_curves(out: Path, st: TrainingSetting) -> Path | None:
-    from dyn3d.plots import plot_reward_curves
-
-    series = {}
-    for arm in ("base_gspo", "kinematic_gspo"):
-        for seed in st.seeds:
-            rows = _metric_rows(out, seed, arm)
-            if rows:
-                series[f"{ARM_LABELS[arm]}, seed {seed}"] = ([int(r["step"]) for r in rows],
-                                                            [float(r["reward"]) for r in rows])
-    if not series:
-        return None
-    return plot_reward_curves(series, out / "reward_curves.png",
-                              title=f"GSPO reward R per step ({st.name})")
-
-
-def parser() -> argparse.ArgumentParser:
-    """The command line of ``examples/table_training_ablation.py``."""
-    p = argparse.ArgumentParser(
-        description="Training ablation: a small VLM trained from scratch on embedded rooms (untrained, SFT only, "
-        "Base GSPO, Kinematic-GSPO), evaluated on held-out rooms with real, swapped and blank frames.",
-        epilog="With --data and four --model LABEL=SPEC: evaluate your own four checkpoints instead (the paper's setting).",
-    )
-    p.add_argument("--out", default="runs/tables/table_training_ablation", help="output folder")
-    p.add_argument("--setting", default=None, choices=sorted(SETTINGS),
-                   help=f"named embedded setting (default {TRAINING_SETTING}; --quick: {TRAINING_SETTING}-quick)")
-    p.add_argument("--quick", action="store_true", help=f"the {TRAINING_SETTING}-quick setting (a few minutes)")
-    p.add_argument("--seeds", default=None, help="comma-separated training seeds (default: the setting's, 1,2,3)")
-    p.add_argument("--data", default=None, help="user setting: a built Dyn-3D benchmark")
-    p.add_argument("--model", action="append", default=None, metavar="[LABEL=]SPEC",
-                   help="user setting: the four trained checkpoints, in the order (a)-(d)")
-    p.add_argument("--workdir", default=None, help="user setting: where results go (default OUT/_work)")
-    p.add_argument("--jobs", type=int, default=None,
-                   help="worker processes that train and evaluate seeds in parallel (default: one per seed, at most "
-                   "one per CPU core; 1 = everything in this process)")
-    p.add_argument("--paper", action="store_true", help="also print the paper's numbers, in their own section")
-    p.add_argument("--no-progress", action="store_true", help="no tqdm bars")
-    return p
-
-
-def main(argv: Sequence[str] | None = None) -> Path:
-    """Entry point of ``examples/table_training_ablation.py``; prints the table and returns its path."""
-    args = parser().parse_args(argv)
-    if args.data is not None:
-        from dyn3d.experiments.runners import run_training_ablation
-
-        path = run_training_ablation(args.out, models=args.model, data=args.data, paper=args.paper,
-                                     progress=not args.no_progress, workdir=args.workdir)
-    else:
-        name = args.setting or (f"{TRAINING_SETTING}-quick" if args.quick else TRAINING_SETTING)
-        over = {"seeds": tuple(int(x) for x in args.seeds.split(",") if x.strip())} if args.seeds else {}
-        try:
-            path = run_training_ablation_embedded(args.out, setting=get_setting(name, **over),
-                                                  progress=not args.no_progress, paper=args.paper, jobs=args.jobs)
-        except ValueError as e:  # bad input: one line, no traceback (work already done stays on disk)
-            raise SystemExit(f"table_training_ablation: error: {e}") from None
-    print(path.read_text(encoding="utf-8"))
-    print(f"wrote {path} and {path.with_suffix('.csv')}")
-    return path

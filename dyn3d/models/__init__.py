@@ -1,6 +1,8 @@
 """dyn3d.models: the VLM contract and its adapters (layer L5, ``docs/architecture.md``).
 
 * :class:`VLM` — the evaluation protocol: ``generate(batch of (frames, prompt)) -> list[str]``.
+* :class:`TrainablePolicy` — the one contract of a model that is evaluated *and* trained:
+  ``generate`` plus ``model``, ``processor`` and ``build_messages`` (:func:`check_policy`).
 * :class:`HFPolicy` — a transformers VLM that is both evaluated (``generate``) and trained
   (``encode``): one message builder, one image loader (:func:`load_images`).
 * :class:`InternVLChat`, :class:`OpenAIChat` — evaluation-only adapters (remote-code InternVL, any
@@ -10,7 +12,7 @@
 Heavy dependencies (torch, transformers) are imported only when a model is built.
 """
 
-from dyn3d.models.base import VLM, Query, QueryModel, respond
+from dyn3d.models.base import VLM, Query, QueryModel, TrainablePolicy, check_policy, respond
 from dyn3d.models.images import load_images
 from dyn3d.models.internvl import InternVLChat, internvl_pixel_values, internvl_question
 from dyn3d.models.loading import load_vlm
@@ -20,6 +22,8 @@ from dyn3d.models.tiny import build_tiny_vlm
 
 __all__ = [
     "VLM",
+    "TrainablePolicy",
+    "check_policy",
     "Query",
     "QueryModel",
     "respond",

@@ -25,6 +25,9 @@ from typing import Any, Protocol, runtime_checkable
 
 __all__ = [
     "VLM",
+    "TrainablePolicy",
+    "POLICY_MEMBERS",
+    "check_policy",
     "QueryModel",
     "Query",
     "FailedResponse",
@@ -62,6 +65,51 @@ class VLM(Protocol):
     """A vision-language model: one response string per ``(frames, prompt)`` pair."""
 
     def generate(self, batch: Sequence[tuple[Frames, str]]) -> list[str]: ...
+
+
+@runtime_checkable
+class TrainablePolicy(Protocol):
+    """A VLM that the trainers can train and ``bench eval`` can evaluate (the one policy contract).
+
+    Attributes:
+        model: the torch module that is optimised (a transformers image-text-to-text model: it takes
+            the processor's keys and ``logits_to_keep``).
+        processor: its processor (``apply_chat_template``, a tokenizer, the image processor).
+    """
+
+    model: Any
+    processor: Any
+
+    def build_messages(
+        self, frames: Any, prompt: str, *, system_prompt: str | None = None, where: str = "row"
+    ) -> list[dict[str, Any]]: ...
+
+    def generate(self, batch: Sequence[tuple[Frames, str]]) -> list[str]: ...
+
+
+#: The members of :class:`TrainablePolicy` (attributes, then methods).
+POLICY_MEMBERS: tuple[str, ...] = ("model", "processor", "build_messages", "generate")
+
+
+def check_policy(obj: Any, owner: str) -> None:
+    """Raise ``TypeError`` naming every :class:`TrainablePolicy` member ``obj`` lacks.
+
+    Example:
+        >>> class EvalOnly:
+        ...     def generate(self, batch):
+        ...         return ["<answer>A</answer>"] * len(batch)
+        >>> check_policy(EvalOnly(), "KinematicGSPO")
+        Traceback (most recent call last):
+        ...
+        TypeError: KinematicGSPO: policy EvalOnly is not a TrainablePolicy: missing model, processor, build_messages (dyn3d.models.TrainablePolicy; HFPolicy is one)
+    """
+    missing = [m for m in POLICY_MEMBERS[:2] if getattr(obj, m, None) is None]
+    missing += [m for m in POLICY_MEMBERS[2:] if not callable(getattr(obj, m, None))]
+    if missing:
+        raise TypeError(
+            f"{owner}: policy {type(obj).__name__} is not a TrainablePolicy: missing "
+            f"{', '.join(missing)} (dyn3d.models.TrainablePolicy; HFPolicy is one)"
+        )
 
 
 @runtime_checkable

@@ -10,7 +10,7 @@ optimiser step is:
 * **policy**: a :class:`dyn3d.models.HFPolicy` (``policy=``, or ``model=`` + ``processor=``, or
   loaded from ``config.model_name_or_path``) whose ``.model`` becomes the trained (PEFT) model;
 * **LoRA** on the language model (vision tower frozen), or full fine-tuning;
-* **optimiser and scheduler**: AdamW and a warm-up + cosine/linear/constant ``LambdaLR`` by default,
+* **optimiser and scheduler**: AdamW and a warm-up + cosine/linear/constant schedule (``transformers.get_scheduler``) by default,
   or the user's ``optimizers=(optimizer, scheduler)``;
 * **checkpoints** (:mod:`dyn3d.rl.checkpoint`): staged and renamed into place whole, sharded
   optimiser states per rank, ``save_total_limit``, bit-exact resume refused on another world size;
@@ -46,6 +46,7 @@ from dyn3d.rl.checkpoint import (
     find_latest_checkpoint,
     load_full_model_state,
     load_local_optimizer_state,
+    load_tensors,
     local_optimizer_state,
     read_trainer_state,
     rng_state,
@@ -64,6 +65,8 @@ __all__ = [
     "BaseTrainer",
     "enable_cpu_fsdp",
     "init_distributed",
+    "launcher_processes",
+    "warn_single_cpu_launch",
     "load_policy",
     "shuffled_positions",
 ]
@@ -80,6 +83,50 @@ def init_distributed() -> None:
         and not torch.cuda.is_available()
     ):
         dist.init_process_group(backend="gloo")
+
+
+def launcher_processes(cmdline: Sequence[str]) -> int | None:
+    """The ``--num_processes`` (or ``--num-processes``) an ``accelerate launch`` command line asked
+    for, or ``None``.
+
+    Example:
+        >>> launcher_processes(["accelerate", "launch", "--cpu", "--num_processes", "2", "x.py"])
+        2
+        >>> launcher_processes(["accelerate", "launch", "--num-processes=4", "x.py"]), launcher_processes(["python"])
+        (4, None)
+    """
+    args = list(cmdline)
+    if "launch" not in args:
+        return None
+    for i, a in enumerate(args[: args.index("launch") + 40]):
+        for flag in ("--num_processes", "--num-processes"):
+            value = a[len(flag) + 1 :] if a.startswith(flag + "=") else (args[i + 1] if a == flag and i + 1 < len(args) else None)
+            if value is not None and value.isdigit():
+                return int(value)
+    return None
+
+
+def warn_single_cpu_launch() -> str | None:
+    """Warn (and return the message) when ``accelerate launch --cpu --num_processes N`` (N > 1) runs
+    this as ONE process, as accelerate's CPU launcher does without saying so."""
+    import warnings
+
+    if os.environ.get("ACCELERATE_USE_CPU", "").lower() not in ("1", "true", "yes") or "WORLD_SIZE" in os.environ:
+        return None
+    try:
+        with open(f"/proc/{os.getppid()}/cmdline", "rb") as fh:
+            parent = [a.decode(errors="replace") for a in fh.read().split(b"\0") if a]
+    except OSError:
+        return None
+    n = launcher_processes(parent)
+    if n is None or n <= 1:
+        return None
+    msg = (f"accelerate launch --cpu --num_processes {n} started ONE process (accelerate's CPU launcher "
+           "ignores --num_processes): this run trains on one process. For several CPU processes use "
+           "`accelerate launch --config_file examples/configs/accelerate/cpu_two_processes.yaml ...` "
+           "or `torchrun --nproc_per_node N -m dyn3d.cli ...`")
+    warnings.warn(msg, RuntimeWarning, stacklevel=2)
+    return msg
 
 
 def enable_cpu_fsdp(accelerator: Any) -> bool:
@@ -116,16 +163,16 @@ def load_policy(
     :class:`~dyn3d.models.policy.HFPolicy`, or one loaded from ``config.model_name_or_path``
     (dtype, ``max_pixels``, ``image_processor_kwargs``, ``trust_remote_code`` from the config).
 
-    Any object with ``.model`` and ``.processor`` attributes serves as ``policy``.
+    Any :class:`~dyn3d.models.base.TrainablePolicy` serves as ``policy`` (checked here: a missing
+    member is named at once, not in the first step).
     """
+    from dyn3d.models.base import check_policy
     from dyn3d.models.policy import HFPolicy
 
     if policy is not None:
         if model is not None or processor is not None:
             raise ValueError(f"{owner}: pass either policy= or model= and processor=, not both")
-        for attr in ("model", "processor"):
-            if not hasattr(policy, attr):
-                raise ValueError(f"{owner}: policy has no .{attr} (expected an HFPolicy)")
+        check_policy(policy, owner)
         return policy
     if model is not None:
         if processor is None:
@@ -349,6 +396,9 @@ class BaseTrainer:
     def _reset_logs(self, resume_step: int) -> None:
         """Main process, before the trackers open: drop log lines written after ``resume_step``."""
 
+    def _on_train_end(self) -> None:
+        """After the last step and the final save, before the trackers close (warnings, summaries)."""
+
     # ------------------------------------------------------------------ setup
 
     @property
@@ -380,6 +430,7 @@ class BaseTrainer:
 
         from dyn3d.rl.tracking import JsonlTracker
 
+        warn_single_cpu_launch()
         trackers: list[Any] = []
         if "tensorboard" in self.config.log_with and _has_tensorboard():
             trackers.append("tensorboard")
@@ -452,6 +503,7 @@ class BaseTrainer:
                 last_saved = self.step
         bar.close()
         self.save_adapter(self.output_dir / "adapter")
+        self._on_train_end()
         if acc.is_main_process:
             from dyn3d.rl.tracking import plot_metrics
 
@@ -610,18 +662,18 @@ class BaseTrainer:
             for f in sorted((ckpt / "adapter").glob("*.safetensors")):
                 sd.update(load_file(str(f)))
             unwrapped.load_state_dict(sd, strict=False)
-        opt_state = torch.load(self._optimizer_file(ckpt), map_location="cpu", weights_only=True)
+        opt_state = load_tensors(self._optimizer_file(ckpt))
         if self._fsdp2:
             load_local_optimizer_state(self.optimizer, opt_state, str(self._optimizer_file(ckpt)))
         else:
             self.optimizer.load_state_dict(opt_state)
         self.scheduler.load_state_dict(
-            torch.load(ckpt / "scheduler.pt", map_location="cpu", weights_only=True)
+            load_tensors(ckpt / "scheduler.pt")
         )
         # verify_checkpoint made sure one RNG file per process is there: a missing one is an error,
         # never a silently divergent resume
         rng_file = ckpt / f"rng_state_{self.rank}.pt"
-        set_rng_state(torch.load(rng_file, map_location="cpu", weights_only=True))
+        set_rng_state(load_tensors(rng_file))
         self.step = int(state["step"])
         self.data_position = int(state["data_position"])
 

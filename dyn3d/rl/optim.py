@@ -1,7 +1,7 @@
 """Optimiser and learning-rate schedule of the trainer engine, default or the user's.
 
 ``optimizers=(optimizer, scheduler)``: each may be ``None`` (AdamW from the config; linear warm-up
-then ``config.lr_scheduler``), an instance, or a factory — ``params -> optimizer`` (called with the
+then ``config.lr_scheduler``, built by ``transformers.get_scheduler`` as TRL's trainers build it), an instance, or a factory — ``params -> optimizer`` (called with the
 trainable parameters after LoRA is attached, which an instance built before the trainer cannot
 see) and ``optimizer -> scheduler``. The scheduler is stepped by hand once per optimiser step
 (accelerate's wrapper would step it once per process) and checkpointed with its ``state_dict``.
@@ -9,39 +9,42 @@ see) and ``optimizer -> scheduler``. The scheduler is stepped by hand once per o
 
 from __future__ import annotations
 
-import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import torch
 
-__all__ = ["Optimizers", "lr_lambda", "check_optimizers", "build_optimizer", "build_scheduler"]
+__all__ = ["Optimizers", "default_scheduler", "check_optimizers", "build_optimizer", "build_scheduler"]
 
 #: ``(optimizer, scheduler)``: each an instance, a factory or ``None`` (see the module docstring).
 Optimizers = tuple[Any, Any]
 
 
-def lr_lambda(kind: str, warmup_steps: int, max_steps: int) -> Callable[[int], float]:
-    """LR multiplier: linear warmup over ``warmup_steps``, then cosine / linear decay or constant.
+#: ``config.lr_scheduler`` -> ``transformers.get_scheduler`` name (constant keeps its warm-up).
+_HF_SCHEDULES = {"cosine": "cosine", "linear": "linear", "constant": "constant_with_warmup"}
+
+
+def default_scheduler(optimizer: Any, kind: str, warmup_steps: int, max_steps: int) -> Any:
+    """Linear warm-up over ``warmup_steps``, then cosine / linear decay to 0 at ``max_steps`` or
+    constant: ``transformers.get_scheduler``, the schedule TRL's and transformers' trainers use
+    (the warm-up starts at 0 on step 0).
 
     Example:
-        >>> f = lr_lambda("cosine", 2, 10)
-        >>> [round(f(s), 3) for s in (0, 1, 2, 6, 10)]
-        [0.5, 1.0, 1.0, 0.5, 0.0]
+        >>> import torch
+        >>> opt = torch.optim.SGD([torch.nn.Parameter(torch.zeros(1))], lr=1.0)
+        >>> sched = default_scheduler(opt, "cosine", 2, 10)
+        >>> lrs = []
+        >>> for _ in range(11):
+        ...     lrs.append(round(sched.get_last_lr()[0], 3)); opt.step(); sched.step()
+        >>> [lrs[s] for s in (0, 1, 2, 6, 10)]
+        [0.0, 0.5, 1.0, 0.5, 0.0]
     """
+    from transformers import get_scheduler
 
-    def fn(step: int) -> float:
-        if step < warmup_steps:
-            return float(step + 1) / float(max(1, warmup_steps))
-        if kind == "constant":
-            return 1.0
-        progress = (step - warmup_steps) / float(max(1, max_steps - warmup_steps))
-        progress = min(max(progress, 0.0), 1.0)
-        if kind == "linear":
-            return 1.0 - progress
-        return 0.5 * (1.0 + math.cos(math.pi * progress))
-
-    return fn
+    if kind not in _HF_SCHEDULES:
+        raise ValueError(f"lr_scheduler must be one of {sorted(_HF_SCHEDULES)}, got {kind!r}")
+    return get_scheduler(_HF_SCHEDULES[kind], optimizer, num_warmup_steps=warmup_steps,
+                         num_training_steps=max_steps)
 
 
 def check_optimizers(optimizers: Optimizers | Sequence[Any] | None, owner: str) -> Optimizers:
@@ -96,12 +99,11 @@ def build_optimizer(model: Any, config: Any, optimizer: Any, owner: str) -> Any:
 def build_scheduler(
     optimizer: Any, scheduler: Any, kind: str, warmup_steps: int, max_steps: int, owner: str
 ) -> Any:
-    """The schedule of ``optimizer`` (the raw one, not accelerate's wrapper): a ``LambdaLR`` of
-    :func:`lr_lambda` by default, ``scheduler(optimizer)`` for a factory, or ``scheduler`` itself."""
+    """The schedule of ``optimizer`` (the raw one, not accelerate's wrapper):
+    :func:`default_scheduler` by default, ``scheduler(optimizer)`` for a factory, or ``scheduler``
+    itself."""
     if scheduler is None:
-        return torch.optim.lr_scheduler.LambdaLR(
-            optimizer, lr_lambda(kind, warmup_steps, max_steps)
-        )
+        return default_scheduler(optimizer, kind, warmup_steps, max_steps)
     if isinstance(scheduler, torch.optim.lr_scheduler.LRScheduler):
         if scheduler.optimizer is not optimizer:
             raise ValueError(f"{owner}: the scheduler was built on another optimizer")

@@ -1,37 +1,29 @@
-"""GSPO rollouts: sample G responses per prompt, score them, and turn rewards into advantages.
+"""GSPO rollouts: the pieces that sample G responses per prompt, score them and summarise them.
 
 One rollout = ``num_prompts_per_rollout`` prompts (split over processes in contiguous slices) × G
 sampled responses, scored by the reward on each process, **gathered over all processes** before
 the group advantages (a group may span ranks), then sliced back (``rl.md`` §3).
-:func:`collect_rollout` does it for a :class:`~dyn3d.rl.trainer.KinematicGSPO` and returns a
-:class:`Rollout`; :mod:`dyn3d.rl.update` takes the optimiser steps on it.
+:meth:`dyn3d.rl.trainer.KinematicGSPO.collect_rollout` puts these functions together; each takes
+what it needs as arguments (no trainer), so a user's own loop can call them.
 """
 
 from __future__ import annotations
 
 import json
-import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import torch
 from torch import Tensor
 
 from dyn3d.models.images import load_images
-from dyn3d.rl.collate import collate_prompts, encode_prompt, pad_completions
-from dyn3d.rl.engine import shuffled_positions
-from dyn3d.rl.gspo import group_advantages
-from dyn3d.rl.sampler import RolloutRequest
-
-if TYPE_CHECKING:
-    from dyn3d.rl.trainer import KinematicGSPO
+from dyn3d.rl.collate import encode_prompt
 
 __all__ = [
     "TRUTH_COLUMNS",
     "Rollout",
-    "collect_rollout",
     "encode_rows",
     "reward_columns",
     "score",
@@ -153,8 +145,16 @@ def score(
 def rollout_metrics(
     stats: Tensor, part_names: list[str], rewards: Tensor, g: int
 ) -> dict[str, float]:
-    """Rollout metrics from gathered ``stats`` [N_all, 3 + parts] (reward, length, truncated,
-    then one column per breakdown term) and the gathered rewards [N_all]."""
+    """Rollout metrics from gathered ``stats`` [N_all, 4 + parts] (reward, length, truncated,
+    answer parsed, then one column per breakdown term) and the gathered rewards [N_all].
+
+    Example:
+        >>> import torch
+        >>> st = torch.tensor([[1.0, 8, 1, 1], [0.0, 4, 0, 0], [0.5, 6, 0, 1], [0.5, 6, 0, 1]])
+        >>> m = rollout_metrics(st, [], st[:, 0], g=2)
+        >>> m["frac_reward_zero_std"], m["parse_rate"], m["completions/mean_length"]
+        (0.5, 0.75, 6.0)
+    """
     m: dict[str, float] = {}
     r = stats[:, 0]
     m["reward"] = float(r.mean())
@@ -165,8 +165,9 @@ def rollout_metrics(
     m["completions/min_length"] = float(stats[:, 1].min())
     m["completions/max_length"] = float(stats[:, 1].max())
     m["completions/truncated_frac"] = float(stats[:, 2].mean())
+    m["parse_rate"] = float(stats[:, 3].mean())
     for j, name in enumerate(part_names):
-        v = stats[:, 3 + j]
+        v = stats[:, 4 + j]
         ok = ~torch.isnan(v)
         if ok.any():
             m[f"rewards/{name}/mean"] = float(v[ok].mean())
@@ -185,91 +186,3 @@ def write_rollouts(
                 json.dumps({"step": step, "sample_id": str(sid), "reward": r, "completion": text})
                 + "\n"
             )
-
-
-def collect_rollout(trainer: KinematicGSPO) -> Rollout:
-    """Sample, score and advantage the next rollout of ``trainer`` (advances its data position).
-
-    The main process appends the completions to ``logs/rollouts.jsonl``.
-    """
-    cfg, acc = trainer.config, trainer.accelerator
-    g = cfg.num_generations
-    t0 = time.perf_counter()
-    start = trainer.data_position + trainer.rank * trainer.local_prompts
-    idx = shuffled_positions(len(trainer.dataset), cfg.seed, start, trainer.local_prompts)
-    trainer.data_position += cfg.num_prompts_per_rollout
-    rows = [trainer.dataset[i] for i in idx]
-    trainer.consumed.extend(r.get("sample_id", i) for r, i in zip(rows, idx))
-    encs, images = encode_rows(
-        trainer.policy,
-        rows,
-        trainer.image_root,
-        system_prompt=cfg.system_prompt,
-        max_prompt_length=cfg.max_prompt_length,
-    )
-
-    repeated = [e for e in encs for _ in range(g)]
-    request = RolloutRequest(
-        prompts=[e["_text"] for e in encs],  # type: ignore[misc]
-        images=images,
-        num_generations=g,
-        inputs=collate_prompts(repeated, trainer.pad_token_id, acc.device),
-        max_new_tokens=cfg.max_new_tokens,
-        temperature=cfg.temperature,
-        top_p=cfg.top_p,
-        top_k=cfg.top_k,
-        suppress_token_ids=tuple(trainer.suppress_ids),
-        eos_token_ids=tuple(trainer.eos_ids),
-        pad_token_id=int(trainer.pad_token_id),
-    )
-    completions = [
-        list(map(int, c))[: cfg.max_new_tokens]
-        for c in trainer.sampler(trainer.model, trainer.processor, request)
-    ]
-    n = len(encs) * g
-    if len(completions) != n:
-        raise ValueError(f"sampler returned {len(completions)} completions, expected {n}")
-    t_gen = time.perf_counter() - t0
-    texts = trainer.tokenizer.batch_decode(completions, skip_special_tokens=True)
-    batch = reward_columns(rows, g)
-    rewards, parts = score(trainer.reward, texts, batch)
-
-    # gather rewards of all processes before the group statistics (a group may span ranks)
-    all_rewards = acc.gather(rewards.to(acc.device)).double().cpu()
-    adv_all = group_advantages(all_rewards, g, cfg.advantage_eps, scale=cfg.scale_rewards)
-    adv = adv_all[trainer.rank * n : (trainer.rank + 1) * n]
-
-    eos = set(trainer.eos_ids)
-    lengths = torch.tensor([len(c) for c in completions], dtype=torch.float64)
-    truncated = torch.tensor(
-        [float(len(c) >= cfg.max_new_tokens and (not c or c[-1] not in eos)) for c in completions],
-        dtype=torch.float64,
-    )
-    stats = torch.stack([rewards, lengths, truncated, *parts.values()], dim=1).to(acc.device)
-    all_stats = acc.gather(stats).cpu()
-    metrics = rollout_metrics(all_stats, list(parts), all_rewards, g)
-    metrics["time/generate_s"] = t_gen
-    if acc.is_main_process:
-        write_rollouts(
-            trainer.output_dir / "logs" / "rollouts.jsonl",
-            trainer.step,
-            texts,
-            batch["sample_id"],
-            rewards,
-        )
-    comp_ids, comp_mask = pad_completions(completions, trainer.pad_token_id)
-    return Rollout(
-        step=trainer.step,
-        rows=rows,
-        encodings=encs,
-        images=images,
-        completions=completions,
-        texts=texts,
-        batch=batch,
-        rewards=rewards,
-        parts=parts,
-        advantages=adv,
-        completion_ids=comp_ids,
-        completion_mask=comp_mask,
-        metrics=metrics,
-    )

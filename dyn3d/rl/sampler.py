@@ -39,6 +39,8 @@ class RolloutRequest:
         suppress_token_ids: token ids that must never be sampled.
         eos_token_ids: ids that end a completion.
         pad_token_id: padding id.
+        do_sample: ``False`` asks for greedy decoding (the validation probe's pass@1); the
+            sampling settings are then ignored.
     """
 
     prompts: list[str]
@@ -52,6 +54,7 @@ class RolloutRequest:
     suppress_token_ids: tuple[int, ...] = ()
     eos_token_ids: tuple[int, ...] = ()
     pad_token_id: int = 0
+    do_sample: bool = True
 
 
 @runtime_checkable
@@ -180,11 +183,14 @@ class HFGenerateSampler:
     def __call__(self, model: Any, processor: Any, request: RolloutRequest) -> list[list[int]]:
         from transformers import GenerationConfig
 
+        sampling = (
+            {"do_sample": True, "temperature": request.temperature, "top_p": request.top_p,
+             "top_k": request.top_k or 0}
+            if request.do_sample
+            else {"do_sample": False}
+        )
         gen = GenerationConfig(
-            do_sample=True,
-            temperature=request.temperature,
-            top_p=request.top_p,
-            top_k=request.top_k or 0,
+            **sampling,
             max_new_tokens=request.max_new_tokens,
             min_new_tokens=0,
             eos_token_id=list(request.eos_token_ids) or None,

@@ -205,9 +205,10 @@ class VLLMSampler:
             allowed = self._allowed[1]
         return SamplingParams(
             n=request.num_generations,
-            temperature=request.temperature,
-            top_p=request.top_p,
-            top_k=int(request.top_k) if request.top_k else 0,
+            # vLLM's greedy decoding is temperature 0
+            temperature=request.temperature if request.do_sample else 0.0,
+            top_p=request.top_p if request.do_sample else 1.0,
+            top_k=int(request.top_k) if request.top_k and request.do_sample else 0,
             max_tokens=request.max_new_tokens,
             min_tokens=0,
             stop_token_ids=list(request.eos_token_ids) or None,

@@ -11,6 +11,7 @@ from torch import Tensor, nn
 from dyn3d.rl.parse import as_parsed
 from dyn3d.rl.rewards.kinematic import KinematicReward
 from dyn3d.rl.rewards.terms import AnswerReward, FormatReward
+from dyn3d.rl.rewards.truth import reward_batch
 from dyn3d.spec import ANSWER_REWARD_WEIGHT, FORMAT_REWARD_WEIGHT, KINEMATIC_REWARD_WEIGHT
 
 __all__ = ["DEFAULT_REWARD_WEIGHTS", "RewardTerm", "CompositeReward", "score_responses"]
@@ -35,19 +36,22 @@ class CompositeReward(nn.Module):
             terms 1.0.
 
     ``forward(texts, batch) -> (overall [B], breakdown)`` where breakdown holds ``overall`` and every
-    term's raw (unweighted) [B] tensor.
+    term's raw (unweighted) [B] tensor. ``batch`` is one list per column (TRL's shape: what the
+    trainer passes); a list of per-sample truths is accepted and turned into columns first
+    (:func:`~dyn3d.rl.rewards.truth.reward_batch`), so every term receives columns.
 
     Example:
         >>> from dyn3d.rl import CompositeReward
         >>> reward = CompositeReward()
-        >>> overall, parts = reward(["<answer>B</answer>"], [{"ground_truth_answer": "B"}])
+        >>> overall, parts = reward(["<answer>B</answer>"], {"ground_truth_answer": ["B"]})
         >>> round(overall.item(), 6), parts["kinematic"].item()
         (0.9, -1.0)
-        >>> def brevity(texts, batch):
+        >>> def brevity(texts, batch):  # batch: one list per column, as the trainer passes it
         ...     import torch
+        ...     assert len(batch["ground_truth_answer"]) == len(texts)
         ...     return torch.tensor([-len(t) / 100 for t in texts], dtype=torch.float64)
         >>> CompositeReward(weights={"brevity": 0.5}, extra_terms={"brevity": brevity})(
-        ...     ["<answer>B</answer>"], [{"ground_truth_answer": "B"}])[1]["brevity"].tolist()
+        ...     ["<answer>B</answer>"], {"ground_truth_answer": ["B"]})[1]["brevity"].tolist()
         [-0.18]
     """
 
@@ -95,6 +99,7 @@ class CompositeReward(nn.Module):
     def forward(self, texts: Any, batch: Any = None) -> tuple[Tensor, dict[str, Tensor]]:
         parsed = as_parsed(texts)
         b = len(parsed)
+        batch = reward_batch(batch, b)
         builtin = (AnswerReward, FormatReward, KinematicReward)
         overall = torch.zeros(b, dtype=torch.float64)
         breakdown: dict[str, Tensor] = {}
@@ -118,12 +123,6 @@ class CompositeReward(nn.Module):
                 overall = overall + self.weights[name] * r
         breakdown = {"overall": overall, **breakdown}
         return overall, breakdown
-
-    def as_trl_reward(self, name: str = "kinematic_gspo") -> Callable[..., list[float]]:
-        """This reward as a TRL reward function; see :func:`~dyn3d.rl.rewards.as_trl_reward`."""
-        from dyn3d.rl.rewards.trl import as_trl_reward
-
-        return as_trl_reward(self, name=name)
 
 
 def score_responses(

@@ -1,8 +1,11 @@
-"""Ground truth of a reward batch: :class:`MotionTruth` tensors and the truth columns.
+"""The reward batch and its ground truth: :func:`reward_batch`, :class:`MotionTruth`, the truth columns.
 
-A reward batch is a mapping of columns (``ground_truth_answer`` + ``motion_truth``, or ``answer``
-as in the RL rows, or ``truths``) or a list of per-sample truths (dicts, JSON strings, letters);
-:func:`truth_columns` reads any of them.
+**A reward batch is one list per column** (TRL's shape: ``batch["motion_truth"][i]`` belongs to
+response ``i``). The trainer passes every column of the dataset rows this way, and so do
+:class:`~dyn3d.rl.rewards.CompositeReward` and :func:`~dyn3d.rl.rewards.score_responses` to every
+term, built-in or the user's. :func:`reward_batch` turns what a caller may hand in (a list of
+per-sample truths: dicts, the RL row's ``answer`` JSON, bare letters) into that shape once, at the
+entry, so a term never sees another one.
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ from torch import Tensor
 
 from dyn3d.spec import MOTION_FIELDS, SCALAR_FIELDS, VECTOR_FIELD
 
-__all__ = ["MotionTruth", "load_truth", "truth_columns"]
+__all__ = ["MotionTruth", "load_truth", "reward_batch", "truth_columns"]
 
 
 @dataclass
@@ -179,34 +182,79 @@ def load_truth(raw: Any) -> dict[str, Any]:
     return {"ground_truth_answer": gold, "motion_truth": mt if isinstance(mt, Mapping) else {}}
 
 
-def truth_columns(batch: Any, n: int) -> dict[str, list[Any]]:
-    """Truth columns ``ground_truth_answer`` and ``motion_truth`` (length n) from a reward batch.
+def reward_batch(batch: Any, n: int) -> dict[str, list[Any]]:
+    """The reward batch of ``n`` responses as columns (one list of length ``n`` per column).
 
-    ``batch`` is a mapping of columns (``ground_truth_answer`` + ``motion_truth``, or ``answer`` as
-    in the RL rows, or ``truths``), or a list of per-sample truths (dicts, JSON strings, letters).
+    ``batch`` is already columns (checked: every column has ``n`` entries), ``None`` (no truth),
+    or a sequence of ``n`` per-sample truths (dicts with any columns, the RL row's ``answer`` JSON
+    string, bare letters), turned into columns; ``ground_truth_answer`` and ``motion_truth`` are
+    filled from each sample's truth (:func:`load_truth`) where the sample does not give them.
+
+    Raises:
+        ValueError: a column or the sequence does not have ``n`` entries (the message names it).
+
+    Example:
+        >>> reward_batch(["B", {"ground_truth_answer": "C", "scene": "s1"}], 2)["ground_truth_answer"]
+        ['B', 'C']
+        >>> reward_batch({"ground_truth_answer": ["A"], "motion_truth": [None]}, 1)["motion_truth"]
+        [None]
     """
     if batch is None:
-        return {"ground_truth_answer": [None] * n, "motion_truth": [{}] * n}
+        return {"ground_truth_answer": [None] * n, "motion_truth": [None] * n}
     if isinstance(batch, Mapping):
-        if "truths" in batch:
-            return truth_columns(batch["truths"], n)
-        if "ground_truth_answer" in batch or "motion_truth" in batch:
-            gold = list(batch.get("ground_truth_answer") or [None] * n)
-            mts = list(batch.get("motion_truth") or [{}] * n)
-            rows = [{"ground_truth_answer": g, "motion_truth": m} for g, m in zip(gold, mts)]
-        elif "answer" in batch:
-            rows = list(batch["answer"])
-        else:
-            raise ValueError(
-                "reward batch: expected columns 'ground_truth_answer'/'motion_truth', 'answer' "
-                f"or 'truths', got {sorted(map(str, batch))}"
-            )
-    else:
-        rows = list(batch)
+        if "truths" in batch and len(batch) == 1:  # the older single-column spelling
+            return reward_batch(batch["truths"], n)
+        cols: dict[str, list[Any]] = {}
+        for key, col in batch.items():
+            if isinstance(col, str | bytes) or not isinstance(col, Sequence):
+                raise ValueError(
+                    f"reward batch: column {key!r} must be a list of {n} entries (one per response), "
+                    f"got {type(col).__name__}"
+                )
+            if len(col) != n:
+                raise ValueError(f"reward batch: column {key!r} has {len(col)} entries for {n} responses")
+            cols[str(key)] = list(col)
+        return cols
+    if isinstance(batch, str | bytes) or not isinstance(batch, Sequence):
+        raise ValueError(f"reward batch: expected columns or a list of {n} truths, got {type(batch).__name__}")
+    rows = list(batch)
     if len(rows) != n:
         raise ValueError(f"reward batch: {n} responses but {len(rows)} ground truths")
+    dicts = [dict(r) if isinstance(r, Mapping) else {} for r in rows]
     truths = [load_truth(r) for r in rows]
-    return {
-        "ground_truth_answer": [t["ground_truth_answer"] for t in truths],
-        "motion_truth": [t["motion_truth"] for t in truths],
-    }
+    keys = list(dict.fromkeys(["ground_truth_answer", "motion_truth", *(k for d in dicts for k in d)]))
+    cols = {k: [d.get(k) for d in dicts] for k in keys}
+    for i, t in enumerate(truths):
+        if cols["ground_truth_answer"][i] is None:
+            cols["ground_truth_answer"][i] = t["ground_truth_answer"]
+        if cols["motion_truth"][i] is None and t["motion_truth"]:
+            cols["motion_truth"][i] = t["motion_truth"]
+    return cols
+
+
+def truth_columns(batch: Any, n: int) -> dict[str, list[Any]]:
+    """Truth columns ``ground_truth_answer`` and ``motion_truth`` (length n) of a reward batch.
+
+    Per response: ``ground_truth_answer`` / ``motion_truth`` where given, else what the ``answer``
+    column (the RL row's JSON, or a letter) holds. ``batch`` is anything :func:`reward_batch` takes.
+
+    Example:
+        >>> truth_columns({"ground_truth_answer": [None], "answer": ['{"ground_truth_answer": "D"}']}, 1)
+        {'ground_truth_answer': ['D'], 'motion_truth': [{}]}
+    """
+    cols = reward_batch(batch, n)
+    if not ({"ground_truth_answer", "motion_truth", "answer"} & set(cols)):
+        raise ValueError(
+            "reward batch: expected columns 'ground_truth_answer'/'motion_truth' or 'answer', "
+            f"got {sorted(cols)}"
+        )
+    gold: list[Any] = []
+    mts: list[Any] = []
+    for i in range(n):
+        fallback = load_truth(cols["answer"][i]) if "answer" in cols else {"ground_truth_answer": None,
+                                                                            "motion_truth": {}}
+        g = cols.get("ground_truth_answer", [None] * n)[i]
+        m = cols.get("motion_truth", [None] * n)[i]
+        gold.append(g if g is not None else fallback["ground_truth_answer"])
+        mts.append(m if isinstance(m, Mapping) else fallback["motion_truth"])
+    return {"ground_truth_answer": gold, "motion_truth": mts}

@@ -9,28 +9,17 @@ from __future__ import annotations
 
 import json
 import logging
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from dyn3d.bench.profiles import DEFAULT_PROFILE, balance_rows, get_profile
-from dyn3d.io.atomic import atomic_write_text
-from dyn3d.io.jsonl import read_jsonl
+from dyn3d.io.jsonl import read_jsonl, write_jsonl
 from dyn3d.spec import DEFAULT_FRAME_SET
 
-__all__ = ["jsonl_text", "merge"]
+__all__ = ["merge"]
 
 logger = logging.getLogger(__name__)
-
-
-def jsonl_text(rows: Iterable[Mapping[str, Any]]) -> str:
-    """Rows as JSON lines (UTF-8 text kept, NaN refused): the build's one question-file encoding.
-
-    Example:
-        >>> jsonl_text([{"id": "a", "q": "é"}])
-        '{"id": "a", "q": "é"}\\n'
-    """
-    return "".join(json.dumps(r, ensure_ascii=False, allow_nan=False) + "\n" for r in rows)
 
 
 def _merged_profile(done: list[Path]) -> str:
@@ -65,8 +54,8 @@ def _merge_frame_sets(out: Path, done: list[Path], rows: list[dict[str, Any]], e
     if partial:
         logger.warning("frame sets %s are missing in some scenes (built before per-set files?): not merged",
                        sorted(partial))
-    atomic_write_text(out / f"questions_{DEFAULT_FRAME_SET}.jsonl", jsonl_text(rows))
-    atomic_write_text(out / f"extra_questions_{DEFAULT_FRAME_SET}.jsonl", jsonl_text(extra))
+    write_jsonl(out / f"questions_{DEFAULT_FRAME_SET}.jsonl", rows)
+    write_jsonl(out / f"extra_questions_{DEFAULT_FRAME_SET}.jsonl", extra)
     for name in sorted(common - {DEFAULT_FRAME_SET}):
         for stem in ("questions", "extra_questions"):
             got: list[dict[str, Any]] = []
@@ -77,7 +66,7 @@ def _merge_frame_sets(out: Path, done: list[Path], rows: list[dict[str, Any]], e
             got.sort(key=lambda r: str(r["id"]))
             if balance is not None and stem == "questions":  # each set's own answers, balanced alike
                 got = balance(got)[0]
-            atomic_write_text(out / f"{stem}_{name}.jsonl", jsonl_text(got))
+            write_jsonl(out / f"{stem}_{name}.jsonl", got)
 
 
 def _check_one_config(done: list[Path]) -> None:
@@ -147,8 +136,8 @@ def merge(out: str | Path) -> dict[str, Any]:
         rows, dropped = balance(rows)
         info = {"max_answer_share": get_profile(_merged_profile(done)).max_answer_share, "before": before,
                 "dropped": dropped, "dropped_total": before - len(rows)}
-    atomic_write_text(out / "questions.jsonl", jsonl_text(rows))
-    atomic_write_text(out / "extra_questions.jsonl", jsonl_text(extra))
+    write_jsonl(out / "questions.jsonl", rows)
+    write_jsonl(out / "extra_questions.jsonl", extra)
     _merge_frame_sets(out, done, rows, extra, balance)
     stats = compute_stats(rows, extra_rows=extra)
     stats["profile"] = _merged_profile(done)

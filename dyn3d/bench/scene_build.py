@@ -29,7 +29,6 @@ from dyn3d.bench.build_config import (
     BuildConfig,
 )
 from dyn3d.bench.frame_sets import scene_samplers
-from dyn3d.bench.merge import jsonl_text
 from dyn3d.bench.profiles import get_profile, scene_frames, scene_translation_view
 from dyn3d.bench.questions import EXTRA_TYPES, generate_scene_questions
 from dyn3d.bench.scene_inputs import open_scene, scene_inputs_digest
@@ -41,6 +40,7 @@ from dyn3d.bench.video_frames import (
 )
 from dyn3d.bench.workers import ordered_map, resolve_workers, worker_threads
 from dyn3d.io.atomic import atomic_write_text
+from dyn3d.io.jsonl import write_jsonl
 from dyn3d.spec import DEFAULT_FRAME_SET, TRAJECTORY_NAMES
 
 if TYPE_CHECKING:
@@ -264,11 +264,11 @@ def _write_scene_files(sdir: Path, rows: list[dict[str, Any]], per_set: Mapping[
     """``questions.jsonl``, ``extra_questions.jsonl``, the per-set pairs, and ``DONE.json`` last."""
     bench_rows = [r for r in rows if r["type_id"] not in EXTRA_TYPES]
     extra_rows = [r for r in rows if r["type_id"] in EXTRA_TYPES]
-    atomic_write_text(sdir / "questions.jsonl", jsonl_text(bench_rows))
-    atomic_write_text(sdir / "extra_questions.jsonl", jsonl_text(extra_rows))
+    write_jsonl(sdir / "questions.jsonl", bench_rows)
+    write_jsonl(sdir / "extra_questions.jsonl", extra_rows)
     for set_name, srows in per_set.items():
-        atomic_write_text(sdir / f"questions_{set_name}.jsonl", jsonl_text(r for r in srows if r["type_id"] not in EXTRA_TYPES))
-        atomic_write_text(sdir / f"extra_questions_{set_name}.jsonl", jsonl_text(r for r in srows if r["type_id"] in EXTRA_TYPES))
+        write_jsonl(sdir / f"questions_{set_name}.jsonl", (r for r in srows if r["type_id"] not in EXTRA_TYPES))
+        write_jsonl(sdir / f"extra_questions_{set_name}.jsonl", (r for r in srows if r["type_id"] in EXTRA_TYPES))
     (sdir / "FAILED.json").unlink(missing_ok=True)
     done = {**done, "num_questions": len(bench_rows), "num_extra_questions": len(extra_rows)}
     atomic_write_text(sdir / "DONE.json", json.dumps(done, indent=1) + "\n")

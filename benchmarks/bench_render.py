@@ -343,8 +343,10 @@ def main(argv: list[str] | None = None) -> int:
             continue
         r = json.loads(res.stdout.strip().splitlines()[-1])
         r.update(req_n=job["n"], req_w=job["width"], req_h=job["height"])
-        with open(args.out, "a") as fh:
-            fh.write(json.dumps(r) + "\n")
+        # dyn3d imported lazily, as everywhere in this script
+        from dyn3d.io.jsonl import append_jsonl
+
+        append_jsonl(args.out, [r], allow_nan=True)  # one durable line per measurement
         tqdm.write(f"{r['impl']:8s} {r['scene']:6s} n={r['n']:>8d} {r['width']}x{r['height']} {r['mode']:7s} "
                    f"{r['best_s'] * 1e3:9.1f} ms (cpu {r['best_cpu_s'] * 1e3:8.1f})  {r['ns_per_pair']:6.1f} ns/pair  "
                    f"isects={r['n_isects']}  peak={r['peak_rss_mb']:.0f} MB (+{r['render_peak_mb']:.0f})")

@@ -40,7 +40,6 @@ from dyn3d.experiments.training_ablation import (
     TrainingSetting,
     _build,
     _build_model,
-    _write_jsonl,
     evaluate_run,
     get_setting,
     hf_loader,
@@ -48,6 +47,7 @@ from dyn3d.experiments.training_ablation import (
     train_gspo,
     train_sft,
     training_rows,
+    write_rows,
 )
 from dyn3d.io.atomic import atomic_write_json, atomic_write_text
 from dyn3d.spec import KINEMATIC_REWARD_WEIGHT
@@ -70,6 +70,14 @@ CANDIDATES: dict[str, dict[str, Any]] = {
     "c4-sft1200": {"sft_steps": 1200},
     "c5-sft1200-lr1e-3-60": {"sft_steps": 1200, "gspo_lr": 1e-3, "gspo_steps": 60},
     "c6-sft1200-lr1e-3-60-beta": {"sft_steps": 1200, "gspo_lr": 1e-3, "gspo_steps": 60, "gspo_beta": 0.04},
+    # round 2, registered at 16:27 UTC, after round 1's c1 had scored (SFT start 24.3 %, c1 23.7 %) and
+    # before c7/c8 ran: c1's SFT start writes the right answer *text* first in 96 of 177 validation
+    # answers (54 %) but the letter it writes matches its own text in 38 of 173 (chance), so the scan
+    # layout (training_rows.RESPONSE_LAYOUTS) binds text to letter; its responses are longer (95th
+    # percentile 241 tokens), hence 288 new tokens
+    "c7-scan": {"response_layout": "scan", "gspo_max_new_tokens": 288, "eval_max_new_tokens": 288},
+    "c8-scan-lr1e-3-60": {"response_layout": "scan", "gspo_max_new_tokens": 288, "eval_max_new_tokens": 288,
+                          "gspo_lr": 1e-3, "gspo_steps": 60},
 }
 #: The SFT fields: candidates equal in all of them share one SFT model.
 _SFT_FIELDS = ("train_rooms", "arch", "text_config", "vision_config", "option_orders", "sft_steps", "sft_batch",
@@ -96,8 +104,12 @@ def sft_key(st: TrainingSetting) -> str:
         True
     """
     d = st.to_dict()
-    blob = json.dumps({k: d[k] for k in _SFT_FIELDS}, sort_keys=True, default=list)
-    return f"sft{st.sft_steps}-{hashlib.sha256(blob.encode()).hexdigest()[:8]}"
+    fields = {k: d[k] for k in _SFT_FIELDS}
+    if st.response_layout != "text_first":  # v1's layout keeps the keys of round 1
+        fields["response_layout"] = st.response_layout
+    blob = json.dumps(fields, sort_keys=True, default=list)
+    layout = "" if st.response_layout == "text_first" else f"-{st.response_layout}"
+    return f"sft{st.sft_steps}{layout}-{hashlib.sha256(blob.encode()).hexdigest()[:8]}"
 
 
 def _data(out: Path, st: TrainingSetting, progress: bool) -> tuple[Path, Path, Path]:
@@ -106,8 +118,11 @@ def _data(out: Path, st: TrainingSetting, progress: bool) -> tuple[Path, Path, P
     rows = out / "rows"
     if not (rows / "rl.jsonl").is_file():
         sft, rl = training_rows(train, st)
-        _write_jsonl(rows / "sft.jsonl", sft)
-        _write_jsonl(rows / "rl.jsonl", rl)
+        write_rows(rows / "sft.jsonl", sft)
+        write_rows(rows / "rl.jsonl", rl)
+    if st.response_layout != "text_first" and not (rows / st.response_layout / "sft.jsonl").is_file():
+        # the RL rows do not depend on the layout (same prompts and truths): only the SFT targets
+        write_rows(rows / st.response_layout / "sft.jsonl", training_rows(train, st)[0])
     return train, val, rows
 
 
@@ -132,7 +147,8 @@ def run_candidates(out: str | Path, names: Sequence[str], *, progress: bool = Fa
         train, val, rows = _data(out, st, progress)
         key = sft_key(st)
         untrained = _build_model(out / "untrained" / "seed_1", st, 1)
-        sft = train_sft(untrained, rows / "sft.jsonl", train, out / "sft" / key, st, 1, progress)
+        sft_rows = rows / "sft.jsonl" if st.response_layout == "text_first" else rows / st.response_layout / "sft.jsonl"
+        sft = train_sft(untrained, sft_rows, train, out / "sft" / key, st, 1, progress)
         sft_score = _evaluate(out, val, sft, key, st, progress)
         gspo = train_gspo(sft, rows / "rl.jsonl", train, out / "gspo" / name, st, 1, KINEMATIC_REWARD_WEIGHT,
                           progress)

@@ -13,7 +13,15 @@ from typing import Any
 from dyn3d.experiments.training_setting import TrainingSetting
 from dyn3d.io.atomic import atomic_write_text
 
-__all__ = ["response_text", "training_rows", "write_rows"]
+__all__ = ["RESPONSE_LAYOUTS", "response_text", "training_rows", "write_rows"]
+
+#: The SFT response layouts. ``text_first`` (v1): the answer text, then the paper's reasoning block
+#: and ``<answer>``. ``scan``: the answer text, then the options copied in the prompt's order, each
+#: marked ``- no`` until the chosen one, marked ``- yes <answer>X</answer>``, then the reasoning
+#: block. Why ``scan`` (issue 20): a small model learns which answer *text* fits the frames long
+#: before it learns which letter the prompt gave that text; copying the option lines in order is
+#: easy for it, and the letter then stands at the start of the line it marks, a few tokens back.
+RESPONSE_LAYOUTS: tuple[str, ...] = ("text_first", "scan")
 
 
 def _truth_line(mt: Mapping[str, Any]) -> str:
@@ -23,9 +31,11 @@ def _truth_line(mt: Mapping[str, Any]) -> str:
             f"rotation_angle: {float(mt['rotation_angle']):.1f} deg; average_speed: {float(mt['average_speed']):.2f} m/s")
 
 
-def response_text(answer_text: str, letter: str, motion_truth: Mapping[str, Any]) -> str:
-    """The training response: the answer text, then ``<reasoning>`` (truth line, cot, answer) and
-    ``<answer>`` (``rl.md`` §1.1), which both parsers read.
+def response_text(answer_text: str, letter: str, motion_truth: Mapping[str, Any], *,
+                  options: Sequence[str] | None = None, layout: str = "text_first") -> str:
+    """The training response in ``layout`` (:data:`RESPONSE_LAYOUTS`): the answer text first, then
+    (``scan``) the option lines up to the chosen one, then ``<reasoning>`` (truth line, cot, answer)
+    and ``<answer>`` (``rl.md`` §1.1), which both parsers read.
 
     Example:
         >>> mt = {"total_distance": 2, "displacement_distance": 1, "displacement_vector": [0, 0, 1],
@@ -37,8 +47,24 @@ def response_text(answer_text: str, letter: str, motion_truth: Mapping[str, Any]
         >>> from dyn3d.rl.parse import parse_one
         >>> parse_answer(r).letter, parse_one(r).answer, parse_one(r).scalars["average_speed"]
         ('C', 'C', 0.4)
+        >>> s = response_text("3 m", "B", mt, options=["1 m", "3 m", "5 m", "9 m"], layout="scan")
+        >>> s.splitlines()[:3], parse_answer(s).letter, parse_one(s).scalars["average_speed"]
+        (['3 m', 'A. 1 m - no', 'B. 3 m - yes <answer>B</answer>'], 'B', 0.4)
     """
-    return (f"{answer_text}\n<reasoning>\n{_truth_line(motion_truth)}\ncot: {answer_text}\n"
+    from dyn3d.spec import OPTION_LETTERS
+
+    if layout not in RESPONSE_LAYOUTS:
+        raise ValueError(f"response layout must be one of {RESPONSE_LAYOUTS}, got {layout!r}")
+    lines = [answer_text]
+    if layout == "scan":
+        if not options:
+            raise ValueError("response layout 'scan' needs the question's options")
+        for lt, opt in zip(OPTION_LETTERS, options):
+            if lt == letter:
+                lines.append(f"{lt}. {opt} - yes <answer>{lt}</answer>")
+                break
+            lines.append(f"{lt}. {opt} - no")
+    return ("\n".join(lines) + f"\n<reasoning>\n{_truth_line(motion_truth)}\ncot: {answer_text}\n"
             f"answer: {letter}\n</reasoning>\n<answer>{letter}</answer>")
 
 
@@ -90,7 +116,9 @@ def training_rows(bench: str | Path, setting: TrainingSetting, seed: int = 0,
             text = opts[OPTION_LETTERS.index(letter)]
             sid = f"{r['id']}#o{j}"
             sft.append({"messages": [{"role": "user", "content": prompt},
-                                     {"role": "assistant", "content": response_text(text, letter, r["motion_truth"])}],
+                                     {"role": "assistant", "content": response_text(
+                                         text, letter, r["motion_truth"], options=opts,
+                                         layout=setting.response_layout)}],
                         "images": imgs, "id": sid})
             rl.append({"prompt": prompt, "images": imgs, "sample_id": sid, "task_type": r["type_id"],
                        "answer": json.dumps({"ground_truth_answer": letter, "motion_truth": r["motion_truth"],

@@ -61,7 +61,8 @@ class TrainingSetting:
     do not move when the ``paper`` profile's fitted keep rates do). Model: :func:`~dyn3d.models.build_tiny_vlm` with ``text_config`` / ``vision_config``.
     Training: SFT ``sft_steps`` × ``sft_batch`` rows at ``sft_lr`` (cosine), then GSPO
     ``gspo_steps`` × (``gspo_prompts`` × ``gspo_generations``) at ``gspo_lr`` (constant), β = ``gspo_beta``.
-    Every training question appears ``option_orders`` times, with seeded option orders. The
+    Every training question appears ``option_orders`` times, with seeded option orders; the SFT
+    targets use ``response_layout`` (:data:`~dyn3d.experiments.training_rows.RESPONSE_LAYOUTS`). The
     ``generate`` protocol (parse rate, R_kin of the truth line; ~150 generated tokens per question) is
     run for the first ``generate_seeds`` seeds; the headline ``likelihood`` protocol for every seed.
 
@@ -83,6 +84,7 @@ class TrainingSetting:
     profile: str = "all"
     types: tuple[str, ...] = KINEMATIC_TYPES
     option_orders: int = 4
+    response_layout: str = "text_first"
     arch: str = "qwen2_5_vl"
     text_config: Mapping[str, Any] = field(default_factory=lambda: dict(_TEXT))
     vision_config: Mapping[str, Any] = field(default_factory=lambda: dict(_VISION))

@@ -105,6 +105,10 @@ def _command_name(args: argparse.Namespace) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    # OpenMP threads waiting for a core spin by default; on shared cores that multiplied a build's
+    # CPU time 5-6x (docs/benchmarks.md, issue 23). Wait passively unless the user chose otherwise
+    # (read when torch loads, which the commands do after this line).
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     debug = debug_enabled(argv)
     # --debug may follow a subcommand too; strip it so that no subparser has to know it.
     argv = [a for a in argv if a != "--debug"]

@@ -33,7 +33,7 @@ import torch.nn.functional as F
 from torch import Tensor
 from torch.utils.checkpoint import checkpoint as _checkpoint
 
-__all__ = ["composite_slice", "rasterize_to_pixels"]
+__all__ = ["composite_slice", "rasterize_to_pixels", "scan_threads"]
 
 # Packed per-Gaussian attribute layout: [mx, my, a, b, c, opacity, f_0 .. f_{D-1}, 1].
 _NPACK = 6
@@ -192,61 +192,116 @@ def _tile_pixels(
     return cols.to(dtype) + 0.5, rows.to(dtype) + 0.5, inside.reshape(-1, ts * ts)
 
 
+def _scan_group(
+    pos: Tensor, packed: Tensor, fid: Tensor, starts: Tensor, counts: Tensor, px: Tensor, py: Tensor,
+    inside: Tensor, slice_size: int, consts: dict, with_colors: bool,
+) -> tuple[list[tuple[Tensor, Tensor | None, Tensor, Tensor]], int]:
+    """Early-exit scan of one group of tiles (positions ``pos``): ``[(finished positions, C, T_final,
+    need)]`` in the order they finished, and the pairs evaluated. ``fid`` maps sorted intersections
+    (and the padding entry, last) to rows of ``packed``; each slice gathers only its own rows."""
+    p_ = inside.shape[1]
+    d_ = packed.shape[1] - _NPACK - 1
+    pad = fid.shape[0] - 1
+    device = packed.device
+    ar = torch.arange(slice_size, device=device)
+    ar1 = ar + 1
+    st, cnt = starts[pos], counts[pos]
+    T = inside[pos].to(packed.dtype)  # 1 inside the image, 0 (= stopped) outside
+    T_fin = packed.new_ones(pos.numel(), p_)
+    C = packed.new_zeros(pos.numel(), p_, d_) if with_colors else None
+    gx, gy = px[pos], py[pos]
+    nd = torch.zeros(pos.numel(), dtype=torch.long, device=device)
+    done_parts: list[tuple[Tensor, Tensor | None, Tensor, Tensor]] = []
+    pairs = 0
+    k0 = 0
+    while pos.numel() > 0:
+        k = k0 + ar
+        idx = torch.where(k < cnt[:, None], st[:, None] + k, pad)
+        gauss = packed[fid[idx]]
+        d_c, t_scan, t_fin, acc_any = composite_slice(
+            T, gauss, gx, gy, with_colors=with_colors, need_any=not with_colors, **consts)
+        pairs += gauss.shape[0] * gauss.shape[1] * p_
+        if with_colors:
+            C += d_c
+            T_fin = torch.where(T > 0, t_fin, T_fin)
+        else:  # first pass of the training path: only the per-tile depth actually used
+            nd = torch.maximum(nd, k0 + (acc_any * ar1).amax(1))
+        T = t_scan
+        k0 += slice_size
+        done = (T.amax(1) <= 0) | (cnt <= k0)
+        if bool(done.any()):
+            done_parts.append((pos[done], C[done] if with_colors else None, T_fin[done],
+                               torch.minimum(nd[done], cnt[done])))
+            keep = ~done
+            pos, st, cnt, T, T_fin, gx, gy, nd = (
+                pos[keep], st[keep], cnt[keep], T[keep], T_fin[keep], gx[keep], gy[keep], nd[keep]
+            )
+            if with_colors:
+                C = C[keep]
+    return done_parts, pairs
+
+
+def scan_threads(n_groups: int) -> int:
+    """Threads the inference scan spreads its tile groups over: torch's intra-op thread budget
+    (``torch.get_num_threads()``) on the CPU, at most one per group.
+
+    Example:
+        >>> import torch
+        >>> scan_threads(1), scan_threads(10) == min(10, torch.get_num_threads())
+        (1, True)
+    """
+    return max(1, min(n_groups, torch.get_num_threads()))
+
+
 def _scan_inference(
-    packed: Tensor, starts: Tensor, counts: Tensor, px: Tensor, py: Tensor,
+    packed: Tensor, fid: Tensor, starts: Tensor, counts: Tensor, px: Tensor, py: Tensor,
     inside: Tensor, slice_size: int, max_pairs: int, consts: dict, with_colors: bool,
 ) -> tuple[Tensor | None, Tensor, Tensor, int]:
     """Early-exit scan of tiles; returns colours, final T, ``need`` per tile and pairs evaluated.
 
-    ``packed`` holds the attributes in sorted-intersection order with the padding row last.
+    ``packed`` holds one attribute row per Gaussian and the padding row last; ``fid`` lists the
+    rows in sorted-intersection order, then the padding row. Gathering per slice instead of for all
+    intersections at once keeps ``[intersections, attributes]`` out of memory (1.4 GB at 1M
+    Gaussians and 1752×1136). Tiles
+    are scanned in groups of ``max_pairs // (slice_size · tile pixels)``. On the CPU with more than
+    one intra-op thread the groups run side by side, one Python thread each with single-threaded
+    kernels (torch releases the GIL inside them): the thousands of small operations of a scan
+    scale far better that way than with intra-op threads, which synchronise at every operation.
+    Every group runs the same operations either way, so the image is bit-identical.
     """
     n_act, p_ = inside.shape
     d_ = packed.shape[1] - _NPACK - 1
-    pad = packed.shape[0] - 1
     device = packed.device
     out_c = packed.new_zeros(n_act, p_, d_) if with_colors else None
     out_t = packed.new_ones(n_act, p_)
     need = torch.zeros(n_act, dtype=torch.long, device=device)
-    pairs = 0
     group = max(1, max_pairs // (slice_size * p_))
-    ar = torch.arange(slice_size, device=device)
-    ar1 = ar + 1
-    for g0 in range(0, n_act, group):
-        pos = torch.arange(g0, min(g0 + group, n_act), device=device)
-        st, cnt = starts[pos], counts[pos]
-        T = inside[pos].to(packed.dtype)  # 1 inside the image, 0 (= stopped) outside
-        T_fin = packed.new_ones(pos.numel(), p_)
-        C = packed.new_zeros(pos.numel(), p_, d_) if with_colors else None
-        gx, gy = px[pos], py[pos]
-        nd = torch.zeros(pos.numel(), dtype=torch.long, device=device)
-        k0 = 0
-        while pos.numel() > 0:
-            k = k0 + ar
-            idx = torch.where(k < cnt[:, None], st[:, None] + k, pad)
-            gauss = packed[idx]
-            d_c, t_scan, t_fin, acc_any = composite_slice(
-                T, gauss, gx, gy, with_colors=with_colors, need_any=not with_colors, **consts)
-            pairs += gauss.shape[0] * gauss.shape[1] * p_
+    groups = [torch.arange(g0, min(g0 + group, n_act), device=device) for g0 in range(0, n_act, group)]
+
+    def run(pos: Tensor) -> tuple[list[tuple[Tensor, Tensor | None, Tensor, Tensor]], int]:
+        return _scan_group(pos, packed, fid, starts, counts, px, py, inside, slice_size, consts, with_colors)
+
+    threads = scan_threads(len(groups)) if device.type == "cpu" else 1
+    if threads > 1:
+        from concurrent.futures import ThreadPoolExecutor
+
+        before = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="dyn3d-scan") as pool:
+                results = list(pool.map(run, groups))
+        finally:
+            torch.set_num_threads(before)
+    else:
+        results = [run(pos) for pos in groups]
+    pairs = 0
+    for parts, n_pairs in results:
+        pairs += n_pairs
+        for fin, c_done, t_done, need_done in parts:
             if with_colors:
-                C += d_c
-                T_fin = torch.where(T > 0, t_fin, T_fin)
-            else:  # first pass of the training path: only the per-tile depth actually used
-                nd = torch.maximum(nd, k0 + (acc_any * ar1).amax(1))
-            T = t_scan
-            k0 += slice_size
-            done = (T.amax(1) <= 0) | (cnt <= k0)
-            if bool(done.any()):
-                fin = pos[done]
-                if with_colors:
-                    out_c[fin] = C[done]
-                out_t[fin] = T_fin[done]
-                need[fin] = torch.minimum(nd[done], cnt[done])
-                keep = ~done
-                pos, st, cnt, T, T_fin, gx, gy, nd = (
-                    pos[keep], st[keep], cnt[keep], T[keep], T_fin[keep], gx[keep], gy[keep], nd[keep]
-                )
-                if with_colors:
-                    C = C[keep]
+                out_c[fin] = c_done
+            out_t[fin] = t_done
+            need[fin] = need_done
     return out_c, out_t, need, pairs
 
 
@@ -336,9 +391,9 @@ def rasterize_to_pixels(
         packed_grad = packed
 
     with torch.no_grad():
-        # attributes in sorted-intersection order (+ the padding row at index M): one gather
+        # each slice gathers its rows through fid (sorted intersections, then the padding row)
         c_t, t_t, need, pairs = _scan_inference(
-            packed.detach()[fid], st, cnt, px, py, inside, slice_size, max_pairs, consts,
+            packed.detach(), fid, st, cnt, px, py, inside, slice_size, max_pairs, consts,
             with_colors=not needs_grad,
         )
     pairs_grad = 0

@@ -1,0 +1,173 @@
+"""dyn3d's CPU rasterizer against OpenSplat's C++ CPU compositor, an optional peer (issue 23 §1).
+
+OpenSplat (pierotofy/OpenSplat, AGPL-3.0) ships a single-threaded C++ CPU rasterizer,
+``rasterizer/gsplat-cpu/gsplat_cpu.cpp``: one global depth sort, a loop over each Gaussian's
+3σ box (+2 px), and a per-pixel "done" flag. This harness compiles that file **from a local
+OpenSplat checkout** (``--opensplat DIR``; nothing of it is copied into dyn3d) with
+``-O3 -march=native`` through ``torch.utils.cpp_extension`` (it is written against libtorch, which
+the torch wheel ships), together with a 10-line binding of its ``rasterize_forward_tensor_cpu``. No
+checkout, no C++ compiler or no ninja: it says why and skips the peer (exit status 0), and still
+times dyn3d.
+
+Both render gsplat's garden test scene (``shared/data/test_garden.npz``, camera 0, the recipe of
+benchmarks/bench_render.py). OpenSplat gets the Gaussians projected by dyn3d (untimed; its own
+projection is left out, as in the issue's measurement) with the means shifted by −½ px, because it
+puts pixel centres at integers and dyn3d at +½: the per-pixel rule is then the same (α = min(0.999,
+o·exp(−σ)), skip below 1/255, stop before T ≤ 1e-4). dyn3d is timed **end to end**
+(``rasterization``: projection, binning, compositing) with 1 and 2 intra-op threads, in the same
+process. Reported: best-of-``--repeats`` wall time, the ratios, ns per evaluated (pixel, Gaussian)
+pair (dyn3d: the compositor's ``pairs_evaluated``; OpenSplat: the pixels of its boxes, an upper bound
+of what it evaluates), and the largest image difference between the two.
+
+Usage::
+
+    git clone https://github.com/pierotofy/OpenSplat ~/src/OpenSplat     # once, anywhere
+    python benchmarks/bench_opensplat.py --opensplat ~/src/OpenSplat
+    python benchmarks/bench_opensplat.py                                  # dyn3d alone (peer skipped)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "benchmarks"))
+
+SOURCE = Path("rasterizer") / "gsplat-cpu" / "gsplat_cpu.cpp"
+
+#: Our binding of OpenSplat's forward compositor (the peer's own code is compiled from the checkout).
+BINDING = r"""
+#include <torch/extension.h>
+#include <vector>
+#include "bindings.h"
+
+torch::Tensor forward(int width, int height, torch::Tensor xys, torch::Tensor conics, torch::Tensor colors,
+                      torch::Tensor opacities, torch::Tensor background, torch::Tensor cov2d, torch::Tensor depths) {
+    auto out = rasterize_forward_tensor_cpu(width, height, xys, conics, colors, opacities, background, cov2d,
+                                            depths);
+    delete[] std::get<2>(out);  // per-pixel Gaussian lists, kept by OpenSplat for its backward
+    return std::get<0>(out);
+}
+
+PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) { m.def("forward", &forward); }
+"""
+
+
+def load_peer(checkout: str | None, verbose: bool = False):
+    """The compiled peer module, or ``(None, reason)`` when it cannot be built here."""
+    if not checkout:
+        return None, "no --opensplat checkout given"
+    src = Path(checkout).expanduser() / SOURCE
+    if not src.is_file():
+        return None, f"{src} not found (give the root of an OpenSplat checkout)"
+    cxx = shutil.which("c++") or shutil.which("g++") or shutil.which("clang++")
+    if cxx is None:
+        return None, "no C++ compiler (c++, g++ or clang++) on PATH"
+    if shutil.which("ninja") is None:
+        try:
+            import ninja  # noqa: F401
+        except ImportError:
+            return None, "torch.utils.cpp_extension needs ninja (apt install ninja-build or pip install ninja)"
+    from torch.utils.cpp_extension import load
+
+    build = Path(tempfile.gettempdir()) / "dyn3d_opensplat_peer"
+    build.mkdir(parents=True, exist_ok=True)
+    binding = build / "binding.cpp"
+    if not binding.is_file() or binding.read_text() != BINDING:
+        binding.write_text(BINDING)
+    try:
+        mod = load(name="dyn3d_opensplat_peer", sources=[str(binding), str(src)],
+                   extra_include_paths=[str(src.parent)], extra_cflags=["-O3", "-march=native"],
+                   build_directory=str(build), verbose=verbose)
+    except Exception as exc:  # noqa: BLE001 - any build failure is a skip with its reason
+        return None, f"compiling {src} failed: {type(exc).__name__}: {str(exc).splitlines()[0][:200]}"
+    return mod, None
+
+
+def _best(fn, repeats: int) -> tuple[float, object]:
+    fn()  # warm-up
+    best, out = float("inf"), None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--opensplat", default=None, metavar="DIR", help="root of a local OpenSplat checkout")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--threads", type=int, nargs="+", default=[1, 2], help="dyn3d intra-op threads to time")
+    ap.add_argument("--tile-size", type=int, default=16, help="dyn3d tile size (16, rasterization's default)")
+    ap.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results" / "bench_opensplat.json")
+    ap.add_argument("--verbose", action="store_true", help="show the peer's compiler output")
+    args = ap.parse_args()
+
+    import torch
+
+    from bench_render import make_garden
+    from dyn3d.render import rasterization
+    from dyn3d.render.projection import fully_fused_projection, quat_scale_to_covar
+
+    torch.set_grad_enabled(False)
+    s = make_garden()
+    w, h = s["width"], s["height"]
+    res: dict = {"scene": "garden cam 0", "n": int(s["means"].shape[0]), "image": f"{w}x{h}",
+                 "torch": torch.__version__, "tile_size": args.tile_size}
+
+    def dyn3d():
+        return rasterization(s["means"], s["quats"], s["scales"], s["opacities"], s["colors"], s["viewmats"],
+                             s["Ks"], w, h, tile_size=args.tile_size)
+
+    for t in args.threads:
+        torch.set_num_threads(t)
+        sec, (img, _, meta) = _best(dyn3d, args.repeats)
+        res[f"dyn3d_{t}t_s"] = round(sec, 4)
+        res["dyn3d_pairs"] = int(meta["pairs_evaluated"])
+        res[f"dyn3d_{t}t_ns_per_pair"] = round(sec / meta["pairs_evaluated"] * 1e9, 2)
+    ref = img[0]
+    torch.set_num_threads(1)
+    if len(args.threads) > 1 and 1 in args.threads:
+        res["dyn3d_scaling"] = {f"{t}t": round(res["dyn3d_1t_s"] / res[f"dyn3d_{t}t_s"], 2) for t in args.threads}
+
+    mod, why = load_peer(args.opensplat, args.verbose)
+    if mod is None:
+        res["opensplat"] = f"skipped: {why}"
+        print(f"OpenSplat peer skipped: {why}", file=sys.stderr)
+    else:
+        p = fully_fused_projection(s["means"], quat_scale_to_covar(s["quats"], s["scales"]), s["viewmats"], s["Ks"],
+                                   w, h)
+        vis = (p.radii[0] > 0).all(-1)
+        a, b, c = p.conics[0, vis].unbind(-1)
+        det = a * c - b * b
+        cov2d = torch.stack([c / det, -b / det, -b / det, a / det], -1).reshape(-1, 2, 2).contiguous()
+        xys = (p.means2d[0, vis] - 0.5).contiguous()
+        args_peer = (w, h, xys, p.conics[0, vis].contiguous(), s["colors"][vis].contiguous(),
+                     s["opacities"][vis, None].contiguous(), torch.zeros(3), cov2d, p.depths[0, vis].contiguous())
+        sec, out = _best(lambda: mod.forward(*args_peer), args.repeats)
+        # the pixels of OpenSplat's boxes (3σ + 2 px, clipped): what it may evaluate at most
+        sx, sy = 3 * cov2d[:, 0, 0].sqrt(), 3 * cov2d[:, 1, 1].sqrt()
+        rows = ((xys[:, 1] + sy).ceil() + 2).clamp(max=h) - ((xys[:, 1] - sy).floor() - 2).clamp(min=0)
+        cols = ((xys[:, 0] + sx).ceil() + 2).clamp(max=w) - ((xys[:, 0] - sx).floor() - 2).clamp(min=0)
+        box_pairs = int((rows.clamp(min=0) * cols.clamp(min=0)).sum())
+        res.update(opensplat_visible=int(vis.sum()), opensplat_1t_s=round(sec, 4), opensplat_box_pairs=box_pairs,
+                   opensplat_ns_per_box_pair=round(sec / box_pairs * 1e9, 2),
+                   image_max_abs_diff=round(float((out - ref).abs().max()), 5),
+                   image_mean_abs_diff=round(float((out - ref).abs().mean()), 6))
+        for t in args.threads:
+            res[f"dyn3d_{t}t_vs_opensplat_1t"] = round(sec / res[f"dyn3d_{t}t_s"], 2)
+    print(json.dumps(res, indent=1))
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(res, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -12,6 +12,9 @@ from torch import Tensor
 
 __all__ = ["isect_offset_encode", "isect_tiles", "tile_grid"]
 
+#: Candidate intersections processed at once by :func:`isect_tiles` (memory, not results).
+_CHUNK = 1 << 21
+
 
 def tile_grid(width: int, height: int, tile_size: int) -> tuple[int, int]:
     """Number of tiles ``(tile_width, tile_height)`` covering a ``width`` × ``height`` image.
@@ -94,24 +97,38 @@ def isect_tiles(
     span = hi - lo  # [C, N, 2]
     counts = span[..., 0] * span[..., 1] * (radii > 0).all(-1)
     flat_counts = counts.reshape(-1)
-    n_isects = int(flat_counts.sum())
-    gauss = torch.repeat_interleave(torch.arange(n_img * n, device=device), flat_counts)
-    starts = torch.cumsum(flat_counts, 0) - flat_counts
-    local = torch.arange(n_isects, device=device) - starts[gauss]
-    wx = span[..., 0].reshape(-1)[gauss]
-    tx = lo[..., 0].reshape(-1)[gauss] + local % wx.clamp(min=1)
-    ty = lo[..., 1].reshape(-1)[gauss] + local // wx.clamp(min=1)
-    if conics is not None and opacities is not None and n_isects > 0:
-        keep = _tile_reaches_ellipse(m2.reshape(-1, 2)[gauss], conics.detach().reshape(-1, 3)[gauss].to(m2.dtype),
-                                     opacities.detach().reshape(-1)[gauss].to(m2.dtype), tx, ty,
-                                     tile_size, alpha_min, image_size)
-        gauss, tx, ty = gauss[keep], tx[keep], ty[keep]
-        counts = torch.bincount(gauss, minlength=n_img * n).reshape(n_img, n)
-    image = gauss // n
-    # Keys use the float32 bit pattern of z (monotone for z > 0), as gsplat does.
-    depth_bits = depths.detach().float().reshape(-1)[gauss].view(torch.int32).long() & 0xFFFFFFFF
-    isect_ids = (image << (32 + tile_bits)) | ((ty * tile_width + tx) << 32) | depth_bits
-    flatten_ids = gauss.int()
+    ends = torch.cumsum(flat_counts, 0)
+    cull = conics is not None and opacities is not None
+    keys, ids = [], []
+    # Candidates in chunks of about _CHUNK, in Gaussian-index order (so the stable sort below sees
+    # the same sequence as one pass would): the culling test's temporaries stay bounded (they were
+    # the peak, ~5 GB, at 1M Gaussians and 1752x1136).
+    g0, total = 0, n_img * n
+    while g0 < total:
+        base = int(ends[g0 - 1]) if g0 > 0 else 0
+        g1 = min(total, max(g0 + 1, int(torch.searchsorted(ends, base + _CHUNK, right=True))))
+        fc = flat_counts[g0:g1]
+        gauss = torch.repeat_interleave(torch.arange(g0, g1, device=device), fc)
+        starts = torch.cumsum(fc, 0) - fc
+        local = torch.arange(gauss.numel(), device=device) - starts[gauss - g0]
+        wx = span[..., 0].reshape(-1)[gauss]
+        tx = lo[..., 0].reshape(-1)[gauss] + local % wx.clamp(min=1)
+        ty = lo[..., 1].reshape(-1)[gauss] + local // wx.clamp(min=1)
+        if cull and gauss.numel() > 0:
+            keep = _tile_reaches_ellipse(m2.reshape(-1, 2)[gauss], conics.detach().reshape(-1, 3)[gauss].to(m2.dtype),
+                                         opacities.detach().reshape(-1)[gauss].to(m2.dtype), tx, ty,
+                                         tile_size, alpha_min, image_size)
+            gauss, tx, ty = gauss[keep], tx[keep], ty[keep]
+        image = gauss // n
+        # Keys use the float32 bit pattern of z (monotone for z > 0), as gsplat does.
+        depth_bits = depths.detach().float().reshape(-1)[gauss].view(torch.int32).long() & 0xFFFFFFFF
+        keys.append((image << (32 + tile_bits)) | ((ty * tile_width + tx) << 32) | depth_bits)
+        ids.append(gauss.int())
+        g0 = g1
+    isect_ids = torch.cat(keys) if keys else torch.zeros(0, dtype=torch.long, device=device)
+    flatten_ids = torch.cat(ids) if ids else torch.zeros(0, dtype=torch.int32, device=device)
+    if cull:
+        counts = torch.bincount(flatten_ids.long(), minlength=n_img * n).reshape(n_img, n)
     if sort:
         isect_ids, order = torch.sort(isect_ids, stable=True)
         flatten_ids = flatten_ids[order]

@@ -111,8 +111,8 @@ def main() -> int:
     args = ap.parse_args()
 
     import torch
-
     from bench_render import make_garden
+
     from dyn3d.render import rasterization
     from dyn3d.render.projection import fully_fused_projection, quat_scale_to_covar
 

@@ -161,8 +161,8 @@ def run_demo(
                  "from it, on the training room(s)")
     sft_rows, rl_rows = ta.training_rows(bench, st, questions_file="questions_train.jsonl")
     rows = out / "train" / "rows"
-    sft_file = ta._write_jsonl(rows / "sft.jsonl", sft_rows)
-    rl_file = ta._write_jsonl(rows / "rl.jsonl", rl_rows)
+    sft_file = ta.write_rows(rows / "sft.jsonl", sft_rows)
+    rl_file = ta.write_rows(rows / "rl.jsonl", rl_rows)
     sft_model = ta.train_sft(tiny, sft_file, bench, out / "train" / "sft", st, 1, progress)
     run_dir = out / "train" / "kinematic_gspo"
     gspo_model = ta.train_gspo(sft_model, rl_file, bench, run_dir, st, 1, KINEMATIC_REWARD_WEIGHT, progress)
@@ -211,29 +211,48 @@ def _eval(bench: Path, model: Any, out: Path, label: str, mode: str, protocol: s
     return rows
 
 
+#: Fewer questions than this in a cell and the demo states no CI (a bootstrap over one or two 0/1
+#: answers gives "[100, 100]", which says nothing) and says so in the cell.
+MIN_N_FOR_CI = 10
+
+
 def _cell(rows: Sequence[Mapping[str, Any]]) -> str:
-    """``acc % (n = N) [lo, hi]``: accuracy, its question count and a 95 % bootstrap CI ("–" if n = 0)."""
+    """``acc % (n = N) [lo, hi]``: accuracy, its question count and a 95 % bootstrap CI ("–" if n = 0;
+    no CI, and the words "too few", under :data:`MIN_N_FOR_CI` questions)."""
     from dyn3d.eval.intervals import bootstrap_ci
 
     if not rows:
         return "–"
     xs = [1.0 if r.get("is_correct") else 0.0 for r in rows]
+    if len(xs) < MIN_N_FOR_CI:
+        return f"{100 * statistics.fmean(xs):.1f} (n = {len(xs)}: too few to say anything)"
     lo, hi = bootstrap_ci(xs)
     return f"{100 * statistics.fmean(xs):.1f} (n = {len(xs)}) [{100 * lo:.0f}, {100 * hi:.0f}]"
 
 
-def _diff(a: Sequence[Mapping[str, Any]], b: Sequence[Mapping[str, Any]]) -> str:
-    """Paired difference ``a − b`` in points with its 95 % bootstrap CI (rows aligned by id)."""
+def _paired(a: Sequence[Mapping[str, Any]], b: Sequence[Mapping[str, Any]]) -> tuple[float, float, float, int] | None:
+    """``(a − b, lo, hi, n)`` in points: paired bootstrap over the questions both answered."""
     from dyn3d.eval.intervals import paired_bootstrap_diff
 
     bi = {str(r["id"]): r for r in b}
     ids = [str(r["id"]) for r in a if str(r["id"]) in bi]
     if not ids:
-        return "–"
+        return None
     ai = {str(r["id"]): r for r in a}
     d, lo, hi = paired_bootstrap_diff([1.0 if ai[i].get("is_correct") else 0.0 for i in ids],
                                       [1.0 if bi[i].get("is_correct") else 0.0 for i in ids])
-    return f"{100 * d:+.1f} [{100 * lo:+.0f}, {100 * hi:+.0f}]"
+    return 100 * d, 100 * lo, 100 * hi, len(ids)
+
+
+def _diff(a: Sequence[Mapping[str, Any]], b: Sequence[Mapping[str, Any]]) -> str:
+    """Paired difference ``a − b`` in points with its 95 % bootstrap CI (rows aligned by id)."""
+    p = _paired(a, b)
+    if p is None:
+        return "–"
+    d, lo, hi, n = p
+    if n < MIN_N_FOR_CI:
+        return f"{d:+.1f} (n = {n}: too few to say anything)"
+    return f"{d:+.1f} [{lo:+.0f}, {hi:+.0f}]"
 
 
 def _frames_tables(runs: Mapping[str, Mapping[str, list[dict[str, Any]]]]) -> list[Any]:
@@ -263,9 +282,14 @@ def _frames_tables(runs: Mapping[str, Mapping[str, list[dict[str, Any]]]]) -> li
     for label, modes in runs.items():
         collapse.append([model_label(DEMO_BASELINES.get(label, label).replace(":TRAIN", "")),
                          *(_cell([r for r in modes["real"] if r.get("type_id") == ty]) for ty in probe)])
-    t3 = Table("Kinematic Collapse probe, real frames: B1 (displacement), B4 (the rotation trap: in-place rotation, "
-               "no displacement), B5, where the held-out room has them (accuracy %, n, 95 % CI)",
-               ["model", *probe], collapse)
+    names = {"B1": "B1 (displacement)", "B4": "B4 (the rotation trap: in-place rotation, no displacement)",
+             "B5": "B5"}
+    n_probe = {ty: max(sum(r.get("type_id") == ty for r in rs["real"]) for rs in runs.values()) for ty in probe}
+    few = [ty for ty in probe if n_probe[ty] < MIN_N_FOR_CI]
+    caveat = (f"; {', '.join(few)}: fewer than {MIN_N_FOR_CI} questions in this held-out room, too few to say "
+              "anything (`examples/table_collapse.py` asks 18–24 per type)" if few else "")
+    t3 = Table("Kinematic Collapse probe, real frames: " + (", ".join(names[ty] for ty in probe) or "no B1/B4/B5 question")
+               + f" (accuracy %, n, 95 % CI{caveat})", ["model", *probe], collapse)
     return [t1, t2, t3]
 
 
@@ -276,7 +300,7 @@ def _acc(rows: Sequence[Mapping[str, Any]]) -> tuple[float | None, int]:
 
 def _findings(runs: Mapping[str, Mapping[str, list[dict[str, Any]]]], metrics: Path) -> str:
     """What the numbers show, sentence by sentence, computed from them (nothing here is assumed)."""
-    from dyn3d.experiments.training_ablation import _fifths
+    from dyn3d.experiments.training_table import _fifths
 
     def acc(label: str, mode: str = "real", ty: str | None = None) -> str:
         a, n = _acc([r for r in runs[label][mode] if ty is None or r.get("type_id") == ty])
@@ -297,11 +321,31 @@ def _findings(runs: Mapping[str, Mapping[str, list[dict[str, Any]]]], metrics: P
             f"`text-prior`: {acc('text-prior')}).")
     from dyn3d.rl.tracking import read_metrics
 
-    rw = [float(r["reward"]) for r in read_metrics(metrics) if "reward" in r] if metrics.is_file() else []
+    logged = [r for r in read_metrics(metrics) if "reward" in r] if metrics.is_file() else []
+    rw = [float(r["reward"]) for r in logged]
     if rw:
         first, last = _fifths(rw)
         text += (f" Its GSPO reward went from {first:+.3f} (mean of the first fifth of {len(rw)} steps) to "
                  f"{last:+.3f} (last fifth).")
+    flat = [r for r in logged if float(r.get("frac_reward_zero_std", 0.0)) >= 1.0]
+    if logged and len(flat) == len(logged):
+        text += (" **Every GSPO group had equal rewards in every step** (no response had the layout, or all "
+                 "scored alike): the GSPO stage had no learning signal and did not change the model.")
+    elif flat:
+        text += f" In {len(flat)} of {len(logged)} GSPO steps every group had equal rewards (no learning signal)."
+    gain = _paired(runs[g]["real"], runs[TRAINED_LABELS[1]]["real"])
+    if gain is not None:
+        d, lo, hi, n = gain
+        if n < MIN_N_FOR_CI:
+            verdict = f"with {n} questions this run cannot say whether training helped"
+        elif lo > 0:
+            verdict = "training helped on this held-out room: the CI excludes 0"
+        elif hi < 0:
+            verdict = "training made it worse on this held-out room: the CI excludes 0"
+        else:
+            verdict = "this run does not show that Kinematic-GSPO improved on its SFT start: the CI contains 0"
+        text += (f" Kinematic-GSPO − its SFT start, real frames: {d:+.1f} points [{lo:+.1f}, {hi:+.1f}] "
+                 f"(paired 95 % bootstrap CI, n = {n}); {verdict}.")
     out.append(text)
     out.append("These are a few dozen questions on one held-out room of a toy model: the CIs are wide, and a "
                "difference whose CI contains 0 is not evidence. `examples/table_training_ablation.py` runs the "

@@ -168,11 +168,12 @@ def train_sft(model: Path, rows: Path, root: Path, out: Path, setting: TrainingS
 
 
 def train_gspo(model: Path, rows: Path, root: Path, out: Path, setting: TrainingSetting, seed: int,
-                kinematic_weight: float, progress: bool) -> Path:
+                kinematic_weight: float, progress: bool, probe: tuple[Path, Path] | None = None) -> Path:
     """Full fine-tuning GSPO (``kinematic_weight`` = λ; 0 = Base GSPO) of ``model`` on the RL ``rows``
-    into ``out``; resumes; returns the final model directory ``out/adapter``."""
+    into ``out``; resumes; returns the final model directory ``out/adapter``. ``probe``: ``(RL rows,
+    their image root)`` of the validation probe, run every ``setting.probe_steps`` steps."""
     from dyn3d.models.policy import EVAL_MAX_PIXELS
-    from dyn3d.rl import GSPOConfig, KinematicGSPO
+    from dyn3d.rl import GSPOConfig, KinematicGSPO, RLDataset
     from dyn3d.rl.checkpoint import find_latest_checkpoint
 
     final = out / "adapter"
@@ -188,8 +189,10 @@ def train_gspo(model: Path, rows: Path, root: Path, out: Path, setting: Training
         save_steps=max(1, setting.gspo_steps // 2), save_total_limit=1, kinematic_weight=kinematic_weight,
         seed=seed, log_with=[], progress_bar=progress,
         resume_from="latest" if find_latest_checkpoint(out) is not None else None,
+        probe_steps=setting.probe_steps if probe else 0, probe_size=setting.probe_size,
     )
-    KinematicGSPO(cfg).train()
+    probe_rows = RLDataset(str(probe[0]), project_root=str(probe[1])) if probe and setting.probe_steps else None
+    KinematicGSPO(cfg, probe_dataset=probe_rows).train()
     return final
 
 
@@ -280,7 +283,9 @@ def _train_arm(out: Path, st: TrainingSetting, seed: int, arm: str, progress: bo
     elif arm == "sft":
         final, logs = train_sft(start, rows / "sft.jsonl", train, run / arm, st, seed, progress), run / arm / "logs"
     else:
-        final = train_gspo(start, rows / "rl.jsonl", train, run / arm, st, seed, float(_ARM_LAMBDA[arm]), progress)
+        probe = (rows / "probe.jsonl", out / "data" / "val") if st.probe_steps else None
+        final = train_gspo(start, rows / "rl.jsonl", train, run / arm, st, seed, float(_ARM_LAMBDA[arm]), progress,
+                           probe)
         logs = run / arm / "logs"
     path = _publish(final, ckpt / arm / f"seed_{seed}", logs)
     if seed == st.seeds[0]:
@@ -478,6 +483,10 @@ def _run_embedded(out: Path, st: TrainingSetting, jobs: int, progress: bool, ech
     echo(f"[training ablation] {st.name}: building {st.train_rooms} training and {st.eval_rooms} held-out rooms")
     train = _build(out / "data" / "train", st, st.train_rooms, 0, progress)
     heldout = _build(out / "data" / "heldout", st, st.eval_rooms, st.heldout_seed, progress)
+    if st.probe_steps and not (out / "rows" / "probe.jsonl").is_file():
+        # the GSPO validation probe: rooms of the validation seeds, never trained on, never reported
+        val = _build(out / "data" / "val", st, st.eval_rooms, st.validation_seed, progress)
+        write_rows(out / "rows" / "probe.jsonl", training_rows(val, st)[1])
     sft_rows, rl_rows = training_rows(train, st)
     write_rows(out / "rows" / "sft.jsonl", sft_rows)
     write_rows(out / "rows" / "rl.jsonl", rl_rows)

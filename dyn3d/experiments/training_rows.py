@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from dyn3d.experiments.training_setting import TrainingSetting
-from dyn3d.io.atomic import atomic_write_text
+from dyn3d.io.jsonl import write_jsonl
 
 __all__ = ["RESPONSE_LAYOUTS", "response_text", "training_rows", "write_rows"]
 
@@ -128,5 +128,4 @@ def training_rows(bench: str | Path, setting: TrainingSetting, seed: int = 0,
 
 def write_rows(path: Path, rows: Sequence[Mapping[str, Any]]) -> Path:
     """Write ``rows`` as JSON Lines to ``path`` atomically (all or nothing)."""
-    atomic_write_text(path, "".join(json.dumps(x, ensure_ascii=False) + "\n" for x in rows))
-    return path
+    return write_jsonl(path, rows)

@@ -55,7 +55,9 @@ class TrainingSetting:
     """One embedded setting of the training ablation (every field is recorded in ``setting.json``).
 
     Rooms: training seeds ``0 .. train_rooms-1``, held-out seeds ``heldout_seed ..
-    heldout_seed+eval_rooms-1`` (disjoint, so no held-out room is ever trained on). Renders
+    heldout_seed+eval_rooms-1`` (disjoint, so no held-out room is ever trained on), validation seeds
+    from ``validation_seed`` (settings are chosen there; with ``probe_steps`` > 0 GSPO logs its
+    validation probe, ``probe_size`` rows, on them every ``probe_steps`` steps). Renders
     ``width``×``height``, videos of ``trajectory_frames`` at ``fps``, SE(3)-FPS keyframes only
     (k = 8), build profile ``profile`` (``all``: every question that passes the filters, so the rooms
     do not move when the ``paper`` profile's fitted keep rates do). Model: :func:`~dyn3d.models.build_tiny_vlm` with ``text_config`` / ``vision_config``.
@@ -76,6 +78,7 @@ class TrainingSetting:
     train_rooms: int
     eval_rooms: int
     heldout_seed: int = 1000
+    validation_seed: int = 2000
     width: int = 96
     height: int = 64
     fps: float = 6.0
@@ -98,6 +101,8 @@ class TrainingSetting:
     gspo_beta: float = 0.0
     gspo_max_new_tokens: int = 160
     eval_max_new_tokens: int = 160
+    probe_steps: int = 0
+    probe_size: int = 16
     seeds: tuple[int, ...] = (1, 2, 3)
     generate_seeds: int = 3
 

@@ -9,7 +9,6 @@ what it needs as arguments (no trainer), so a user's own loop can call them.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -179,10 +178,8 @@ def write_rollouts(
     path: Path, step: int, texts: list[str], sample_ids: list[Any], rewards: Tensor
 ) -> None:
     """Append one JSON line per response: ``step``, ``sample_id``, ``reward``, ``completion``."""
+    from dyn3d.io.jsonl import append_jsonl
+
     path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("a", encoding="utf-8") as fh:
-        for text, sid, r in zip(texts, sample_ids, rewards.tolist()):
-            fh.write(
-                json.dumps({"step": step, "sample_id": str(sid), "reward": r, "completion": text})
-                + "\n"
-            )
+    append_jsonl(path, ({"step": step, "sample_id": str(sid), "reward": r, "completion": text}
+                        for text, sid, r in zip(texts, sample_ids, rewards.tolist())), allow_nan=True, sync=False)

@@ -50,8 +50,11 @@ class JsonlTracker(GeneralTracker):
         )
 
     def log(self, values: dict[str, Any], step: int | None = None, **kwargs: Any) -> None:
+        from dyn3d.io.jsonl import append_jsonl
+
         row = {"step": step, **{k: _clean(v) for k, v in values.items()}}
-        self._fh.write(json.dumps(row, sort_keys=False) + "\n")
+        # a metric that is NaN is logged, not allowed to stop the run
+        append_jsonl(self._fh, [row], allow_nan=True, sync=False)
         self._fh.flush()
 
     def finish(self) -> None:

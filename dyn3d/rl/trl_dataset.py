@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from dyn3d.bench.export_hf import link_or_copy
-from dyn3d.io.atomic import atomic_write_text
+from dyn3d.io.jsonl import write_jsonl
 from dyn3d.models.images import resolve_image_path
 from dyn3d.models.policy import chat_messages
 
@@ -140,7 +140,7 @@ def export_trl(
     dest = Path(dest)
     rows, root = _rows_and_root(rl_jsonl, project_root)
     linked: dict[str, str] = {}
-    lines: list[str] = []
+    lines: list[Mapping[str, Any]] = []
     for row in rows:
         names = []
         for p in row["images"]:
@@ -154,6 +154,6 @@ def export_trl(
                 link_or_copy(src, dest / linked[p])
             names.append(linked[p])
         meta: Mapping[str, Any] = {"file_names": names, **{k: v for k, v in row.items() if k != "images"}}
-        lines.append(json.dumps(meta, ensure_ascii=False) + "\n")
-    atomic_write_text(dest / "metadata.jsonl", "".join(lines))
+        lines.append(meta)
+    write_jsonl(dest / "metadata.jsonl", lines)
     return {"rows": len(rows), "images": len(linked), "dest": str(dest)}

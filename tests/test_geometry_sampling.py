@@ -154,13 +154,49 @@ def test_se3_fps_matches_reference_on_500_random_trajectories():
     assert near_ties < 60, near_ties  # duplicates and in-place spins create mathematical ties
 
 
+def _is_greedy_outcome(c2w, k, picks, alpha=0.7, tol=1e-8):
+    """Whether ``picks`` is what the spec's greedy loop can return when ties within ``tol`` may go
+    either way: at every step some remaining pick is a maximiser up to ``tol``."""
+    c2w = np.asarray(c2w, dtype=np.float64)
+    n = len(c2w)
+    dist = _reference_parts(c2w, alpha)
+    selected, rest = [0, n - 1], set(picks) - {0, n - 1}
+    if len(rest) != k - 2:
+        return False
+    min_dist = [min(dist(i, 0), dist(i, n - 1)) for i in range(n)]
+    for j in selected:
+        min_dist[j] = -math.inf
+    while rest:
+        best = max(min_dist)
+        ok = [p for p in rest if min_dist[p] >= best - tol]
+        if not ok:
+            return False
+        j = max(ok, key=lambda p: min_dist[p])
+        rest.discard(j)
+        selected.append(j)
+        for i in range(n):
+            min_dist[i] = min(min_dist[i], dist(i, j))
+        min_dist[j] = -math.inf
+    return True
+
+
 def test_torch_path_matches_numpy_path(monkeypatch):
-    # the torch path (used on CUDA) run on CPU must select exactly what the numpy fast path selects
+    # the torch path (used on CUDA) run on CPU selects what the numpy fast path selects; the two sum
+    # in different orders (scipy's pdist blocks vs torch), so on a float64 near-tie (frames equally
+    # far from the selected set up to ~1e-9, as on an evenly spaced path) either pick is right, and
+    # then each path's picks must be a greedy outcome of the spec's per-pair reference within that margin
     cases = _cases()[:120] + _cases()[490:493]
     fast = [se3_fps(torch.tensor(M), k).tolist() for M, k, _ in cases]
     monkeypatch.setattr(percentile_mod, "_CPU_NUMPY", False)
     slow = [se3_fps(torch.tensor(M), k).tolist() for M, k, _ in cases]
-    assert fast == slow
+    differ = []
+    for i, ((M, k, kind), f, s) in enumerate(zip(cases, fast, slow)):
+        if f == s:
+            continue
+        assert kind not in {3, 4} and len(M) > k > 2, (i, kind, f, s)  # exact ties never differ
+        assert _is_greedy_outcome(M, k, f) and _is_greedy_outcome(M, k, s), (i, f, s)
+        differ.append(i)
+    assert len(differ) <= 6, differ  # near-ties are rare; many differences would be a real bug
 
 
 # ------------------------------------------------------------------ edge cases and properties

@@ -36,7 +36,6 @@ from pathlib import Path
 from typing import Any
 
 from dyn3d.experiments.training_ablation import (
-    TRAINING_SETTING,
     TrainingSetting,
     _build,
     _build_model,
@@ -49,6 +48,7 @@ from dyn3d.experiments.training_ablation import (
     training_rows,
     write_rows,
 )
+from dyn3d.experiments.training_setting import SETTING_V1
 from dyn3d.io.atomic import atomic_write_json, atomic_write_text
 from dyn3d.spec import KINEMATIC_REWARD_WEIGHT
 
@@ -84,7 +84,7 @@ _SFT_FIELDS = ("train_rooms", "arch", "text_config", "vision_config", "option_or
                "sft_lr", "types", "width", "height", "fps", "trajectory_frames", "room_gaussians", "profile")
 
 
-def candidate(name: str, base: str = TRAINING_SETTING) -> TrainingSetting:
+def candidate(name: str, base: str = SETTING_V1) -> TrainingSetting:
     """The setting of candidate ``name`` (one seed: the search trains seed 1 only).
 
     Example:

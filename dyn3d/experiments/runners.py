@@ -214,7 +214,7 @@ def run_training_ablation(out: str | Path, *, models: Sequence[str] | None = Non
     evaluated on the same questions.
 
     Embedded (no ``data``): :func:`dyn3d.experiments.training_ablation.run_training_ablation_embedded`
-    with the ``cpu-kinematic-v1`` setting (``quick``: ``cpu-kinematic-v1-quick``) → ``table.md``.
+    with the ``cpu-kinematic-v2`` setting (``quick``: ``cpu-kinematic-v1-quick``) → ``table.md``.
     User setting → ``training_ablation.md``: ``models`` are the four trained checkpoints as
     ``LABEL=SPEC`` in the order (a)–(d) (train them with ``dyn3d train sft`` / ``dyn3d train gspo`` or
     ``accelerate launch``, see docs/cluster.md). ``steps`` is ignored (the setting fixes the budget).
@@ -223,11 +223,12 @@ def run_training_ablation(out: str | Path, *, models: Sequence[str] | None = Non
     work = Path(workdir) if workdir is not None else out / "_work"
     if data is None:
         from dyn3d.experiments.training_ablation import (
+            QUICK_SETTING,
             TRAINING_SETTING,
             run_training_ablation_embedded,
         )
 
-        return run_training_ablation_embedded(out, setting=f"{TRAINING_SETTING}-quick" if quick else TRAINING_SETTING,
+        return run_training_ablation_embedded(out, setting=QUICK_SETTING if quick else TRAINING_SETTING,
                                               progress=progress, paper=paper)
     bench = Path(data)
     if not models or len(models) != 4:

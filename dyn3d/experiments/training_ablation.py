@@ -69,6 +69,8 @@ from dyn3d.experiments.training_setting import (
     ARMS,
     FRAME_MODES,
     KINEMATIC_TYPES,
+    QUICK_SETTING,
+    SETTING_V1,
     SETTINGS,
     TRAINING_SETTING,
     TrainingSetting,
@@ -85,6 +87,8 @@ from dyn3d.spec import KINEMATIC_REWARD_WEIGHT
 
 __all__ = [
     "TRAINING_SETTING",
+    "SETTING_V1",
+    "QUICK_SETTING",
     "KINEMATIC_TYPES",
     "ARMS",
     "ARM_LABELS",

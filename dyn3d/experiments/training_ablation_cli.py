@@ -8,7 +8,12 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from dyn3d.experiments.training_ablation import run_training_ablation_embedded
-from dyn3d.experiments.training_setting import SETTINGS, TRAINING_SETTING, get_setting
+from dyn3d.experiments.training_setting import (
+    QUICK_SETTING,
+    SETTINGS,
+    TRAINING_SETTING,
+    get_setting,
+)
 
 __all__ = ["parser", "main"]
 
@@ -22,8 +27,8 @@ def parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--out", default="runs/tables/table_training_ablation", help="output folder")
     p.add_argument("--setting", default=None, choices=sorted(SETTINGS),
-                   help=f"named embedded setting (default {TRAINING_SETTING}; --quick: {TRAINING_SETTING}-quick)")
-    p.add_argument("--quick", action="store_true", help=f"the {TRAINING_SETTING}-quick setting (a few minutes)")
+                   help=f"named embedded setting (default {TRAINING_SETTING}; --quick: {QUICK_SETTING})")
+    p.add_argument("--quick", action="store_true", help=f"the {QUICK_SETTING} setting (a few minutes: the pipeline, not a result)")
     p.add_argument("--seeds", default=None, help="comma-separated training seeds (default: the setting's, 1,2,3)")
     p.add_argument("--data", default=None, help="user setting: a built Dyn-3D benchmark")
     p.add_argument("--model", action="append", default=None, metavar="[LABEL=]SPEC",
@@ -46,7 +51,7 @@ def main(argv: Sequence[str] | None = None) -> Path:
         path = run_training_ablation(args.out, models=args.model, data=args.data, paper=args.paper,
                                      progress=not args.no_progress, workdir=args.workdir)
     else:
-        name = args.setting or (f"{TRAINING_SETTING}-quick" if args.quick else TRAINING_SETTING)
+        name = args.setting or (QUICK_SETTING if args.quick else TRAINING_SETTING)
         over = {"seeds": tuple(int(x) for x in args.seeds.split(",") if x.strip())} if args.seeds else {}
         try:
             path = run_training_ablation_embedded(args.out, setting=get_setting(name, **over),

@@ -16,6 +16,8 @@ from dyn3d.spec import TRAJECTORY_NAMES
 
 __all__ = [
     "TRAINING_SETTING",
+    "SETTING_V1",
+    "QUICK_SETTING",
     "KINEMATIC_TYPES",
     "ARMS",
     "ARM_LABELS",
@@ -26,7 +28,12 @@ __all__ = [
 ]
 
 #: The name of the embedded setting of the training ablation (the default of the example).
-TRAINING_SETTING = "cpu-kinematic-v1"
+SETTING_V1 = "cpu-kinematic-v1"
+#: The default of ``examples/table_training_ablation.py``: ``cpu-kinematic-v2``, the candidate the
+#: recipe search chose on validation rooms (:mod:`dyn3d.experiments.recipe_search`, docs/benchmarks.md).
+TRAINING_SETTING = "cpu-kinematic-v2"
+#: ``--quick``: the pipeline in a few minutes, not a result.
+QUICK_SETTING = f"{SETTING_V1}-quick"
 #: Kinematic (B1–B6) and trajectory (B17–B19) types: what the frames' motion decides. B2 asks for the
 #: duration, which the prompt does not state, so it is left out.
 KINEMATIC_TYPES: tuple[str, ...] = ("B1", "B3", "B4", "B5", "B6", "B17", "B18", "B19")
@@ -132,21 +139,29 @@ class TrainingSetting:
         return d
 
 
-#: The named settings. ``cpu-kinematic-v1`` is the default (about 30 min on 2 free cores with two
-#: worker processes): 600 SFT steps × 4 rows, then 30 GSPO steps per arm; only its first seed runs
-#: the slow ``generate`` protocol (≈ 120 generated tokens per question). ``cpu-kinematic-v1-long`` is
+#: The named settings. ``cpu-kinematic-v2`` is the default: ``cpu-kinematic-v1`` with the ``scan``
+#: response layout, chosen on validation rooms; every seed runs the ``generate`` protocol too.
+#: ``cpu-kinematic-v1`` (about 30 min on 2 free cores with two worker processes): 600 SFT steps × 4
+#: rows, then 30 GSPO steps per arm; only its first seed runs the slow ``generate`` protocol
+#: (≈ 120 generated tokens per question). ``cpu-kinematic-v1-long`` is
 #: the same with 150 GSPO steps (about an hour more). ``cpu-kinematic-v1-quick`` is
 #: ``--quick`` (under 5 min: the pipeline, not a result); ``micro`` is the test suite's (seconds of
 #: training; numbers meaningless). docs/benchmarks.md records every run of them, in order.
 SETTINGS: dict[str, TrainingSetting] = {
-    TRAINING_SETTING: TrainingSetting(TRAINING_SETTING, train_rooms=16, eval_rooms=6, generate_seeds=1),
+    SETTING_V1: TrainingSetting(SETTING_V1, train_rooms=16, eval_rooms=6, generate_seeds=1),
     # registered before it ran (2026-12-16, session 4): v1 with 5x the GSPO steps (2,400 responses per
     # arm and seed; the paper's 3,000 steps are 6,000 or 144,000), the most two cores run in an hour;
     # v1's SFT is the same, so its SFT checkpoints can seed this one's OUT (docs/benchmarks.md)
-    f"{TRAINING_SETTING}-long": TrainingSetting(f"{TRAINING_SETTING}-long", train_rooms=16, eval_rooms=6,
-                                                generate_seeds=1, gspo_steps=150),
-    f"{TRAINING_SETTING}-quick": TrainingSetting(
-        f"{TRAINING_SETTING}-quick", train_rooms=2, eval_rooms=1, sft_steps=40, sft_batch=2, gspo_steps=3,
+    f"{SETTING_V1}-long": TrainingSetting(f"{SETTING_V1}-long", train_rooms=16, eval_rooms=6,
+                                          generate_seeds=1, gspo_steps=150),
+    # chosen on validation rooms (2026-12-23, session 6): the recipe search's best Kinematic-GSPO
+    # accuracy under the generate protocol, c7-scan (v1 with the scan response layout and 288 new
+    # tokens); every seed runs the generate protocol, and GSPO logs its validation probe
+    TRAINING_SETTING: TrainingSetting(TRAINING_SETTING, train_rooms=16, eval_rooms=6, generate_seeds=3,
+                                      response_layout="scan", gspo_max_new_tokens=288, eval_max_new_tokens=288,
+                                      probe_steps=15, probe_size=8),
+    QUICK_SETTING: TrainingSetting(
+        QUICK_SETTING, train_rooms=2, eval_rooms=1, sft_steps=40, sft_batch=2, gspo_steps=3,
         gspo_prompts=2, option_orders=2, generate_seeds=1,
     ),
     "micro": TrainingSetting(

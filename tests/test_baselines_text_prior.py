@@ -79,8 +79,14 @@ def test_empty_or_missing_training_file_names_it(tmp_path):
 def test_prior_is_the_type_prior_and_is_labelled(tmp_path_factory, tmp_path):
     bench = cached_benchmark(tmp_path_factory)
     train = bench / "questions.jsonl"
-    a = evaluate(bench, f"prior:{train}", tmp_path / "a", progress=False, plots=False)
-    b = evaluate(bench, f"type-prior:{train}", tmp_path / "b", progress=False, plots=False)
+    with pytest.raises(ValueError, match=r"type-prior: fitted on .*questions\.jsonl, which holds"):
+        evaluate(bench, f"prior:{train}", tmp_path / "refused", progress=False, plots=False)
+    # fitted on the scored questions on purpose: this checks the alias and the label, not accuracy
+    fit = {"allow_overlap": True}
+    a = evaluate(bench, load_model(f"prior:{train}", **fit), tmp_path / "a", progress=False, plots=False,
+                 model_name=f"prior:{train}")
+    b = evaluate(bench, load_model(f"type-prior:{train}", **fit), tmp_path / "b", progress=False, plots=False,
+                 model_name=f"type-prior:{train}")
     assert a["protocol"]["model"] == b["protocol"]["model"] == f"type-prior:{train}"
     ra, rb = read_results(tmp_path / "a" / "results.jsonl"), read_results(tmp_path / "b" / "results.jsonl")
     assert [r["raw_response"] for r in ra] == [r["raw_response"] for r in rb]
@@ -116,6 +122,6 @@ def test_text_prior_cannot_be_right_on_both_b4_and_b5(tmp_path_factory, tmp_path
         assert not (b4["is_correct"] and b5["is_correct"])
     assert s["accuracy"] <= 0.5
     # the metadata prior can: it knows which question is the trap
-    t = evaluate(bench, f"type-prior:{bench / 'questions.jsonl'}", tmp_path / "p", progress=False, plots=False,
-                 types="B4,B5")
+    t = evaluate(bench, load_model(f"type-prior:{bench / 'questions.jsonl'}", allow_overlap=True), tmp_path / "p",
+                 progress=False, plots=False, types="B4,B5")
     assert t["accuracy"] == 1.0

@@ -95,8 +95,12 @@ def test_cli_passes_the_data_root(tmp_path_factory, tmp_path):
     train = tmp_path / "train.jsonl"  # outside the benchmark: frames must come from --data
     train.write_text((bench / "questions.jsonl").read_text())
     out = tmp_path / "o"
+    # fitted on the questions it would score: refused in one line (exit 2), nothing written
+    assert main(["bench", "eval", "--data", str(bench), "--out", str(tmp_path / "refused"), "--model",
+                 f"visual-change:{train}", "--no-progress", "--no-plots"]) == 2
+    assert not (tmp_path / "refused" / "results.jsonl").exists()
     assert main(["bench", "eval", "--data", str(bench), "--out", str(out), "--model", f"visual-change:{train}",
-                 "--no-progress", "--no-plots"]) == 0
+                 "--model-arg", "allow_overlap=true", "--no-progress", "--no-plots"]) == 0
     s = json.loads((out / "summary.json").read_text())
     assert s["total"] == 17 and Path(s["protocol"]["model"].split(":", 1)[1]) == train
 
@@ -110,7 +114,8 @@ def test_runs_on_a_built_benchmark_with_every_frames_mode(tmp_path_factory, tmp_
 
     bench = built_trap_benchmark(tmp_path_factory)
     train = bench / "questions.jsonl"
+    # fitted on the very questions it answers, on purpose: this checks the frames modes, not accuracy
+    vc = load_model(f"visual-change:{train}", data_root=bench, allow_overlap=True)
     for mode in ("real", "blank", "first"):  # swapped needs all five videos (translation -> fast)
-        s = evaluate(bench, f"visual-change:{train}", tmp_path / mode, progress=False, plots=False,
-                     frames_mode=mode)
+        s = evaluate(bench, vc, tmp_path / mode, progress=False, plots=False, frames_mode=mode)
         assert s["total"] > 0 and s["frames_mode"] == mode

@@ -301,7 +301,8 @@ def test_prior_baseline(tmp_path):
     for r in train:  # the training split says: mostly pure rotation
         r["answer_text"] = "pure rotation"
     train_path = write_rows(tmp_path / "train", train) / "questions.jsonl"
-    prior = PriorBaseline.from_jsonl(train_path)
+    # the two splits come from one generator, so they share ids and texts: measured on purpose
+    prior = PriorBaseline.from_jsonl(train_path, allow_overlap=True)
     data = write_rows(tmp_path / "d", _b17_rows(12))
     s = evaluate(data, prior, tmp_path / "o", progress=False, plots=False)
     rows = read_results(tmp_path / "o" / "results.jsonl")

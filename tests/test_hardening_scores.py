@@ -139,6 +139,12 @@ def test_a_question_longer_than_the_context_is_a_failed_row(tmp_path, tiny_vlm_d
     assert "exceeds the model's context of 2048 tokens" in res["q00001"]["error"]
     assert not res["q00000"].get("error") and not res["q00002"].get("error")
     assert s["failed"] == 1 and s["total"] == 2
+    # the likelihood protocol: the same question is a failed row too, never a scored answer
+    s = evaluate(data, model, tmp_path / "lik", progress=False, plots=False, protocol="likelihood")
+    res = {r["id"]: r for r in read_results(tmp_path / "lik" / "results.jsonl")}
+    assert "exceeds the model's context of 2048 tokens" in res["q00001"]["error"]
+    assert "the longest option's tokens" in res["q00001"]["error"]
+    assert not res["q00000"].get("error") and s["failed"] == 1 and s["total"] == 2
 
 
 def _shard_scene(out: Path, sid: str, digest: str) -> None:

@@ -49,7 +49,13 @@ from dyn3d.eval.results import (
 from dyn3d.eval.settings import check_settings, run_settings
 from dyn3d.io.jsonl import append_jsonl
 from dyn3d.io.lock import exclusive_lock
-from dyn3d.models.base import FailedResponse, ModelUnavailableError, Query, respond
+from dyn3d.models.base import (
+    ContextLengthError,
+    FailedResponse,
+    ModelUnavailableError,
+    Query,
+    respond,
+)
 
 __all__ = ["run_queries", "dist_env", "barrier", "rank_rows", "evaluate", "LikelihoodScorer", "filter_types"]
 
@@ -87,7 +93,11 @@ class LikelihoodScorer:
         for q in queries:
             if not q.options:
                 raise ValueError(f"protocol 'likelihood': question {q.id!r} has no options to score")
-            stats = self.model.option_loglikelihood_stats(q.frames, q.prompt, q.options)
+            try:
+                stats = self.model.option_loglikelihood_stats(q.frames, q.prompt, q.options)
+            except ContextLengthError as err:  # a failed row with its reason; the run goes on
+                out.append(FailedResponse(str(err)))
+                continue
             pairs = [(float(s), float(s) / max(int(n), 1)) for s, n in stats]
             self.scores[q.id] = pairs
             sums = [s for s, _ in pairs]

@@ -31,6 +31,7 @@ __all__ = [
     "QueryModel",
     "Query",
     "FailedResponse",
+    "ContextLengthError",
     "ModelUnavailableError",
     "respond",
     "stable_seed",
@@ -54,6 +55,11 @@ class FailedResponse(str):
         obj = super().__new__(cls, "")
         obj.error = str(error)
         return obj
+
+
+class ContextLengthError(ValueError):
+    """A question that does not fit the model's context (prompt, frames and answer): the evaluator
+    records it as a failed row with this reason, never as an answer."""
 
 
 class ModelUnavailableError(ConnectionError):

@@ -26,7 +26,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from dyn3d.models.base import FailedResponse
+from dyn3d.models.base import ContextLengthError, FailedResponse
 from dyn3d.models.chat import (
     EVAL_MAX_PIXELS,
     IMAGE_MARKER,
@@ -51,7 +51,8 @@ __all__ = [
 ]
 
 Frames = Sequence[Any]  # paths or PIL images of one video, in temporal order
-Item = tuple[Any, ...]  # (frames, prompt) or (frames, prompt, response)
+Item = tuple[Any, ...]
+  # (frames, prompt) or (frames, prompt, response)
 
 
 def default_device() -> str:
@@ -355,6 +356,7 @@ class HFPolicy:
 
         Raises:
             ValueError: no options.
+            ContextLengthError: the prompt and the longest option do not fit the model's context.
         """
         import torch
 
@@ -374,6 +376,9 @@ class HFPolicy:
         dev = _model_device(self.model)
         feed = {k: v.to(dev) for k, v in processor_inputs(self.processor, [text], list(imgs)).items()
                 if hasattr(v, "to")}
+        over = self._over_context(feed, t)
+        if over:  # scored past its context, the model's numbers would look like a real answer
+            raise ContextLengthError(over[0].replace("max_new_tokens", "the longest option's tokens"))
         ids, mask = ids.to(dev), mask.to(dev)
         training = bool(getattr(self.model, "training", False))
         self.model.eval()

@@ -17,8 +17,9 @@ from __future__ import annotations
 
 import random
 from collections import Counter, defaultdict
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 from dyn3d.eval.answer_parser import question_options
 from dyn3d.io.jsonl import iter_jsonl
@@ -96,16 +97,23 @@ class PriorBaseline:
             self.letter_counts[str(type_id)][str(letter).strip().upper()] += 1
 
     @classmethod
-    def from_jsonl(cls, path: str | Path) -> PriorBaseline:
+    def from_jsonl(cls, path: str | Path, *, allow_overlap: bool = False) -> PriorBaseline:
         """Fit on a questions file in the benchmark format (benchmark.md §9.1).
+
+        ``allow_overlap`` (``--model-arg allow_overlap=true``) turns :meth:`check_held_out`'s refusal
+        to score a fitted question into a warning (a deliberate measurement on the fit set).
 
         Raises:
             ValueError: the file is missing, a line is not JSON, or no row gives an answer text.
         """
+        from dyn3d.eval.baselines.text_prior import FitSet
+
         path = Path(path)
         pairs: list[tuple[str, str]] = []
         letters: list[tuple[str, str]] = []
+        seen: list[dict[str, Any]] = []
         for _, row in iter_jsonl(path, what="PriorBaseline: training split"):
+            seen.append(row)
             type_id = str(row.get("type_id") or row.get("type_name") or "")
             gold = str(row.get("correct_answer", "")).strip().upper()
             text = row.get("answer_text")
@@ -119,7 +127,15 @@ class PriorBaseline:
                 letters.append((type_id, gold))
         if not pairs:
             raise ValueError(f"PriorBaseline: {path} has no row with an answer text")
-        return cls(pairs, letters)
+        prior = cls(pairs, letters)
+        prior.fit = FitSet(path, seen, who="type-prior", allow_overlap=allow_overlap)
+        return prior
+
+    def check_held_out(self, rows: Sequence[Mapping[str, Any]], source: str) -> None:
+        """Refuse to score questions this prior was fitted on (:class:`~dyn3d.eval.baselines.text_prior.FitSet`);
+        ``evaluate`` calls it before asking. Nothing when fitted from pairs."""
+        if getattr(self, "fit", None) is not None:
+            self.fit.check(rows, source)
 
     def answer(self, queries: Sequence[Query]) -> list[str]:
         out = []

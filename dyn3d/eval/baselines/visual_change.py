@@ -168,8 +168,12 @@ class VisualChangeBaseline:
         frames_root: str | Path | None = None,
         frame_set: str = DEFAULT_FRAME_SET,
         progress: bool = False,
+        allow_overlap: bool = False,
     ) -> VisualChangeBaseline:
         """Fit on a training questions file and the frames of its videos.
+
+        ``allow_overlap`` (``--model-arg allow_overlap=true``) turns :meth:`check_held_out`'s refusal
+        to score a fitted question into a warning (a deliberate measurement on the fit set).
 
         Args:
             path: training questions (e.g. ``<bench>/questions_train.jsonl``).
@@ -187,7 +191,7 @@ class VisualChangeBaseline:
         rows = list(iter_jsonl(path, what="visual-change: training split"))
         if not rows:
             raise ValueError(f"visual-change: {path} has no training question (empty file?)")
-        fallback = TextPriorBaseline.from_jsonl(path)
+        fallback = TextPriorBaseline.from_jsonl(path, allow_overlap=allow_overlap)
         wanted = set(VISUAL_TYPES)
         feats_of: dict[tuple[str, ...], dict[str, float]] = {}
         triples = []
@@ -217,6 +221,14 @@ class VisualChangeBaseline:
         vc = cls(triples, fallback)
         vc.cache.update(feats_of)
         return vc
+
+    def check_held_out(self, rows: Sequence[Mapping[str, Any]], source: str) -> None:
+        """Refuse to score questions it was fitted on (the fit file is its text-prior fallback's, so
+        one :class:`~dyn3d.eval.baselines.text_prior.FitSet` check covers both); ``evaluate`` calls it."""
+        fit = getattr(self.fallback, "fit", None)
+        if fit is not None:
+            fit.who = "visual-change"
+            fit.check(rows, source)
 
     def features(self, q: Query) -> dict[str, float]:
         """The change features of the frames ``q`` shows (cached per frame sequence).

@@ -140,6 +140,29 @@ def test_diagnostics_are_logged_per_step_and_plotted(tiny_vlm_dir, tmp_path):
     assert (tmp_path / "run" / "logs" / "metrics.png").is_file()
 
 
+def test_the_probe_reads_its_images_from_its_own_root(tiny_vlm_dir, tmp_path):
+    """Probe rows of other rooms: their image paths are relative to the probe dataset's root, not
+    the training rows' (the ablation probes validation rooms while training on training rooms)."""
+    for name, rows in (("train", make_rows(4, seed=1)), ("val", make_rows(3, seed=2))):
+        root = tmp_path / name
+        out = []
+        for i, r in enumerate(rows):
+            paths = []
+            for j, img in enumerate(r["images"]):
+                rel = f"frames/{name}_{i}_{j}.png"
+                (root / "frames").mkdir(parents=True, exist_ok=True)
+                img.save(root / rel)
+                paths.append(rel)
+            out.append({**r, "images": paths})
+        (root / "rl.jsonl").write_text("".join(json.dumps(r) + "\n" for r in out))
+    cfg = _cfg(tiny_vlm_dir, tmp_path / "run", beta=0.0, probe_steps=1, probe_size=3,
+               train_file=str(tmp_path / "train" / "rl.jsonl"), project_root=str(tmp_path / "train"))
+    probe = RLDataset(str(tmp_path / "val" / "rl.jsonl"), project_root=str(tmp_path / "val"))
+    tr = KinematicGSPO(cfg, probe_dataset=probe, reward=digit_reward)
+    tr.train()
+    assert tr.history[-1]["probe/n"] == 3.0
+
+
 def test_a_run_with_no_reward_variance_warns_while_running_and_at_the_end(tiny_vlm_dir, tmp_path):
     def flat(texts, batch):
         return torch.zeros(len(texts), dtype=torch.float64)

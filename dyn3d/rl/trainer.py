@@ -310,10 +310,11 @@ class KinematicGSPO(BaseTrainer):
             do_sample=do_sample,
         )
 
-    def _sample(self, rows: Sequence[Mapping[str, Any]], g: int, *, do_sample: bool = True
-                ) -> tuple[list[dict[str, Tensor]], list[list[Any]], list[list[int]]]:
+    def _sample(self, rows: Sequence[Mapping[str, Any]], g: int, *, do_sample: bool = True,
+                image_root: Any = None) -> tuple[list[dict[str, Tensor]], list[list[Any]], list[list[int]]]:
         cfg = self.config
-        encs, images = encode_rows(self.policy, rows, self.image_root, system_prompt=cfg.system_prompt,
+        root = self.image_root if image_root is None else image_root
+        encs, images = encode_rows(self.policy, rows, root, system_prompt=cfg.system_prompt,
                                    max_prompt_length=cfg.max_prompt_length)
         request = self._request(encs, images, g, do_sample=do_sample)
         completions = [list(map(int, c))[: cfg.max_new_tokens]
@@ -482,8 +483,10 @@ class KinematicGSPO(BaseTrainer):
         rng = torch.get_rng_state()
         try:
             torch.manual_seed(cfg.seed + 7_919)
-            _, _, greedy = self._sample(rows, 1, do_sample=False)
-            _, _, sampled = self._sample(rows, cfg.num_generations)
+            # the probe's images are relative to its own dataset's root (other rooms than training's)
+            root = getattr(self.probe_dataset, "project_root", None)
+            _, _, greedy = self._sample(rows, 1, do_sample=False, image_root=root)
+            _, _, sampled = self._sample(rows, cfg.num_generations, image_root=root)
         finally:
             torch.set_rng_state(rng)
         g = cfg.num_generations

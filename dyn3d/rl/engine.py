@@ -1,6 +1,7 @@
 """The trainer engine: what Kinematic-GSPO and answer-only SFT share (``rl.md`` §3–§5).
 
-(A little over 500 lines: the runtime, checkpoint and resume bookkeeping that both trainers share.)
+(About 700 lines: the runtime, the launch checks, the checkpoint and resume bookkeeping that both trainers
+share; splitting them would scatter one object's state over modules.)
 
 :class:`BaseTrainer` owns the runtime and the bookkeeping; a trainer subclass says only what one
 optimiser step is:

@@ -251,15 +251,18 @@ def gspo_loss(
         pg = torch.where(adv < 0, torch.minimum(pg, -adv * dual_clip), pg)
 
     use_kl = beta != 0.0
-    if use_kl:
-        if ref_logps is None:
-            raise ValueError("gspo_loss: ref_logps is required when beta != 0")
+    if use_kl and ref_logps is None:
+        raise ValueError("gspo_loss: ref_logps is required when beta != 0")
+    # with beta = 0 a given reference is only watched: the "kl" metric, never the loss or its gradient
+    watch_kl = ref_logps is not None
+    if watch_kl:
         if ref_logps.shape != logps.shape:
             raise ValueError(
                 f"gspo_loss: ref_logps shape {tuple(ref_logps.shape)} != logps shape {tuple(logps.shape)}"
             )
         kl = k3_kl(
-            logps, ref_logps.to(logps.dtype), log_ratio_clamp=log_ratio_clamp, kl_clamp=kl_clamp
+            logps if use_kl else logps.detach(), ref_logps.to(logps.dtype),
+            log_ratio_clamp=log_ratio_clamp, kl_clamp=kl_clamp,
         )
     else:
         kl = torch.zeros_like(logps)
@@ -305,7 +308,7 @@ def gspo_loss(
         metrics: dict[str, Tensor] = {
             "pg_loss": pg_loss.detach(),
             "kl": masked_mean((kl * m).sum(-1) / safe_len, valid.to(logps.dtype))
-            if use_kl
+            if watch_kl
             else torch.zeros((), dtype=logps.dtype),
             "ratio_mean": rv.mean(),
             "ratio_min": rv.min(),

@@ -438,9 +438,6 @@ class KinematicGSPO(BaseTrainer):
                             dual_clip=cfg.clip_ratio_dual, entropy=ent, log_ratio_clamp=cfg.log_ratio_clamp,
                             kl_clamp=cfg.kl_clamp, num_sequences=n_seq, num_tokens=float(n_tok),
                         )
-                        if cfg.beta == 0.0 and ref is not None:
-                            # β = 0: the KL is only watched (kl_metric), never trained on
-                            met = {**met, "kl": _watched_kl(logps, ref, mask, cfg)}
                         # partial sums over the global mini-batch: undo DDP's mean over ranks and
                         # accelerate's division by the accumulation steps
                         acc.backward(loss * self.world * self.micro_per_mini)
@@ -498,11 +495,3 @@ class KinematicGSPO(BaseTrainer):
         return {"probe/pass@1": float(ok1.mean()), f"probe/pass@{g}": float(okg.amax(1).mean()),
                 "probe/n": float(len(rows))}
 
-
-def _watched_kl(logps: Tensor, ref: Tensor, mask: Tensor, cfg: GSPOConfig) -> Tensor:
-    from dyn3d.rl.gspo import k3_kl, masked_mean
-
-    kl = k3_kl(logps.detach(), ref.to(logps.dtype), log_ratio_clamp=cfg.log_ratio_clamp, kl_clamp=cfg.kl_clamp)
-    m = mask.to(logps.dtype)
-    per_seq = (kl * m).sum(-1) / m.sum(-1).clamp_min(1.0)
-    return masked_mean(per_seq, (m.sum(-1) > 0).to(logps.dtype))

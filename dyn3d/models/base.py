@@ -32,6 +32,7 @@ __all__ = [
     "Query",
     "FailedResponse",
     "ContextLengthError",
+    "context_overflow",
     "ModelUnavailableError",
     "respond",
     "stable_seed",
@@ -60,6 +61,25 @@ class FailedResponse(str):
 class ContextLengthError(ValueError):
     """A question that does not fit the model's context (prompt, frames and answer): the evaluator
     records it as a failed row with this reason, never as an answer."""
+
+
+def context_overflow(
+    prompt_tokens: int, answer_tokens: int, limit: int | None, *, answer: str = "max_new_tokens",
+    context: str = "the model's context",
+) -> str | None:
+    """The reason a prompt leaves no room for its answer in ``limit`` positions, or ``None`` when it
+    fits (or the limit is unknown). The one wording of every backend's :class:`ContextLengthError`.
+
+    Example:
+        >>> context_overflow(2000, 256, 2048)
+        "prompt of 2000 tokens (frames included) + max_new_tokens 256 exceeds the model's context of 2048 tokens"
+        >>> context_overflow(1792, 256, 2048) is None, context_overflow(10**6, 256, None) is None
+        (True, True)
+    """
+    if limit is None or prompt_tokens + answer_tokens <= limit:
+        return None
+    return (f"prompt of {prompt_tokens} tokens (frames included) + {answer} {answer_tokens} exceeds "
+            f"{context} of {limit} tokens")
 
 
 class ModelUnavailableError(ConnectionError):

@@ -26,7 +26,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from dyn3d.models.base import ContextLengthError, FailedResponse
+from dyn3d.models.base import ContextLengthError, FailedResponse, context_overflow
 from dyn3d.models.chat import (
     EVAL_MAX_PIXELS,
     IMAGE_MARKER,
@@ -296,12 +296,8 @@ class HFPolicy:
         mask = inputs.get("attention_mask")
         if limit is None or mask is None:
             return {}
-        lengths = [int(n) for n in mask.sum(dim=1).tolist()]
-        return {
-            i: (f"prompt of {n} tokens (frames included) + max_new_tokens {max_new_tokens} exceeds "
-                f"the model's context of {limit} tokens")
-            for i, n in enumerate(lengths) if n + max_new_tokens > limit
-        }  # fmt: skip
+        reasons = [context_overflow(int(n), max_new_tokens, limit) for n in mask.sum(dim=1).tolist()]
+        return {i: r for i, r in enumerate(reasons) if r is not None}
 
     def _run(self, items: Sequence[tuple[Frames, str]], gen: dict[str, Any]) -> list[str]:
         import torch

@@ -206,3 +206,176 @@ def test_internvl_frames_count_against_the_context(tiny_internvl, tmp_path_facto
     rows = read_results(tmp_path / "over" / "results.jsonl")
     assert s2["failed"] >= 1 and len(model.model.fed) == 2 + 2 - s2["failed"]
     assert any(f"prompt of {longest} tokens (frames included)" in (r.get("error") or "") for r in rows)
+
+
+# ---------------------------------------------------------------------------- vLLM
+
+
+class _VLLMValidationError(Exception):
+    """vLLM 0.35's request validation error (an ``Exception``, no ``ValueError``)."""
+
+
+class _StandInLLM:
+    """``vllm.LLM`` where vllm cannot run: each prompt is counted by the processor's own encoding
+    (what vLLM's Qwen2-VL processing expands) and refused as vLLM 0.35 refuses it, with its message;
+    a refusal drops the whole call, as ``LLM.generate`` aborts the requests it already added."""
+
+    def __init__(self, processor, max_model_len: int, *, says_max_model_len: bool = True, vocab: int = 0):
+        from types import SimpleNamespace
+
+        self.processor, self.limit = processor, max_model_len
+        self.calls: list[int] = []
+        if says_max_model_len:
+            self.llm_engine = SimpleNamespace(model_config=SimpleNamespace(
+                max_model_len=max_model_len, get_vocab_size=lambda: vocab))  # fmt: skip
+
+    def generate(self, prompts, params, use_tqdm=False):
+        from types import SimpleNamespace
+
+        from dyn3d.models.policy import processor_inputs
+
+        self.calls.append(len(prompts))
+        for p in prompts:
+            images = p.get("multi_modal_data", {}).get("image", [])
+            n = int(processor_inputs(self.processor, [p["prompt"]], images)["attention_mask"].sum())
+            if n > self.limit:
+                raise _VLLMValidationError(
+                    f"The decoder prompt (length {n}) is longer than the maximum model length of {self.limit}. "
+                    "Make sure that `max_model_len` is no smaller than the number of text tokens plus "
+                    "multimodal tokens.")  # fmt: skip
+            if n == self.limit:
+                raise _VLLMValidationError(
+                    f"The decoder prompt (length {n}) plus the number of requested output tokens (at least 1) "
+                    f"is longer than the maximum model length of {self.limit}. Make sure that ...")  # fmt: skip
+        return [SimpleNamespace(outputs=[SimpleNamespace(text="<answer>A</answer>")]) for _ in prompts]
+
+
+@pytest.fixture(scope="module")
+def tiny_qwen2_vl(tmp_path_factory) -> Path:
+    from dyn3d.models.tiny import build_tiny_vlm
+    from dyn3d.models.vllm import TINY_TEXT_CONFIG
+
+    return build_tiny_vlm(tmp_path_factory.mktemp("tiny_vllm"), arch="qwen2_vl", text_config=TINY_TEXT_CONFIG)
+
+
+def _vllm_chat(path: Path, llm, **kwargs):
+    import json
+
+    from dyn3d.models.loading import set_max_pixels
+    from dyn3d.models.vllm import VLLMChat, _load_processor
+
+    proc = _load_processor(str(path))
+    set_max_pixels(proc, 56 * 56 * 4)  # as VLLMChat.from_pretrained sets the engine's budget
+    return VLLMChat(llm(proc), proc, json.loads((path / "config.json").read_text()), **kwargs)
+
+
+@pytest.fixture
+def fake_vllm_module(monkeypatch):
+    """``from vllm import SamplingParams`` where vllm is absent (it only carries the settings)."""
+    import sys
+    import types
+
+    if HAVE_VLLM:
+        return
+    mod = types.ModuleType("vllm")
+    mod.SamplingParams = lambda **kw: types.SimpleNamespace(**kw)
+    monkeypatch.setitem(sys.modules, "vllm", mod)
+
+
+@pytest.mark.slow  # imports transformers
+def test_vllm_prompt_count_is_the_processors_without_processing_pixels_twice(tiny_qwen2_vl, monkeypatch):
+    from PIL import Image
+
+    import dyn3d.models.vllm as vllm_mod
+    from dyn3d.models.policy import processor_inputs
+
+    chat = _vllm_chat(tiny_qwen2_vl, lambda p: None)
+    cases = [[], [(240, 320)], [(240, 320), (100, 60), (480, 640)]]
+    images = [[Image.fromarray(np.zeros((h, w, 3), np.uint8)) for h, w in sizes] for sizes in cases]
+    texts = [chat.prompt_text(len(im), "How far?\nA. 1 m\nB. 2 m") for im in images]
+    want = [int(processor_inputs(chat.processor, [t], im)["attention_mask"].sum()) for t, im in zip(texts, images)]
+    assert want[2] - want[0] > 3 * 4  # the frames count
+    with monkeypatch.context() as m:  # the count from the image sizes: no pixels processed
+        m.setattr(vllm_mod, "processor_inputs", lambda *a: pytest.fail("pixels processed"))
+        assert [chat.prompt_tokens(im, t) for t, im in zip(texts[1:], images[1:])] == want[1:]
+    monkeypatch.setattr(chat.processor, "_get_num_multimodal_tokens", None)  # a processor that cannot say
+    assert [chat.prompt_tokens(im, t) for t, im in zip(texts, images)] == want
+
+
+@pytest.mark.slow  # imports transformers
+def test_vllm_question_longer_than_max_model_len_is_a_failed_row(tiny_qwen2_vl, fake_vllm_module, tmp_path):
+    engines = []
+
+    def engine(proc):
+        engines.append(_StandInLLM(proc, 512, vocab=600))
+        return engines[-1]
+
+    chat = _vllm_chat(tiny_qwen2_vl, engine, max_new_tokens=4)
+    assert chat.max_model_len() == 512
+    rows = synthetic_rows(3)
+    rows[1]["question"] = LONG
+    data = write_rows(tmp_path / "d", rows)
+    s = evaluate(data, chat, tmp_path / "o", progress=False, plots=False, batch_size=3)
+    res = {r["id"]: r for r in read_results(tmp_path / "o" / "results.jsonl")}
+    n = chat.prompt_tokens([], chat.prompt_text(0, build_prompt(LONG)))
+    assert res["q00001"]["error"] == context_overflow(n, 4, 512, context="vLLM's max_model_len") and n > 2000
+    assert not res["q00000"].get("error") and not res["q00002"].get("error")
+    assert s["failed"] == 1 and s["total"] == 2 and engines[0].calls == [2]  # never sent: the batch runs
+    # at the boundary: prompt + max_tokens == max_model_len is asked, one more is a failed response
+    short = build_prompt(rows[0]["question"])
+    k = chat.prompt_tokens([], chat.prompt_text(0, short))
+    assert chat.generate([([], short)], max_tokens=512 - k) == ["<answer>A</answer>"]
+    (failed,) = chat.generate([([], short)], max_tokens=513 - k)
+    assert failed.error == context_overflow(k, 513 - k, 512, answer="max_tokens", context="vLLM's max_model_len")
+    assert engines[0].calls == [2, 1]
+
+
+@pytest.mark.slow  # imports transformers
+def test_vllm_refusing_a_prompt_fails_that_question_alone(tiny_qwen2_vl, fake_vllm_module, tmp_path):
+    """An engine that does not say its max_model_len: vLLM's own refusal, which drops the whole
+    batch, becomes a failed row for the long question; the others are asked again and answered."""
+    engines = []
+
+    def engine(proc):
+        engines.append(_StandInLLM(proc, 512, says_max_model_len=False))
+        return engines[-1]
+
+    chat = _vllm_chat(tiny_qwen2_vl, engine, max_new_tokens=4, suppress_vision_tokens=False)
+    assert chat.max_model_len() is None
+    rows = synthetic_rows(3)
+    rows[1]["question"] = LONG
+    data = write_rows(tmp_path / "d", rows)
+    s = evaluate(data, chat, tmp_path / "o", progress=False, plots=False, batch_size=3)
+    res = {r["id"]: r for r in read_results(tmp_path / "o" / "results.jsonl")}
+    n = chat.prompt_tokens([], chat.prompt_text(0, build_prompt(LONG)))
+    assert res["q00001"]["error"] == (f"vLLM refused the prompt: The decoder prompt (length {n}) is longer "
+                                      "than the maximum model length of 512")  # fmt: skip
+    assert not res["q00000"].get("error") and not res["q00002"].get("error")
+    assert s["failed"] == 1 and s["total"] == 2 and engines[0].calls == [3, 1, 1, 1]
+    # any other engine error is not a context error: it is raised, as before
+    engines[0].generate = lambda *a, **k: (_ for _ in ()).throw(RuntimeError("CUDA error: out of memory"))
+    with pytest.raises(RuntimeError, match="out of memory"):
+        chat.generate([([], "Q?")])
+
+
+@pytest.mark.skipif(not HAVE_VLLM, reason="vllm is not importable here (it runs in its own venv: docs/benchmarks.md)")
+@pytest.mark.slow
+def test_vllm_engine_long_question_is_a_failed_row(tiny_qwen2_vl, tmp_path):
+    """The real engine: the pre-check's failed row, and vLLM's own refusal converted."""
+    from vllm import SamplingParams
+
+    from dyn3d.eval.registry import load_model
+
+    chat = load_model(f"vllm:{tiny_qwen2_vl}", dtype="float32", max_new_tokens=8, max_model_len=512,
+                      enforce_eager=True)  # fmt: skip
+    assert chat.max_model_len() == 512
+    rows = synthetic_rows(3)
+    rows[1]["question"] = LONG
+    data = write_rows(tmp_path / "d", rows)
+    s = evaluate(data, chat, tmp_path / "o", progress=False, plots=False, batch_size=3)
+    res = {r["id"]: r for r in read_results(tmp_path / "o" / "results.jsonl")}
+    assert "exceeds vLLM's max_model_len of 512 tokens" in res["q00001"]["error"]
+    assert s["failed"] == 1 and s["total"] == 2
+    (refused,) = chat._engine_generate([{"prompt": chat.prompt_text(0, build_prompt(LONG))}],
+                                       SamplingParams(max_tokens=4))  # fmt: skip
+    assert isinstance(refused, FailedResponse) and "vLLM refused the prompt" in refused.error

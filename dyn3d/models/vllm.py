@@ -7,6 +7,13 @@ frame budget, greedy decoding, 256 new tokens, image/video/vision-start tokens n
 (docs/benchmarks.md, "vLLM", measures how often their greedy outputs agree). vLLM batches all the
 questions of one :meth:`VLLMChat.generate` call itself.
 
+A question whose prompt (frames included) and ``max_new_tokens`` do not fit the engine's
+``max_model_len`` is not sent: it comes back as a :class:`~dyn3d.models.base.FailedResponse` with the
+reason, as with ``hf:`` (vLLM refuses a prompt that fills its context, which would fail the whole
+batch, and cuts short an answer that runs past it). The count is the processor's
+(:meth:`VLLMChat.prompt_tokens`); should vLLM still refuse a prompt as too long, that question alone
+becomes a failed row (:func:`context_error`) and the others are answered.
+
 vLLM is imported when a model is built; without it, ``load_model("vllm:PATH")`` raises one line
 saying so. An adapter is not applied: evaluate a merged checkpoint (``dyn3d train merge``).
 
@@ -24,10 +31,11 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from dyn3d.models.base import ContextLengthError, FailedResponse, context_overflow
 from dyn3d.models.images import load_images
-from dyn3d.models.policy import EVAL_MAX_PIXELS, MESSAGE_BUILDERS, chat_text
+from dyn3d.models.policy import EVAL_MAX_PIXELS, MESSAGE_BUILDERS, chat_text, processor_inputs
 
-__all__ = ["VLLMChat", "TINY_TEXT_CONFIG", "require_vllm", "vision_token_ids"]
+__all__ = ["VLLMChat", "TINY_TEXT_CONFIG", "require_vllm", "vision_token_ids", "context_error"]
 
 #: ``build_tiny_vlm(text_config=...)`` for a tiny model vLLM's CPU attention runs: head_dim 32 (hidden
 #: 64 over 2 heads) with M-RoPE sections summing to 16; the recipe's head_dim 16 has no CPU kernel.
@@ -39,6 +47,14 @@ TINY_TEXT_CONFIG: dict[str, Any] = {
 
 #: The config fields of the tokens :class:`~dyn3d.models.policy.HFPolicy` never generates.
 _SUPPRESSED = ("image_token_id", "video_token_id", "vision_start_token_id")
+
+#: What vLLM says when it refuses a prompt its ``max_model_len`` cannot hold (``"The decoder prompt
+#: (length N) is longer than the maximum model length of M. ..."``, and ``"... plus the number of
+#: requested output tokens (at least 1) is longer than the maximum model length of M. ..."`` when the
+#: prompt fills it exactly; a ``VLLMValidationError``, no longer a ``ValueError``, from vLLM 0.35).
+_TOO_LONG = "longer than the maximum model length"
+#: Where the reason of :func:`context_error` comes from.
+_CONTEXT = "vLLM's max_model_len"
 
 
 def require_vllm(who: str) -> Any:
@@ -80,6 +96,24 @@ def vision_token_ids(config: dict[str, Any]) -> list[int]:
             if isinstance(v, int) and v >= 0:
                 ids.add(v)
     return sorted(ids)
+
+
+def context_error(err: BaseException) -> ContextLengthError | None:
+    """vLLM's refusal of a prompt longer than its ``max_model_len`` as a
+    :class:`~dyn3d.models.base.ContextLengthError` (its first sentence); ``None`` for any other error.
+
+    Example:
+        >>> msg = ("The decoder prompt (length 600) is longer than the maximum model length of 512. "
+        ...        "Make sure that `max_model_len` is no smaller than the number of text tokens.")
+        >>> str(context_error(RuntimeError(msg)))
+        'vLLM refused the prompt: The decoder prompt (length 600) is longer than the maximum model length of 512'
+        >>> context_error(ValueError("CUDA out of memory")) is None
+        True
+    """
+    msg = str(err)
+    if _TOO_LONG not in msg:
+        return None
+    return ContextLengthError(f"vLLM refused the prompt: {msg.split('. ', 1)[0].rstrip('.')}")
 
 
 def _load_processor(path: str) -> Any:
@@ -183,6 +217,10 @@ class VLLMChat:
             llm_kwargs["mm_processor_kwargs"] = {"max_pixels": int(max_pixels)}
         llm_kwargs.update(engine_args or {})
         processor = _load_processor(str(root))
+        if max_pixels is not None:  # the engine's budget, so that prompt_tokens counts what it runs
+            from dyn3d.models.loading import set_max_pixels
+
+            set_max_pixels(processor, int(max_pixels))
         kwargs.setdefault("name", f"vllm:{path}")
         return cls(LLM(**llm_kwargs), processor, config, **kwargs)
 
@@ -204,6 +242,42 @@ class VLLMChat:
         messages = MESSAGE_BUILDERS[self.family](prompt, num_images, system_prompt=self.system_prompt)
         return chat_text(self.processor, messages, add_generation_prompt=True)
 
+    def max_model_len(self) -> int | None:
+        """The engine's ``max_model_len`` (prompt + response, in tokens), if it says."""
+        config = getattr(getattr(self.llm, "llm_engine", None), "model_config", None)
+        n = getattr(config, "max_model_len", None)
+        return n if isinstance(n, int) and n > 0 else None
+
+    def prompt_tokens(self, images: Sequence[Any], text: str) -> int:
+        """Tokens of one chat-templated ``text`` with its ``images`` (PIL) expanded, as the
+        processor encodes it: the text's tokens plus, for each image, its placeholder's expansion,
+        from the image size alone where the processor can say (no pixels are processed twice).
+        """
+        count = getattr(self.processor, "_get_num_multimodal_tokens", None)
+        if images and callable(count) and getattr(self.processor, "image_token", None):
+            try:
+                per_image = count(image_sizes=[(im.height, im.width) for im in images]).num_image_tokens
+            except (AttributeError, KeyError, TypeError, ValueError):
+                per_image = None
+            if per_image is not None and len(per_image) == len(images):
+                n_text = len(self.tokenizer(text)["input_ids"])
+                return n_text + sum(int(n) - 1 for n in per_image)  # each placeholder is one token
+        return int(processor_inputs(self.processor, [text], list(images))["attention_mask"].sum())
+
+    def _engine_generate(self, prompts: list[dict[str, Any]], params: Any) -> list[str]:
+        """Responses of the engine; a prompt vLLM refuses as too long fails alone (vLLM drops the
+        whole batch on it): the batch is asked again one question at a time."""
+        try:
+            outputs = self.llm.generate(prompts, params, use_tqdm=False)
+        except Exception as err:  # noqa: BLE001 - VLLMValidationError is no ValueError (vLLM 0.35)
+            refused = context_error(err)
+            if refused is None:
+                raise
+            if len(prompts) == 1:
+                return [FailedResponse(str(refused))]
+            return [r for p in prompts for r in self._engine_generate([p], params)]
+        return [out.outputs[0].text for out in outputs]
+
     def generate(self, batch: Sequence[tuple[Sequence[Any], str]], **gen: Any) -> list[str]:
         """Greedy responses to ``(frames, prompt)`` pairs, one vLLM call for the whole batch.
 
@@ -211,13 +285,6 @@ class VLLMChat:
         """
         from vllm import SamplingParams
 
-        prompts: list[dict[str, Any]] = []
-        for frames, prompt in batch:
-            imgs = load_images(frames)
-            item: dict[str, Any] = {"prompt": self.prompt_text(len(imgs), prompt)}
-            if imgs:
-                item["multi_modal_data"] = {"image": imgs}
-            prompts.append(item)
         settings: dict[str, Any] = {
             "temperature": 0.0,
             "max_tokens": self.max_new_tokens,
@@ -225,5 +292,27 @@ class VLLMChat:
             "skip_special_tokens": True,
         }
         settings.update(gen)
-        outputs = self.llm.generate(prompts, SamplingParams(**settings), use_tqdm=False)
-        return [out.outputs[0].text for out in outputs]
+        limit = self.max_model_len()
+        answer = settings.get("max_tokens")
+        answer = 1 if answer is None else int(answer)  # unset, vLLM fills the context: one token at least
+        out: list[str | None] = [None] * len(batch)
+        prompts: list[dict[str, Any]] = []
+        asked: list[int] = []
+        for i, (frames, prompt) in enumerate(batch):
+            imgs = load_images(frames)
+            item: dict[str, Any] = {"prompt": self.prompt_text(len(imgs), prompt)}
+            if imgs:
+                item["multi_modal_data"] = {"image": imgs}
+            reason = None if limit is None else context_overflow(
+                self.prompt_tokens(imgs, item["prompt"]), answer, limit,
+                answer="max_tokens" if "max_tokens" in gen else "max_new_tokens", context=_CONTEXT,
+            )  # fmt: skip
+            if reason is not None:  # refused, it would fail the batch; cut short, score as an answer
+                out[i] = FailedResponse(reason)
+                continue
+            prompts.append(item)
+            asked.append(i)
+        if prompts:
+            for i, text in zip(asked, self._engine_generate(prompts, SamplingParams(**settings)), strict=True):
+                out[i] = text
+        return ["" if r is None else r for r in out]  # a FailedResponse is falsy: keep it

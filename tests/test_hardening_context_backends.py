@@ -283,13 +283,14 @@ def fake_vllm_module(monkeypatch):
 
 
 @pytest.mark.slow  # imports transformers
-def test_vllm_prompt_count_is_the_processors_without_processing_pixels_twice(tiny_qwen2_vl, monkeypatch):
+def test_vllm_prompt_count_is_the_processors_without_processing_pixels_twice(tiny_vlm_any_dir, monkeypatch):
+    """On the three tiny Qwen-VL families (Qwen3-VL's image tokens differ from Qwen2's)."""
     from PIL import Image
 
     import dyn3d.models.vllm as vllm_mod
     from dyn3d.models.policy import processor_inputs
 
-    chat = _vllm_chat(tiny_qwen2_vl, lambda p: None)
+    chat = _vllm_chat(tiny_vlm_any_dir, lambda p: None)
     cases = [[], [(240, 320)], [(240, 320), (100, 60), (480, 640)]]
     images = [[Image.fromarray(np.zeros((h, w, 3), np.uint8)) for h, w in sizes] for sizes in cases]
     texts = [chat.prompt_text(len(im), "How far?\nA. 1 m\nB. 2 m") for im in images]

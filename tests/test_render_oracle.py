@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 import torch
@@ -14,6 +16,21 @@ from dyn3d.render.reference import C0, C1, C2, C3, render_reference
 W, H = 64, 48
 BG = [0.1, 0.2, 0.3]
 _single_thread = pytest.fixture(autouse=True)(single_thread)
+
+
+@pytest.fixture(autouse=True, params=["numba", "torch"])
+def compositor(request, monkeypatch):
+    """Every test here runs on both compositors: the compiled one (the CPU default for renders
+    without gradients) and the torch scan (the fallback, and the differentiable path)."""
+    if request.param == "torch":
+        monkeypatch.setenv("DYN3D_COMPOSITOR", "torch")
+    else:
+        monkeypatch.delenv("DYN3D_COMPOSITOR", raising=False)
+        from dyn3d.render import composite_numba
+
+        if not composite_numba.available():
+            pytest.skip(f"compiled compositor unavailable: {composite_numba.unavailable_reason()}")
+    return request.param
 
 
 def test_reference_sh_constants_match_the_tables():
@@ -36,6 +53,8 @@ def _render(scene, vms, Ks, **kw):
     if bg is not None:
         kw["backgrounds"] = torch.tensor([bg] * vms.shape[0], dtype=means.dtype)
     img, alpha, meta = rasterization(means, quats, scales, opac, sh, vms, Ks, W, H, **kw)
+    want = "torch" if os.environ.get("DYN3D_COMPOSITOR") == "torch" else "numba"
+    assert meta["compositor"] == want
     return img.double().numpy(), alpha.double().numpy(), meta
 
 

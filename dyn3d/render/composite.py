@@ -325,6 +325,7 @@ def rasterize_to_pixels(
     checkpoint: bool = True,
     stats: dict | None = None,
     absgrad_probe: Tensor | None = None,
+    backend: str = "auto",
 ) -> tuple[Tensor, Tensor]:
     """Composite sorted, binned Gaussians into images with the exact per-pixel rule.
 
@@ -341,6 +342,11 @@ def rasterize_to_pixels(
         stats: optional dict filled with ``pairs_evaluated`` and ``pairs_differentiable``.
         absgrad_probe: optional ``[C, N, 2]`` zeros with ``requires_grad``; after backward its
             ``.grad`` holds Σ over pixels of |∂L/∂means2d| per Gaussian (gsplat's ``absgrad``).
+        backend: ``"auto"`` (default): the compiled compositor of
+            :mod:`~dyn3d.render.composite_numba` when no input needs a gradient, the tensors are
+            on the CPU and it is available, else the torch scan; ``"torch"``: always the torch
+            scan; ``"numba"``: the compiled one (an error where it cannot run). Both give the same
+            image to float32 round-off; ``max_pairs`` and ``slice_size`` only concern the scan.
 
     Returns:
         ``render_colors [C, H, W, D]`` and ``render_alphas [C, H, W, 1]``.
@@ -362,6 +368,8 @@ def rasterize_to_pixels(
                          f"{tuple(colors.shape)} must match means2d {tuple(means2d.shape)}")
     if not 0 < alpha_min < alpha_max < 1:
         raise ValueError(f"need 0 < alpha_min < alpha_max < 1, got {alpha_min}, {alpha_max}")
+    if backend not in ("auto", "torch", "numba"):
+        raise ValueError(f"backend: expected 'auto', 'torch' or 'numba', got {backend!r}")
     tile_h, tile_w = isect_offsets.shape[1:]
     d_ = colors.shape[-1]
     ts, p_ = tile_size, tile_size * tile_size
@@ -390,12 +398,21 @@ def rasterize_to_pixels(
     else:
         packed_grad = packed
 
+    compiled = _use_compiled(backend, needs_grad, device, conics, opacities, flatten_ids, alpha_min)
     with torch.no_grad():
-        # each slice gathers its rows through fid (sorted intersections, then the padding row)
-        c_t, t_t, need, pairs = _scan_inference(
-            packed.detach(), fid, st, cnt, px, py, inside, slice_size, max_pairs, consts,
-            with_colors=not needs_grad,
-        )
+        if compiled:
+            from dyn3d.render.composite_numba import composite_tiles
+
+            c_t, t_t, pairs = composite_tiles(
+                tiles, st, cnt, flatten_ids, means2d.reshape(-1, 2), conics.reshape(-1, 3),
+                opacities.reshape(-1), colors.to(dtype).reshape(n_cam * n, d_), tile_w, tile_h, ts,
+                image_width, image_height, **consts)
+        else:
+            # each slice gathers its rows through fid (sorted intersections, then the padding row)
+            c_t, t_t, need, pairs = _scan_inference(
+                packed.detach(), fid, st, cnt, px, py, inside, slice_size, max_pairs, consts,
+                with_colors=not needs_grad,
+            )
     pairs_grad = 0
     if needs_grad:
         order = torch.argsort(need, descending=True)
@@ -451,4 +468,30 @@ def rasterize_to_pixels(
         stats["pairs_evaluated"] = pairs
         stats["pairs_differentiable"] = pairs_grad
         stats["n_tiles_nonempty"] = int(tiles.numel())
+        stats["compositor"] = "numba" if compiled else "torch"
     return img, 1.0 - trans
+
+
+def _use_compiled(
+    backend: str, needs_grad: bool, device: torch.device, conics: Tensor, opacities: Tensor,
+    flatten_ids: Tensor, alpha_min: float,
+) -> bool:
+    """Whether :func:`rasterize_to_pixels` takes the compiled compositor (see its ``backend``)."""
+    if backend == "torch":
+        return False
+    from dyn3d.render import composite_numba
+
+    why = None
+    if needs_grad:
+        why = "an input needs a gradient"
+    elif device.type != "cpu":
+        why = f"the tensors are on {device}"
+    elif not composite_numba.available():
+        why = composite_numba.unavailable_reason()
+    else:
+        ids = flatten_ids.long()
+        if not composite_numba.definite_conics(conics.reshape(-1, 3)[ids], opacities.reshape(-1)[ids], alpha_min):
+            why = "a binned conic is not positive definite"
+    if why is not None and backend == "numba":
+        raise ValueError(f"backend='numba' cannot run here: {why} (use backend='auto' or 'torch')")
+    return why is None

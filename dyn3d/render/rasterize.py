@@ -122,6 +122,7 @@ def rasterization(
     max_pairs: int = 1 << 20,
     slice_size: int = 32,
     checkpoint: bool = True,
+    backend: str = "auto",
     **unknown: Any,
 ) -> tuple[Tensor, Tensor, dict[str, Any]]:
     """Render 3D Gaussians into C cameras: gsplat 1.5.3's ``rasterization``, in pure torch.
@@ -171,6 +172,9 @@ def rasterization(
         compensation_floor: lower bound of ρ in antialiased mode (0 = gsplat 1.5.3).
         max_pairs, slice_size, checkpoint: compositor memory budget and scan controls
             (see :mod:`dyn3d.render.composite`).
+        backend: compositor for renders that need no gradient: ``"auto"`` (the compiled one of
+            :mod:`dyn3d.render.composite_numba` on the CPU where numba imports, else the torch
+            scan), ``"torch"`` or ``"numba"``; differentiable renders always take the torch scan.
 
     Returns:
         ``render_colors [..., C, H, W, X]``, ``render_alphas [..., C, H, W, 1]`` and ``meta`` with
@@ -316,7 +320,7 @@ def rasterization(
         means2d, conics, feats, opac, width, height, tile_size, isect_offsets, flatten_ids,
         backgrounds=backgrounds, alpha_max=alpha_max, alpha_min=alpha_min, t_min=t_min,
         max_pairs=max_pairs, slice_size=slice_size, checkpoint=checkpoint, stats=stats,
-        absgrad_probe=probe,
+        absgrad_probe=probe, backend=backend,
     )
     if render_mode in ("ED", "RGB+ED"):
         ed = render_colors[..., -1:] / render_alphas.clamp(min=1e-10)
@@ -356,7 +360,7 @@ def rasterization(
 
 
 _DYN3D_OPTIONS = ("alpha_max", "alpha_min", "t_min", "radius_mode", "tile_culling",
-                  "compensation_floor", "max_pairs", "slice_size", "checkpoint")
+                  "compensation_floor", "max_pairs", "slice_size", "checkpoint", "backend")
 
 
 # every keyword after (width, height): gsplat 1.5.3's options and dyn3d's extras

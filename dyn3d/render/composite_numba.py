@@ -1,0 +1,257 @@
+"""A compiled CPU compositor for inference: the exact per-pixel rule of :mod:`.composite`, per tile.
+
+:func:`~dyn3d.render.composite.rasterize_to_pixels` hands its tiles here when nothing needs a
+gradient, the tensors live on the CPU and `numba <https://numba.pydata.org>`_ imports (it is a
+dependency, but the torch scan stays as the fallback, so a platform without numba only renders
+slower). Nothing is compiled at install time: numba's LLVM (shipped in the llvmlite wheel) compiles
+the kernel on first use, about 2 s, and caches it on disk.
+
+The rule is the torch scan's (spec §10.3): per pixel, Gaussians in depth order, α = min(alpha_max,
+o·exp(−σ)), skip α < alpha_min, stop **without adding** once T·(1 − α) ≤ t_min. What differs is
+only which (pixel, Gaussian) pairs are looked at:
+
+* a tile visits its depth list Gaussian by Gaussian (the list stays in cache) and each Gaussian
+  only the pixel centres inside the box of its ellipse {σ ≤ ln(o / alpha_min)}, widened by a
+  relative 1e-3 in σ so that rounding can never drop a pixel the rule accepts; outside that box
+  α < alpha_min holds exactly, so the pixels skipped are those the rule skips;
+* a stopped pixel is never evaluated again, and a tile stops when all its pixels have;
+* one thread owns a tile, so the image does not depend on the thread count (bit-identical with 1
+  or 8 threads), and tiles are handed out in small chunks because their costs differ a lot.
+
+Images agree with the torch scan to float32 round-off (the exponent is summed in another order);
+`tests/test_render_composite_numba.py` checks both against the float64 brute-force oracle.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+import torch
+from torch import Tensor
+
+__all__ = ["available", "composite_tiles", "definite_conics", "unavailable_reason"]
+
+_REASON: str | None = None
+try:  # numba is a dependency; a platform without its wheel falls back to the torch scan
+    import numba as _nb
+except Exception as _exc:  # noqa: BLE001 - any import failure means the fallback, with its reason
+    _nb = None
+    _REASON = f"numba does not import ({type(_exc).__name__}: {_exc})"
+
+
+def available() -> bool:
+    """Whether the compiled compositor can run here (numba imports and ``DYN3D_COMPOSITOR`` is not
+    ``torch``).
+
+    Example:
+        >>> isinstance(available(), bool)
+        True
+    """
+    return _nb is not None and os.environ.get("DYN3D_COMPOSITOR", "auto") != "torch"
+
+
+def unavailable_reason() -> str | None:
+    """Why :func:`available` is False (None when it is True).
+
+    Example:
+        >>> (unavailable_reason() is None) == available()
+        True
+    """
+    if os.environ.get("DYN3D_COMPOSITOR", "auto") == "torch":
+        return "DYN3D_COMPOSITOR=torch"
+    return _REASON
+
+
+def _kernel_source(tiles, starts, counts, fid, means2d, conics, opac, feats, tile_w, tile_h, ts, width,
+                   height, consts, out_c, out_t, pairs):  # pragma: no cover - compiled
+    # the thresholds come in an array of the image dtype, so float32 images stay float32 throughout
+    alpha_max = consts[0]
+    alpha_min = consts[1]
+    t_min = consts[2]
+    n_act = tiles.shape[0]
+    d_ = feats.shape[1]
+    p_ = ts * ts
+    per_img = tile_w * tile_h
+    grow = np.float32(1.001)
+    one = np.float32(1.0)
+    for i in _prange(n_act):
+        tile = tiles[i]
+        local = tile % per_img
+        x0 = (local % tile_w) * ts
+        y0 = (local // tile_w) * ts
+        nx = min(ts, width - x0)
+        ny = min(ts, height - y0)
+        T = np.ones(p_, dtype=out_t.dtype)
+        C = np.zeros((p_, d_), dtype=out_c.dtype)
+        alive = nx * ny
+        row_alive = np.full(ts, nx, dtype=np.int64)
+        n_pairs = 0
+        st = starts[i]
+        for k in range(counts[i]):
+            g = fid[st + k]
+            o = opac[g]
+            if not o >= alpha_min:  # α ≤ o < alpha_min everywhere (also catches NaN)
+                continue
+            mx = means2d[g, 0]
+            my = means2d[g, 1]
+            a = conics[g, 0]
+            b = conics[g, 1]
+            c = conics[g, 2]
+            det = a * c - b * b
+            # positive-definite conics only (the caller routes others to the torch scan); the
+            # tests are written so that NaN fails them too
+            if not (a > 0 and det > 0 and abs(mx) < 1e7 and abs(my) < 1e7):
+                continue
+            log_o = math.log(o)
+            smax = math.log(o / alpha_min) * grow + np.float32(1e-4)
+            hx = min(math.sqrt(2.0 * smax * c / det), 1e7)
+            hy = min(math.sqrt(2.0 * smax * a / det), 1e7)
+            # pixel centres x0 + q + ½ inside [mx − hx, mx + hx]
+            q0 = max(0, int(math.ceil(mx - hx - 0.5 - x0)))
+            q1 = min(nx - 1, int(math.floor(mx + hx - 0.5 - x0)))
+            r0 = max(0, int(math.ceil(my - hy - 0.5 - y0)))
+            r1 = min(ny - 1, int(math.floor(my + hy - 0.5 - y0)))
+            if q0 > q1 or r0 > r1:
+                continue
+            for r in range(r0, r1 + 1):
+                if row_alive[r] == 0:
+                    continue
+                dy = my - (np.float32(y0 + r) + np.float32(0.5))
+                row = log_o - np.float32(0.5) * c * dy * dy
+                cross = -b * dy
+                # σ(dx) = ½a·dx² + b·dy·dx + ½c·dy² ≤ smax: dx between the roots (with slack)
+                bdy = b * dy
+                disc = bdy * bdy - a * (c * dy * dy - 2.0 * smax)
+                if disc < 0:
+                    continue
+                sq = math.sqrt(disc)
+                # dx = mx − centre; centre = x0 + q + ½ ⇒ q = mx − dx − ½ − x0
+                dlo = (-bdy - sq) / a
+                dhi = (-bdy + sq) / a
+                qa = max(q0, int(math.ceil(mx - dhi - 0.5 - x0 - 1e-3)))
+                qb = min(q1, int(math.floor(mx - dlo - 0.5 - x0 + 1e-3)))
+                for q in range(qa, qb + 1):
+                    p = r * ts + q
+                    t = T[p]
+                    if t <= 0:
+                        continue
+                    n_pairs += 1
+                    dx = mx - (np.float32(x0 + q) + np.float32(0.5))
+                    la = row + cross * dx - np.float32(0.5) * a * dx * dx
+                    if log_o - la > smax:
+                        continue
+                    alpha = math.exp(la)
+                    if alpha < alpha_min:
+                        continue
+                    if alpha > alpha_max:
+                        alpha = alpha_max
+                    t_next = t * (one - alpha)
+                    if t_next <= t_min:
+                        T[p] = -t  # stopped: keep the last accepted T (negated = stopped)
+                        alive -= 1
+                        row_alive[r] -= 1
+                        continue
+                    w = alpha * t
+                    for d in range(d_):
+                        C[p, d] += w * feats[g, d]
+                    T[p] = t_next
+            if alive == 0:
+                break
+        for r in range(ny):
+            for q in range(nx):
+                p = r * ts + q
+                out_t[i, p] = abs(T[p])
+                for d in range(d_):
+                    out_c[i, p, d] = C[p, d]
+        pairs[i] = n_pairs
+
+
+_KERNEL = None
+if _nb is not None:
+    _prange = _nb.prange
+    try:
+        _KERNEL = _nb.njit(parallel=True, cache=True, nogil=True)(_kernel_source)
+    except Exception as _exc:  # noqa: BLE001
+        _nb, _REASON = None, f"numba cannot compile the compositor ({type(_exc).__name__}: {_exc})"
+else:  # pragma: no cover - only without numba
+    _prange = range
+
+
+def definite_conics(conics: Tensor, opacities: Tensor, alpha_min: float) -> bool:
+    """Whether every conic that can add colour (opacity ≥ ``alpha_min``) is positive definite.
+
+    The compiled kernel bounds each Gaussian by its ellipse, which needs a positive-definite conic;
+    the projection only emits those, but :func:`~dyn3d.render.composite.rasterize_to_pixels` also
+    takes user conics, and for any other it keeps the torch scan (which applies the rule as is).
+
+    Args:
+        conics: ``[..., 3]`` (a, b, c). opacities: ``[...]``.
+
+    Example:
+        >>> import torch
+        >>> definite_conics(torch.tensor([[1.0, 0.0, 1.0], [1.0, 2.0, 1.0]]), torch.tensor([1.0, 0.0]), 1 / 255)
+        True
+    """
+    a, b, c = conics.unbind(-1)
+    bad = ~((a > 0) & (a * c - b * b > 0)) & (opacities >= alpha_min)
+    return not bool(bad.any())
+
+
+def composite_tiles(
+    tiles: Tensor, starts: Tensor, counts: Tensor, fid: Tensor, means2d: Tensor, conics: Tensor,
+    opacities: Tensor, colors: Tensor, tile_w: int, tile_h: int, tile_size: int, width: int, height: int,
+    *, alpha_max: float, alpha_min: float, t_min: float,
+) -> tuple[Tensor, Tensor, int]:
+    """Composite the non-empty tiles ``tiles [A]`` of a binned scene, without autograd.
+
+    Args:
+        tiles: ``[A]`` flat tile ids (image · tile_h · tile_w + row · tile_w + column).
+        starts, counts: ``[A]`` the tile's run in ``fid``.
+        fid: ``[M]`` rows of the flattened Gaussians, sorted by (tile, depth).
+        means2d: ``[G, 2]``; conics ``[G, 3]`` (a, b, c); opacities ``[G]``; colors ``[G, D]``
+            (``G`` = images · Gaussians, the rows ``fid`` points at).
+
+    Returns:
+        ``colors [A, ts², D]`` (no background), final transmittance ``[A, ts²]`` (1 outside the
+        image) and the number of (pixel, Gaussian) pairs evaluated.
+
+    Example:
+        >>> import torch
+        >>> if available():
+        ...     c, t, n = composite_tiles(
+        ...         torch.tensor([0]), torch.tensor([0]), torch.tensor([1]), torch.tensor([0]),
+        ...         torch.tensor([[0.5, 0.5]]), torch.tensor([[1.0, 0.0, 1.0]]), torch.tensor([0.5]),
+        ...         torch.ones(1, 1), 1, 1, 1, 1, 1, alpha_max=0.999, alpha_min=1 / 255, t_min=1e-4)
+        ...     print(c.flatten().tolist(), t.flatten().tolist(), n)
+        ... else:
+        ...     print([0.5], [0.5], 1)
+        [0.5] [0.5] 1
+    """
+    if _KERNEL is None:
+        raise RuntimeError(f"the compiled compositor is unavailable: {unavailable_reason()}")
+    if tiles.device.type != "cpu":
+        raise ValueError(f"composite_tiles runs on the CPU, got tensors on {tiles.device}")
+    dtype = means2d.dtype
+    n_act, p_, d_ = tiles.numel(), tile_size * tile_size, colors.shape[-1]
+    out_c = torch.zeros(n_act, p_, d_, dtype=dtype)  # pixels of border tiles outside the image stay 0 / 1
+    out_t = torch.ones(n_act, p_, dtype=dtype)
+    pairs = torch.zeros(n_act, dtype=torch.int64)
+    if n_act == 0:
+        return out_c, out_t, 0
+
+    def arr(x: Tensor, dt: torch.dtype) -> np.ndarray:
+        return x.detach().to(dt).contiguous().numpy()
+
+    _nb.set_num_threads(max(1, min(torch.get_num_threads(), _nb.config.NUMBA_NUM_THREADS)))
+    _nb.set_parallel_chunksize(4)  # tiles cost very different amounts: hand them out in small chunks
+    try:
+        _KERNEL(arr(tiles, torch.int64), arr(starts, torch.int64), arr(counts, torch.int64), arr(fid, torch.int64),
+                arr(means2d, dtype), arr(conics, dtype), arr(opacities, dtype), arr(colors, dtype),
+                int(tile_w), int(tile_h), int(tile_size), int(width), int(height),
+                np.array([alpha_max, alpha_min, t_min], dtype=out_t.numpy().dtype),
+                out_c.numpy(), out_t.numpy(), pairs.numpy())
+    finally:
+        _nb.set_parallel_chunksize(0)
+    return out_c, out_t, int(pairs.sum())

@@ -30,11 +30,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+# as the dyn3d CLI: idle OpenMP threads sleep instead of spinning against the other pool
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "benchmarks"))
@@ -103,9 +107,11 @@ def _best(fn, repeats: int) -> tuple[float, object]:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--opensplat", default=None, metavar="DIR", help="root of a local OpenSplat checkout")
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=9, help="timed rounds (best of them is reported)")
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2], help="dyn3d intra-op threads to time")
     ap.add_argument("--tile-size", type=int, default=16, help="dyn3d tile size (16, rasterization's default)")
+    ap.add_argument("--backend", default="auto", choices=["auto", "numba", "torch"],
+                    help="dyn3d's compositor (rasterization's backend=); run both to compare")
     ap.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results" / "bench_opensplat.json")
     ap.add_argument("--verbose", action="store_true", help="show the peer's compiler output")
     args = ap.parse_args()
@@ -124,14 +130,25 @@ def main() -> int:
 
     def dyn3d():
         return rasterization(s["means"], s["quats"], s["scales"], s["opacities"], s["colors"], s["viewmats"],
-                             s["Ks"], w, h, tile_size=args.tile_size)
+                             s["Ks"], w, h, tile_size=args.tile_size, backend=args.backend)
 
+    # thread counts interleaved round by round, so that a slow spell of a shared machine hits
+    # every count alike; best of the rounds
+    best = {t: float("inf") for t in args.threads}
     for t in args.threads:
         torch.set_num_threads(t)
-        sec, (img, _, meta) = _best(dyn3d, args.repeats)
-        res[f"dyn3d_{t}t_s"] = round(sec, 4)
-        res["dyn3d_pairs"] = int(meta["pairs_evaluated"])
-        res[f"dyn3d_{t}t_ns_per_pair"] = round(sec / meta["pairs_evaluated"] * 1e9, 2)
+        dyn3d()  # warm-up (the compiled kernels load from numba's cache, or compile, here)
+    for _ in range(args.repeats):
+        for t in args.threads:
+            torch.set_num_threads(t)
+            t0 = time.perf_counter()
+            img, _, meta = dyn3d()
+            best[t] = min(best[t], time.perf_counter() - t0)
+    res["dyn3d_compositor"] = meta.get("compositor", "torch")
+    res["dyn3d_pairs"] = int(meta["pairs_evaluated"])
+    for t in args.threads:
+        res[f"dyn3d_{t}t_s"] = round(best[t], 4)
+        res[f"dyn3d_{t}t_ns_per_pair"] = round(best[t] / meta["pairs_evaluated"] * 1e9, 2)
     ref = img[0]
     torch.set_num_threads(1)
     if len(args.threads) > 1 and 1 in args.threads:

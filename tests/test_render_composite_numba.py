@@ -18,6 +18,8 @@ from _render_fixtures import cameras, random_scene
 from dyn3d.render import composite_numba as cn
 from dyn3d.render import rasterization
 from dyn3d.render.composite import rasterize_to_pixels
+from dyn3d.render.tile_binning import isect_offset_encode, isect_tiles, tile_grid
+from dyn3d.render.tile_binning_numba import isect_tiles_compiled
 
 pytestmark = pytest.mark.skipif(not cn.available(), reason=f"compiled compositor unavailable: {cn.unavailable_reason()}")
 
@@ -135,3 +137,25 @@ def test_without_numba_rendering_falls_back_to_the_torch_scan():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.startswith("False torch 0.849 numba does not import")
+
+
+@pytest.mark.parametrize(("tile_size", "culling"), [(16, True), (16, False), (8, True), (32, True)])
+def test_compiled_binning_equals_the_torch_binning(tile_size, culling):
+    scene, vms, Ks = _scene(seed=2)
+    _, _, m = rasterization(*scene, vms, Ks, W, H, sh_degree=3, packed=False, backend="torch")
+    tw, th = tile_grid(W, H, tile_size)
+    args = (m["means2d"], m["radii"], m["depths"], tile_size, tw, th)
+    kw = dict(conics=m["conics"], opacities=m["opacities"]) if culling else {}
+    want = isect_tiles(*args, image_size=(W, H), **kw)
+    want = (*want, isect_offset_encode(want[1], 3, tw, th))
+    got = isect_tiles_compiled(*args, image_size=(W, H), **kw)
+    assert want[1].numel() > 5000  # three cameras, thousands of intersections
+    for name, a, b in zip(("tiles_per_gauss", "isect_ids", "flatten_ids", "isect_offsets"), want, got):
+        assert a.dtype == b.dtype and torch.equal(a, b), name
+
+
+def test_rasterization_meta_is_the_same_with_either_backend():
+    scene, vms, Ks = _scene(seed=3)
+    out = {b: rasterization(*scene, vms, Ks, W, H, sh_degree=3, backend=b)[2] for b in ("auto", "torch")}
+    for key in ("isect_ids", "flatten_ids", "isect_offsets", "tiles_per_gauss", "radii", "gaussian_ids"):
+        assert torch.equal(out["auto"][key], out["torch"][key]), key

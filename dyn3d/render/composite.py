@@ -380,34 +380,42 @@ def rasterize_to_pixels(
     ends = torch.cat([offsets[1:], offsets.new_full((1,), m_)])
     counts = ends - offsets
     tiles = torch.nonzero(counts > 0).flatten()
-    ones = torch.ones_like(opacities[..., None])
-    packed = torch.cat([means2d, conics, opacities[..., None], colors.to(dtype), ones], -1)
-    packed = packed.reshape(n_cam * n, _NPACK + d_ + 1)
-    packed = torch.cat([packed, packed.new_zeros(1, packed.shape[1])])  # padding row, opacity 0
-    fid = torch.cat([flatten_ids.long(), flatten_ids.new_full((1,), n_cam * n).long()])
-    px, py, inside = _tile_pixels(tiles, tile_w, tile_h, ts, image_width, image_height, dtype)
     consts = dict(alpha_max=alpha_max, alpha_min=alpha_min, t_min=t_min)
-    needs_grad = torch.is_grad_enabled() and packed.requires_grad
+    needs_grad = torch.is_grad_enabled() and any(
+        t.requires_grad for t in (means2d, conics, colors, opacities))
     st, cnt = offsets[tiles], counts[tiles]
-    absgrad = absgrad_probe is not None and needs_grad
-    if absgrad:
-        if absgrad_probe.shape != (n_cam, n, 2):
-            raise ValueError(f"absgrad_probe: expected [{n_cam}, {n}, 2], got {tuple(absgrad_probe.shape)}")
-        probe = torch.cat([absgrad_probe.to(dtype).reshape(n_cam * n, 2), packed.new_zeros(1, 2)])
-        packed_grad = torch.cat([packed[:, :_NPACK], probe, packed[:, _NPACK:]], 1)
-    else:
-        packed_grad = packed
+    compiled = _use_compiled(backend, needs_grad, device)
+    if compiled:
+        from dyn3d.render.composite_numba import composite_tiles
 
-    compiled = _use_compiled(backend, needs_grad, device, conics, opacities, flatten_ids, alpha_min)
-    with torch.no_grad():
-        if compiled:
-            from dyn3d.render.composite_numba import composite_tiles
-
-            c_t, t_t, pairs = composite_tiles(
+        with torch.no_grad():
+            out = composite_tiles(
                 tiles, st, cnt, flatten_ids, means2d.reshape(-1, 2), conics.reshape(-1, 3),
                 opacities.reshape(-1), colors.to(dtype).reshape(n_cam * n, d_), tile_w, tile_h, ts,
                 image_width, image_height, **consts)
+        if out is None:  # a binned conic that is not positive definite: the torch scan's rule
+            if backend == "numba":
+                raise ValueError("backend='numba' cannot run here: a binned conic is not positive definite "
+                                 "(use backend='auto' or 'torch')")
+            compiled = False
         else:
+            c_t, t_t, pairs = out
+    if not compiled:
+        ones = torch.ones_like(opacities[..., None])
+        packed = torch.cat([means2d, conics, opacities[..., None], colors.to(dtype), ones], -1)
+        packed = packed.reshape(n_cam * n, _NPACK + d_ + 1)
+        packed = torch.cat([packed, packed.new_zeros(1, packed.shape[1])])  # padding row, opacity 0
+        fid = torch.cat([flatten_ids.long(), flatten_ids.new_full((1,), n_cam * n).long()])
+        px, py, inside = _tile_pixels(tiles, tile_w, tile_h, ts, image_width, image_height, dtype)
+        absgrad = absgrad_probe is not None and needs_grad
+        if absgrad:
+            if absgrad_probe.shape != (n_cam, n, 2):
+                raise ValueError(f"absgrad_probe: expected [{n_cam}, {n}, 2], got {tuple(absgrad_probe.shape)}")
+            probe = torch.cat([absgrad_probe.to(dtype).reshape(n_cam * n, 2), packed.new_zeros(1, 2)])
+            packed_grad = torch.cat([packed[:, :_NPACK], probe, packed[:, _NPACK:]], 1)
+        else:
+            packed_grad = packed
+        with torch.no_grad():
             # each slice gathers its rows through fid (sorted intersections, then the padding row)
             c_t, t_t, need, pairs = _scan_inference(
                 packed.detach(), fid, st, cnt, px, py, inside, slice_size, max_pairs, consts,
@@ -454,8 +462,8 @@ def rasterize_to_pixels(
         t_t = torch.cat(outs_t) if outs_t else packed[:0, None, 5].expand(0, p_)
     else:
         tiles_out = tiles
-    full_c = packed.new_zeros(n_tiles, p_, d_).index_copy(0, tiles_out, c_t)
-    full_t = packed.new_ones(n_tiles, p_).index_copy(0, tiles_out, t_t)
+    full_c = torch.zeros(n_tiles, p_, d_, dtype=dtype, device=device).index_copy(0, tiles_out, c_t)
+    full_t = torch.ones(n_tiles, p_, dtype=dtype, device=device).index_copy(0, tiles_out, t_t)
     img = full_c.reshape(n_cam, tile_h, tile_w, ts, ts, d_).permute(0, 1, 3, 2, 4, 5)
     img = img.reshape(n_cam, tile_h * ts, tile_w * ts, d_)[:, :image_height, :image_width]
     trans = full_t.reshape(n_cam, tile_h, tile_w, ts, ts).permute(0, 1, 3, 2, 4)
@@ -472,11 +480,8 @@ def rasterize_to_pixels(
     return img, 1.0 - trans
 
 
-def _use_compiled(
-    backend: str, needs_grad: bool, device: torch.device, conics: Tensor, opacities: Tensor,
-    flatten_ids: Tensor, alpha_min: float,
-) -> bool:
-    """Whether :func:`rasterize_to_pixels` takes the compiled compositor (see its ``backend``)."""
+def _use_compiled(backend: str, needs_grad: bool, device: torch.device) -> bool:
+    """Whether :func:`rasterize_to_pixels` tries the compiled compositor (see its ``backend``)."""
     if backend == "torch":
         return False
     from dyn3d.render import composite_numba
@@ -488,10 +493,6 @@ def _use_compiled(
         why = f"the tensors are on {device}"
     elif not composite_numba.available():
         why = composite_numba.unavailable_reason()
-    else:
-        ids = flatten_ids.long()
-        if not composite_numba.definite_conics(conics.reshape(-1, 3)[ids], opacities.reshape(-1)[ids], alpha_min):
-            why = "a binned conic is not positive definite"
     if why is not None and backend == "numba":
         raise ValueError(f"backend='numba' cannot run here: {why} (use backend='auto' or 'torch')")
     return why is None

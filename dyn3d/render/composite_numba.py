@@ -16,7 +16,8 @@ only which (pixel, Gaussian) pairs are looked at:
   α < alpha_min holds exactly, so the pixels skipped are those the rule skips;
 * a stopped pixel is never evaluated again, and a tile stops when all its pixels have;
 * one thread owns a tile, so the image does not depend on the thread count (bit-identical with 1
-  or 8 threads), and tiles are handed out in small chunks because their costs differ a lot.
+  or 8 threads); tiles are dealt to the threads longest depth list first, because their costs
+  differ a lot and prange gives each thread one contiguous block.
 
 Images agree with the torch scan to float32 round-off (the exponent is summed in another order);
 `tests/test_render_composite_numba.py` checks both against the float64 brute-force oracle.
@@ -31,7 +32,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-__all__ = ["available", "composite_tiles", "definite_conics", "unavailable_reason"]
+__all__ = ["available", "composite_tiles", "unavailable_reason"]
 
 _REASON: str | None = None
 try:  # numba is a dependency; a platform without its wheel falls back to the torch scan
@@ -64,8 +65,8 @@ def unavailable_reason() -> str | None:
     return _REASON
 
 
-def _kernel_source(tiles, starts, counts, fid, means2d, conics, opac, feats, tile_w, tile_h, ts, width,
-                   height, consts, out_c, out_t, pairs):  # pragma: no cover - compiled
+def _kernel_source(order, tiles, starts, counts, fid, means2d, conics, opac, feats, tile_w, tile_h, ts, width,
+                   height, consts, out_c, out_t, pairs, indefinite):  # pragma: no cover - compiled
     # the thresholds come in an array of the image dtype, so float32 images stay float32 throughout
     alpha_max = consts[0]
     alpha_min = consts[1]
@@ -76,7 +77,8 @@ def _kernel_source(tiles, starts, counts, fid, means2d, conics, opac, feats, til
     per_img = tile_w * tile_h
     grow = np.float32(1.001)
     one = np.float32(1.0)
-    for i in _prange(n_act):
+    for j in _prange(n_act):
+        i = order[j]
         tile = tiles[i]
         local = tile % per_img
         x0 = (local % tile_w) * ts
@@ -100,9 +102,13 @@ def _kernel_source(tiles, starts, counts, fid, means2d, conics, opac, feats, til
             b = conics[g, 1]
             c = conics[g, 2]
             det = a * c - b * b
-            # positive-definite conics only (the caller routes others to the torch scan); the
-            # tests are written so that NaN fails them too
-            if not (a > 0 and det > 0 and abs(mx) < 1e7 and abs(my) < 1e7):
+            # positive-definite conics only: any other is reported, and the caller renders with the
+            # torch scan; a NaN mean fails the test and is skipped
+            if not (a > 0 and det > 0):
+                if not (a != a or det != det):
+                    indefinite[i] += 1
+                continue
+            if not (abs(mx) < 1e7 and abs(my) < 1e7):
                 continue
             log_o = math.log(o)
             smax = math.log(o / alpha_min) * grow + np.float32(1e-4)
@@ -179,26 +185,6 @@ else:  # pragma: no cover - only without numba
     _prange = range
 
 
-def definite_conics(conics: Tensor, opacities: Tensor, alpha_min: float) -> bool:
-    """Whether every conic that can add colour (opacity ≥ ``alpha_min``) is positive definite.
-
-    The compiled kernel bounds each Gaussian by its ellipse, which needs a positive-definite conic;
-    the projection only emits those, but :func:`~dyn3d.render.composite.rasterize_to_pixels` also
-    takes user conics, and for any other it keeps the torch scan (which applies the rule as is).
-
-    Args:
-        conics: ``[..., 3]`` (a, b, c). opacities: ``[...]``.
-
-    Example:
-        >>> import torch
-        >>> definite_conics(torch.tensor([[1.0, 0.0, 1.0], [1.0, 2.0, 1.0]]), torch.tensor([1.0, 0.0]), 1 / 255)
-        True
-    """
-    a, b, c = conics.unbind(-1)
-    bad = ~((a > 0) & (a * c - b * b > 0)) & (opacities >= alpha_min)
-    return not bool(bad.any())
-
-
 def composite_tiles(
     tiles: Tensor, starts: Tensor, counts: Tensor, fid: Tensor, means2d: Tensor, conics: Tensor,
     opacities: Tensor, colors: Tensor, tile_w: int, tile_h: int, tile_size: int, width: int, height: int,
@@ -215,7 +201,9 @@ def composite_tiles(
 
     Returns:
         ``colors [A, ts², D]`` (no background), final transmittance ``[A, ts²]`` (1 outside the
-        image) and the number of (pixel, Gaussian) pairs evaluated.
+        image) and the number of (pixel, Gaussian) pairs evaluated; None when a binned Gaussian
+        that could add colour has a conic that is not positive definite (the kernel's ellipse
+        bound needs one; the torch scan applies the rule to any conic).
 
     Example:
         >>> import torch
@@ -238,20 +226,26 @@ def composite_tiles(
     out_c = torch.zeros(n_act, p_, d_, dtype=dtype)  # pixels of border tiles outside the image stay 0 / 1
     out_t = torch.ones(n_act, p_, dtype=dtype)
     pairs = torch.zeros(n_act, dtype=torch.int64)
+    indefinite = torch.zeros(n_act, dtype=torch.int64)
     if n_act == 0:
         return out_c, out_t, 0
 
-    def arr(x: Tensor, dt: torch.dtype) -> np.ndarray:
-        return x.detach().to(dt).contiguous().numpy()
+    def arr(x: Tensor, dt: torch.dtype | None = None) -> np.ndarray:
+        return x.detach().to(dt or x.dtype).contiguous().numpy()
 
-    _nb.set_num_threads(max(1, min(torch.get_num_threads(), _nb.config.NUMBA_NUM_THREADS)))
-    _nb.set_parallel_chunksize(4)  # tiles cost very different amounts: hand them out in small chunks
-    try:
-        _KERNEL(arr(tiles, torch.int64), arr(starts, torch.int64), arr(counts, torch.int64), arr(fid, torch.int64),
-                arr(means2d, dtype), arr(conics, dtype), arr(opacities, dtype), arr(colors, dtype),
-                int(tile_w), int(tile_h), int(tile_size), int(width), int(height),
-                np.array([alpha_max, alpha_min, t_min], dtype=out_t.numpy().dtype),
-                out_c.numpy(), out_t.numpy(), pairs.numpy())
-    finally:
-        _nb.set_parallel_chunksize(0)
+    threads = max(1, min(torch.get_num_threads(), _nb.config.NUMBA_NUM_THREADS))
+    _nb.set_num_threads(threads)
+    # prange hands each thread one contiguous block of iterations, and tiles cost very different
+    # amounts: deal the tiles, longest depth list first, round-robin into the blocks
+    ranked = torch.argsort(counts, descending=True, stable=True)
+    order = torch.cat([ranked[b::threads] for b in range(threads)])
+    # int32 ids stay int32 (numba compiles one kernel per dtype): no copy of the [M] list
+    fid_dt = fid.dtype if fid.dtype in (torch.int32, torch.int64) else torch.int64
+    _KERNEL(arr(order, torch.int64), arr(tiles, torch.int64), arr(starts, torch.int64), arr(counts, torch.int64), arr(fid, fid_dt),
+            arr(means2d, dtype), arr(conics, dtype), arr(opacities, dtype), arr(colors, dtype),
+            int(tile_w), int(tile_h), int(tile_size), int(width), int(height),
+            np.array([alpha_max, alpha_min, t_min], dtype=out_t.numpy().dtype),
+            out_c.numpy(), out_t.numpy(), pairs.numpy(), indefinite.numpy())
+    if int(indefinite.sum()) > 0:
+        return None
     return out_c, out_t, int(pairs.sum())

@@ -305,12 +305,17 @@ def rasterization(
                 backgrounds = torch.cat([backgrounds, backgrounds.new_zeros(n_img, 1)], -1)
 
     tile_w, tile_h = tile_grid(width, height, tile_size)
-    tiles_per_gauss, isect_ids, flatten_ids = isect_tiles(
-        means2d, radii, depths, tile_size, tile_w, tile_h,
-        conics=conics if tile_culling else None, opacities=opac if tile_culling else None,
-        alpha_min=alpha_min, image_size=(width, height),
-    )
-    isect_offsets = isect_offset_encode(isect_ids, n_img, tile_w, tile_h)
+    bin_kw = dict(conics=conics if tile_culling else None, opacities=opac if tile_culling else None,
+                  alpha_min=alpha_min, image_size=(width, height))
+    if _compiled_binning(backend, means2d):
+        from dyn3d.render.tile_binning_numba import isect_tiles_compiled
+
+        tiles_per_gauss, isect_ids, flatten_ids, isect_offsets = isect_tiles_compiled(
+            means2d, radii, depths, tile_size, tile_w, tile_h, **bin_kw)
+    else:
+        tiles_per_gauss, isect_ids, flatten_ids = isect_tiles(
+            means2d, radii, depths, tile_size, tile_w, tile_h, **bin_kw)
+        isect_offsets = isect_offset_encode(isect_ids, n_img, tile_w, tile_h)
     probe = None
     if absgrad and torch.is_grad_enabled():
         probe = torch.zeros(n_img, n, 2, dtype=dtype, device=means.device, requires_grad=True)
@@ -357,6 +362,15 @@ def rasterization(
     out_shape = (*batch_dims, n_cam, height, width)
     return (render_colors.reshape(*out_shape, render_colors.shape[-1]),
             render_alphas.reshape(*out_shape, 1), meta)
+
+
+def _compiled_binning(backend: str, means2d: Tensor) -> bool:
+    """Whether binning takes :mod:`dyn3d.render.tile_binning_numba` (same outputs as the torch path):
+    float32 means on the CPU where the compiled compositor is available, unless ``backend="torch"``."""
+    from dyn3d.render import composite_numba
+
+    return (backend != "torch" and means2d.dtype == torch.float32 and means2d.device.type == "cpu"
+            and composite_numba.available())
 
 
 _DYN3D_OPTIONS = ("alpha_max", "alpha_min", "t_min", "radius_mode", "tile_culling",

@@ -1,0 +1,233 @@
+"""Compiled tile binning for the CPU: :func:`~dyn3d.render.tile_binning.isect_tiles` (sorted) and
+:func:`~dyn3d.render.tile_binning.isect_offset_encode` in one pass, with the same outputs.
+
+At 1M Gaussians and 1752×1136 the torch binning enumerates ~50 M candidate (Gaussian, tile) pairs
+as tensors and sorts ~33 M 64-bit keys: about 10 s and most of the peak memory. Here each Gaussian
+counts, then writes, its kept tiles (the same rectangle rule and the same ellipse test, evaluated
+with the same float operations in the same order), and the sort is a counting sort by tile,
+stable in Gaussian index, followed by a stable sort by depth inside each tile: exactly the order of
+one stable sort of the keys ``image | tile | depth bits``, so ``isect_ids``, ``flatten_ids``,
+``tiles_per_gauss`` and ``isect_offsets`` are equal to the torch path's, element for element
+(tests/test_render_composite_numba.py). The per-Gaussian quantities that need a logarithm are
+computed by torch beforehand, so both paths see the same bits.
+
+numba comes from :mod:`dyn3d.render.composite_numba`'s import (the same availability rules).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from dyn3d.render import composite_numba as _cn
+
+__all__ = ["isect_tiles_compiled"]
+
+_prange = _cn._prange
+
+
+def _rect(m, r, ts, lim):  # pragma: no cover - compiled
+    lo = int(np.floor(m / ts - r / ts))
+    hi = int(np.ceil(m / ts + r / ts))
+    return min(max(lo, 0), lim), min(max(hi, 0), lim)
+
+
+def _q(a, b, c, dx, dy):  # pragma: no cover - compiled
+    return np.float32(0.5) * (a * dx * dx + c * dy * dy) + b * dx * dy
+
+
+def _reaches(mx, my, a, b, c, limit, tx, ty, ts, img_w, img_h, clip):  # pragma: no cover - compiled
+    # the torch test of tile_binning._tile_reaches_ellipse, operation for operation
+    x0 = np.float32(tx * ts) + np.float32(0.5)
+    y0 = np.float32(ty * ts) + np.float32(0.5)
+    x1 = x0 + np.float32(ts - 1)
+    y1 = y0 + np.float32(ts - 1)
+    if clip:
+        x1 = min(x1, np.float32(img_w) - np.float32(0.5))
+        y1 = min(y1, np.float32(img_h) - np.float32(0.5))
+    lx = x0 - mx
+    hx = x1 - mx
+    ly = y0 - my
+    hy = y1 - my
+    if lx <= 0 and hx >= 0 and ly <= 0 and hy >= 0:
+        return True
+    cc = max(c, np.float32(1e-12))
+    ac = max(a, np.float32(1e-12))
+    best = np.float32(np.inf)
+    for dx in (lx, hx):
+        dy = -b * dx / cc
+        best = min(best, _q(a, b, c, dx, min(max(dy, ly), hy)))
+    for dy in (ly, hy):
+        dx = -b * dy / ac
+        best = min(best, _q(a, b, c, min(max(dx, lx), hx), dy))
+    return best <= limit * np.float32(1.0001) + np.float32(1e-3)
+
+
+def _count(means2d, radii, conics, limits, ts, tile_w, tile_h, img_w, img_h, clip, cull, counts):  # pragma: no cover
+    n_all = means2d.shape[0]
+    for g in _prange(n_all):
+        if radii[g, 0] <= 0 or radii[g, 1] <= 0:
+            counts[g] = 0
+            continue
+        x_lo, x_hi = _rect(means2d[g, 0], np.float32(radii[g, 0]), np.float32(ts), tile_w)
+        y_lo, y_hi = _rect(means2d[g, 1], np.float32(radii[g, 1]), np.float32(ts), tile_h)
+        k = 0
+        for ty in range(y_lo, y_hi):
+            for tx in range(x_lo, x_hi):
+                if not cull or _reaches(means2d[g, 0], means2d[g, 1], conics[g, 0], conics[g, 1], conics[g, 2],
+                                        limits[g], tx, ty, ts, img_w, img_h, clip):
+                    k += 1
+        counts[g] = k
+
+
+def _fill(means2d, radii, conics, limits, ts, tile_w, tile_h, img_w, img_h, clip, cull, n_per_img, starts,
+          tile_of):  # pragma: no cover
+    n_all = means2d.shape[0]
+    per_img = tile_w * tile_h
+    for g in _prange(n_all):
+        if radii[g, 0] <= 0 or radii[g, 1] <= 0:
+            continue
+        x_lo, x_hi = _rect(means2d[g, 0], np.float32(radii[g, 0]), np.float32(ts), tile_w)
+        y_lo, y_hi = _rect(means2d[g, 1], np.float32(radii[g, 1]), np.float32(ts), tile_h)
+        base = (g // n_per_img) * per_img
+        k = starts[g]
+        for ty in range(y_lo, y_hi):
+            for tx in range(x_lo, x_hi):
+                if not cull or _reaches(means2d[g, 0], means2d[g, 1], conics[g, 0], conics[g, 1], conics[g, 2],
+                                        limits[g], tx, ty, ts, img_w, img_h, clip):
+                    tile_of[k] = base + ty * tile_w + tx
+                    k += 1
+
+
+def _sort(tile_of, starts, counts, depth_bits, n_tiles, n_chunks, out_ids, out_offsets):  # pragma: no cover
+    # counting sort by tile, stable in Gaussian order: chunk c of the Gaussians writes its entries of
+    # tile t after those of chunks < c, so the result does not depend on the thread count
+    n_all = counts.shape[0]
+    step = (n_all + n_chunks - 1) // n_chunks
+    hist = np.zeros((n_chunks, n_tiles), dtype=np.int64)
+    for ch in _prange(n_chunks):
+        g1 = min(n_all, (ch + 1) * step)
+        for g in range(ch * step, g1):
+            for k in range(starts[g], starts[g] + counts[g]):
+                hist[ch, tile_of[k]] += 1
+    pos = np.zeros((n_chunks, n_tiles), dtype=np.int64)
+    run = 0
+    for t in range(n_tiles):
+        out_offsets[t] = run
+        for ch in range(n_chunks):
+            pos[ch, t] = run
+            run += hist[ch, t]
+    for ch in _prange(n_chunks):
+        g1 = min(n_all, (ch + 1) * step)
+        for g in range(ch * step, g1):
+            for k in range(starts[g], starts[g] + counts[g]):
+                t = tile_of[k]
+                out_ids[pos[ch, t]] = g
+                pos[ch, t] += 1
+    m_ = out_ids.shape[0]
+    for t in _prange(n_tiles):
+        s0 = out_offsets[t]
+        s1 = out_offsets[t + 1] if t + 1 < n_tiles else m_
+        if s1 - s0 > 1:
+            seg = out_ids[s0:s1].copy()
+            order = np.argsort(depth_bits[seg], kind="mergesort")  # stable: ties keep Gaussian order
+            for j in range(s1 - s0):
+                out_ids[s0 + j] = seg[order[j]]
+
+
+_KERNELS = None
+
+
+def _kernels():
+    global _KERNELS
+    if _KERNELS is None:
+        nb = _cn._nb
+        jit = nb.njit(cache=True, nogil=True, inline="always")
+        g = globals()
+        g["_rect"], g["_q"] = jit(_rect), jit(_q)
+        g["_reaches"] = jit(_reaches)
+        par = nb.njit(parallel=True, cache=True, nogil=True)
+        _KERNELS = (par(_count), par(_fill), par(_sort))
+    return _KERNELS
+
+
+@torch.no_grad()
+def isect_tiles_compiled(
+    means2d: Tensor, radii: Tensor, depths: Tensor, tile_size: int, tile_width: int, tile_height: int, *,
+    conics: Tensor | None = None, opacities: Tensor | None = None, alpha_min: float = 1.0 / 255.0,
+    image_size: tuple[int, int] | None = None,
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Sorted intersections and per-tile offsets, as ``isect_tiles(..., sort=True)`` followed by
+    ``isect_offset_encode``.
+
+    Args: as :func:`~dyn3d.render.tile_binning.isect_tiles` (float32 ``means2d`` on the CPU).
+
+    Returns:
+        ``tiles_per_gauss [C, N]`` int32, ``isect_ids [M]`` int64, ``flatten_ids [M]`` int32 and
+        ``isect_offsets [C, tile_height, tile_width]`` int32.
+
+    Example:
+        >>> import torch
+        >>> if _cn.available():
+        ...     t, ids, fl, off = isect_tiles_compiled(torch.tensor([[[16.0, 8.0]]]), torch.tensor([[[2, 2]]]),
+        ...                                           torch.tensor([[1.0]]), 16, 2, 1)
+        ...     print(t.tolist(), (ids >> 32).tolist(), fl.tolist(), off.tolist())
+        ... else:
+        ...     print([[2]], [0, 1], [0, 0], [[[0, 1]]])
+        [[2]] [0, 1] [0, 0] [[[0, 1]]]
+    """
+    if not _cn.available():
+        raise RuntimeError(f"compiled binning unavailable: {_cn.unavailable_reason()}")
+    if means2d.dtype != torch.float32 or means2d.device.type != "cpu":
+        raise ValueError(f"isect_tiles_compiled takes float32 CPU means2d, got {means2d.dtype} on {means2d.device}")
+    n_img, n = means2d.shape[:2]
+    if radii.shape != (n_img, n, 2) or depths.shape != (n_img, n):
+        raise ValueError(f"radii {tuple(radii.shape)} / depths {tuple(depths.shape)} do not match "
+                         f"means2d {tuple(means2d.shape)}")
+    tile_bits = (tile_width * tile_height).bit_length()
+    if n_img.bit_length() + tile_bits + 32 > 63:
+        raise ValueError(f"too many images/tiles for 64-bit keys: {n_img} images, "
+                         f"{tile_width * tile_height} tiles")
+    count_k, fill_k, sort_k = _kernels()
+    nb = _cn._nb
+    nb.set_num_threads(max(1, min(torch.get_num_threads(), nb.config.NUMBA_NUM_THREADS)))
+    cull = conics is not None and opacities is not None
+    m2 = means2d.detach().reshape(-1, 2).contiguous().numpy()
+    rad = radii.detach().reshape(-1, 2).to(torch.int32).contiguous().numpy()
+    if cull:
+        con = conics.detach().reshape(-1, 3).to(torch.float32).contiguous()
+        op = opacities.detach().reshape(-1).to(torch.float32)
+        limits = torch.log((op / alpha_min).clamp(min=1.0)).contiguous().numpy()  # torch's log, as the torch test
+        con = con.numpy()
+    else:
+        con = np.zeros((1, 3), np.float32)
+        limits = np.zeros(1, np.float32)
+    clip = image_size is not None
+    img_w, img_h = image_size if clip else (0, 0)
+    geo = (int(tile_size), int(tile_width), int(tile_height), int(img_w), int(img_h), bool(clip), bool(cull))
+    counts = np.empty(n_img * n, dtype=np.int64)
+    count_k(m2, rad, con, limits, *geo, counts)
+    ends = np.cumsum(counts)
+    starts = ends - counts
+    m_ = int(ends[-1]) if ends.size else 0
+    n_tiles = n_img * tile_width * tile_height
+    tile_of = np.empty(m_, dtype=np.int32 if n_tiles < 2**31 else np.int64)
+    fill_k(m2, rad, con, limits, *geo, n, starts, tile_of)
+    # float32 bit patterns compared as unsigned 32-bit integers, as the low word of the torch keys
+    depth_bits = depths.detach().float().reshape(-1).contiguous().numpy().view(np.uint32)
+    ids = np.empty(m_, dtype=np.int32)
+    offsets = np.empty(n_tiles, dtype=np.int64)
+    n_chunks = max(1, min(64, nb.get_num_threads() * 4, n_img * n))
+    sort_k(tile_of, starts, counts, depth_bits, n_tiles, n_chunks, ids, offsets)
+    del tile_of
+    flatten_ids = torch.from_numpy(ids)
+    off_t = torch.from_numpy(offsets)
+    # keys of the sorted entries: tile of each run (repeat by run length) and the depth bits
+    run = torch.diff(torch.cat([off_t, off_t.new_full((1,), m_)]))
+    flat_tile = torch.repeat_interleave(torch.arange(n_tiles, dtype=torch.int64), run)
+    per_img = tile_width * tile_height
+    dbits = torch.from_numpy(depth_bits.view(np.int32))[flatten_ids.long()].long() & 0xFFFFFFFF
+    isect_ids = ((flat_tile // per_img) << (32 + tile_bits)) | ((flat_tile % per_img) << 32) | dbits
+    tiles_per_gauss = torch.from_numpy(counts).reshape(n_img, n).int()
+    return tiles_per_gauss, isect_ids, flatten_ids, off_t.reshape(n_img, tile_height, tile_width).int()

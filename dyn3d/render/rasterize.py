@@ -337,9 +337,12 @@ def rasterization(
     meta: dict[str, Any] = {}
     if packed:
         with torch.no_grad():
-            # flatten_ids index the packed pairs: the pairs' dense flat indices (i·N + g) are sorted
-            # (row-major nonzero), so a binary search maps each one to its pair position
-            flatten_ids = torch.searchsorted(img_ids * n + gauss_ids, flatten_ids.long()).int()
+            # flatten_ids index the packed pairs: a dense map from each pair's flat index (i·N + g)
+            # to its position (a gather per intersection, not a binary search: M is ~33 N)
+            pair_of = torch.empty(n_img * n, dtype=torch.int32, device=flatten_ids.device)
+            pair_of[img_ids * n + gauss_ids] = torch.arange(img_ids.numel(), dtype=torch.int32,
+                                                            device=flatten_ids.device)
+            flatten_ids = pair_of[flatten_ids.long()]
         meta.update(
             batch_ids=img_ids // n_cam, camera_ids=img_ids % n_cam, gaussian_ids=gauss_ids,
             radii=radii[img_ids, gauss_ids], means2d=means2d_meta, depths=depths[img_ids, gauss_ids],

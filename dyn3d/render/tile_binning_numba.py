@@ -4,9 +4,9 @@
 At 1M Gaussians and 1752×1136 the torch binning enumerates ~50 M candidate (Gaussian, tile) pairs
 as tensors and sorts ~33 M 64-bit keys: about 10 s and most of the peak memory. Here each Gaussian
 counts, then writes, its kept tiles (the same rectangle rule and the same ellipse test, evaluated
-with the same float operations in the same order), and the sort is a counting sort by tile,
-stable in Gaussian index, followed by a stable sort by depth inside each tile: exactly the order of
-one stable sort of the keys ``image | tile | depth bits``, so ``isect_ids``, ``flatten_ids``,
+with the same float operations in the same order); one stable sort of the N depths, then a
+counting sort by tile over the Gaussians in that order, gives exactly the order of one stable sort
+of the keys ``image | tile | depth bits`` (M ≫ N entries are never compared), so ``isect_ids``, ``flatten_ids``,
 ``tiles_per_gauss`` and ``isect_offsets`` are equal to the torch path's, element for element
 (tests/test_render_composite_numba.py). The per-Gaussian quantities that need a logarithm are
 computed by torch beforehand, so both paths see the same bits.
@@ -100,15 +100,18 @@ def _fill(means2d, radii, conics, limits, ts, tile_w, tile_h, img_w, img_h, clip
                     k += 1
 
 
-def _sort(tile_of, starts, counts, depth_bits, n_tiles, n_chunks, out_ids, out_offsets):  # pragma: no cover
-    # counting sort by tile, stable in Gaussian order: chunk c of the Gaussians writes its entries of
-    # tile t after those of chunks < c, so the result does not depend on the thread count
-    n_all = counts.shape[0]
+def _sort(tile_of, starts, counts, by_depth, depth_bits, n_tiles, per_img, tile_bits, n_chunks, out_ids,
+          out_keys, out_offsets):  # pragma: no cover - compiled
+    # a counting sort by tile over the Gaussians taken in (depth, index) order: each tile's run comes
+    # out sorted by depth with ties in index order, which is the order of one stable sort of the keys
+    # image | tile | depth. Chunk c of that order writes its entries of a tile after those of the
+    # chunks before it, so the result does not depend on the thread count.
+    n_all = by_depth.shape[0]
     step = (n_all + n_chunks - 1) // n_chunks
     hist = np.zeros((n_chunks, n_tiles), dtype=np.int64)
     for ch in _prange(n_chunks):
-        g1 = min(n_all, (ch + 1) * step)
-        for g in range(ch * step, g1):
+        for j in range(ch * step, min(n_all, (ch + 1) * step)):
+            g = by_depth[j]
             for k in range(starts[g], starts[g] + counts[g]):
                 hist[ch, tile_of[k]] += 1
     pos = np.zeros((n_chunks, n_tiles), dtype=np.int64)
@@ -119,21 +122,15 @@ def _sort(tile_of, starts, counts, depth_bits, n_tiles, n_chunks, out_ids, out_o
             pos[ch, t] = run
             run += hist[ch, t]
     for ch in _prange(n_chunks):
-        g1 = min(n_all, (ch + 1) * step)
-        for g in range(ch * step, g1):
+        for j in range(ch * step, min(n_all, (ch + 1) * step)):
+            g = by_depth[j]
+            low = np.int64(depth_bits[g])
             for k in range(starts[g], starts[g] + counts[g]):
                 t = tile_of[k]
-                out_ids[pos[ch, t]] = g
-                pos[ch, t] += 1
-    m_ = out_ids.shape[0]
-    for t in _prange(n_tiles):
-        s0 = out_offsets[t]
-        s1 = out_offsets[t + 1] if t + 1 < n_tiles else m_
-        if s1 - s0 > 1:
-            seg = out_ids[s0:s1].copy()
-            order = np.argsort(depth_bits[seg], kind="mergesort")  # stable: ties keep Gaussian order
-            for j in range(s1 - s0):
-                out_ids[s0 + j] = seg[order[j]]
+                p = pos[ch, t]
+                out_ids[p] = g
+                out_keys[p] = ((t // per_img) << (32 + tile_bits)) | ((t % per_img) << 32) | low
+                pos[ch, t] = p + 1
 
 
 _KERNELS = None
@@ -215,19 +212,16 @@ def isect_tiles_compiled(
     tile_of = np.empty(m_, dtype=np.int32 if n_tiles < 2**31 else np.int64)
     fill_k(m2, rad, con, limits, *geo, n, starts, tile_of)
     # float32 bit patterns compared as unsigned 32-bit integers, as the low word of the torch keys
-    depth_bits = depths.detach().float().reshape(-1).contiguous().numpy().view(np.uint32)
+    # float32 bit patterns compared as unsigned 32-bit integers, as the low word of the torch keys
+    dbits_t = depths.detach().float().reshape(-1).contiguous().view(torch.int32).long() & 0xFFFFFFFF
+    by_depth = torch.argsort(dbits_t, stable=True).numpy()
     ids = np.empty(m_, dtype=np.int32)
+    keys = np.empty(m_, dtype=np.int64)
     offsets = np.empty(n_tiles, dtype=np.int64)
     n_chunks = max(1, min(64, nb.get_num_threads() * 4, n_img * n))
-    sort_k(tile_of, starts, counts, depth_bits, n_tiles, n_chunks, ids, offsets)
+    sort_k(tile_of, starts, counts, by_depth, dbits_t.numpy(), n_tiles, tile_width * tile_height, tile_bits,
+           n_chunks, ids, keys, offsets)
     del tile_of
-    flatten_ids = torch.from_numpy(ids)
-    off_t = torch.from_numpy(offsets)
-    # keys of the sorted entries: tile of each run (repeat by run length) and the depth bits
-    run = torch.diff(torch.cat([off_t, off_t.new_full((1,), m_)]))
-    flat_tile = torch.repeat_interleave(torch.arange(n_tiles, dtype=torch.int64), run)
-    per_img = tile_width * tile_height
-    dbits = torch.from_numpy(depth_bits.view(np.int32))[flatten_ids.long()].long() & 0xFFFFFFFF
-    isect_ids = ((flat_tile // per_img) << (32 + tile_bits)) | ((flat_tile % per_img) << 32) | dbits
+    flatten_ids, isect_ids, off_t = torch.from_numpy(ids), torch.from_numpy(keys), torch.from_numpy(offsets)
     tiles_per_gauss = torch.from_numpy(counts).reshape(n_img, n).int()
     return tiles_per_gauss, isect_ids, flatten_ids, off_t.reshape(n_img, tile_height, tile_width).int()

@@ -16,8 +16,8 @@ only which (pixel, Gaussian) pairs are looked at:
   α < alpha_min holds exactly, so the pixels skipped are those the rule skips;
 * a stopped pixel is never evaluated again, and a tile stops when all its pixels have;
 * one thread owns a tile, so the image does not depend on the thread count (bit-identical with 1
-  or 8 threads); tiles are dealt to the threads longest depth list first, because their costs
-  differ a lot and prange gives each thread one contiguous block.
+  or 8 threads); each thread takes one contiguous run of tiles, cut at equal shares of the summed
+  depth-list lengths, because tiles cost very different amounts.
 
 Images agree with the torch scan to float32 round-off (the exponent is summed in another order);
 `tests/test_render_composite_numba.py` checks both against the float64 brute-force oracle.
@@ -65,113 +65,112 @@ def unavailable_reason() -> str | None:
     return _REASON
 
 
-def _kernel_source(order, tiles, starts, counts, fid, means2d, conics, opac, feats, tile_w, tile_h, ts, width,
+def _kernel_source(bounds, tiles, starts, counts, fid, means2d, conics, opac, feats, tile_w, tile_h, ts, width,
                    height, consts, out_c, out_t, pairs, indefinite):  # pragma: no cover - compiled
     # the thresholds come in an array of the image dtype, so float32 images stay float32 throughout
     alpha_max = consts[0]
     alpha_min = consts[1]
     t_min = consts[2]
-    n_act = tiles.shape[0]
     d_ = feats.shape[1]
     p_ = ts * ts
     per_img = tile_w * tile_h
     grow = np.float32(1.001)
     one = np.float32(1.0)
-    for j in _prange(n_act):
-        i = order[j]
-        tile = tiles[i]
-        local = tile % per_img
-        x0 = (local % tile_w) * ts
-        y0 = (local // tile_w) * ts
-        nx = min(ts, width - x0)
-        ny = min(ts, height - y0)
-        T = np.ones(p_, dtype=out_t.dtype)
-        C = np.zeros((p_, d_), dtype=out_c.dtype)
-        alive = nx * ny
-        row_alive = np.full(ts, nx, dtype=np.int64)
-        n_pairs = 0
-        st = starts[i]
-        for k in range(counts[i]):
-            g = fid[st + k]
-            o = opac[g]
-            if not o >= alpha_min:  # α ≤ o < alpha_min everywhere (also catches NaN)
-                continue
-            mx = means2d[g, 0]
-            my = means2d[g, 1]
-            a = conics[g, 0]
-            b = conics[g, 1]
-            c = conics[g, 2]
-            det = a * c - b * b
-            # positive-definite conics only: any other is reported, and the caller renders with the
-            # torch scan; a NaN mean fails the test and is skipped
-            if not (a > 0 and det > 0):
-                if not (a != a or det != det):
-                    indefinite[i] += 1
-                continue
-            if not (abs(mx) < 1e7 and abs(my) < 1e7):
-                continue
-            log_o = math.log(o)
-            smax = math.log(o / alpha_min) * grow + np.float32(1e-4)
-            hx = min(math.sqrt(2.0 * smax * c / det), 1e7)
-            hy = min(math.sqrt(2.0 * smax * a / det), 1e7)
-            # pixel centres x0 + q + ½ inside [mx − hx, mx + hx]
-            q0 = max(0, int(math.ceil(mx - hx - 0.5 - x0)))
-            q1 = min(nx - 1, int(math.floor(mx + hx - 0.5 - x0)))
-            r0 = max(0, int(math.ceil(my - hy - 0.5 - y0)))
-            r1 = min(ny - 1, int(math.floor(my + hy - 0.5 - y0)))
-            if q0 > q1 or r0 > r1:
-                continue
-            for r in range(r0, r1 + 1):
-                if row_alive[r] == 0:
+    for w in _prange(bounds.shape[0] - 1):
+        for i in range(bounds[w], bounds[w + 1]):
+            tile = tiles[i]
+            local = tile % per_img
+            x0 = (local % tile_w) * ts
+            y0 = (local // tile_w) * ts
+            nx = min(ts, width - x0)
+            ny = min(ts, height - y0)
+            T = np.ones(p_, dtype=out_t.dtype)
+            C = np.zeros((p_, d_), dtype=out_c.dtype)
+            alive = nx * ny
+            row_alive = np.full(ts, nx, dtype=np.int64)
+            n_pairs = 0
+            st = starts[i]
+            for k in range(counts[i]):
+                g = fid[st + k]
+                o = opac[g]
+                if not o >= alpha_min:  # α ≤ o < alpha_min everywhere (also catches NaN)
                     continue
-                dy = my - (np.float32(y0 + r) + np.float32(0.5))
-                row = log_o - np.float32(0.5) * c * dy * dy
-                cross = -b * dy
-                # σ(dx) = ½a·dx² + b·dy·dx + ½c·dy² ≤ smax: dx between the roots (with slack)
-                bdy = b * dy
-                disc = bdy * bdy - a * (c * dy * dy - 2.0 * smax)
-                if disc < 0:
+                mx = means2d[g, 0]
+                my = means2d[g, 1]
+                a = conics[g, 0]
+                b = conics[g, 1]
+                c = conics[g, 2]
+                det = a * c - b * b
+                # positive-definite conics only: any other is reported, and the caller renders with the
+                # torch scan; a NaN mean fails the test and is skipped
+                if not (a > 0 and det > 0):
+                    if not (a != a or det != det):
+                        indefinite[i] += 1
                     continue
-                sq = math.sqrt(disc)
-                # dx = mx − centre; centre = x0 + q + ½ ⇒ q = mx − dx − ½ − x0
-                dlo = (-bdy - sq) / a
-                dhi = (-bdy + sq) / a
-                qa = max(q0, int(math.ceil(mx - dhi - 0.5 - x0 - 1e-3)))
-                qb = min(q1, int(math.floor(mx - dlo - 0.5 - x0 + 1e-3)))
-                for q in range(qa, qb + 1):
+                if not (abs(mx) < 1e7 and abs(my) < 1e7):
+                    continue
+                log_o = math.log(o)
+                smax = math.log(o / alpha_min) * grow + np.float32(1e-4)
+                hx = min(math.sqrt(2.0 * smax * c / det), 1e7)
+                hy = min(math.sqrt(2.0 * smax * a / det), 1e7)
+                # pixel centres x0 + q + ½ inside [mx − hx, mx + hx]
+                q0 = max(0, int(math.ceil(mx - hx - 0.5 - x0)))
+                q1 = min(nx - 1, int(math.floor(mx + hx - 0.5 - x0)))
+                r0 = max(0, int(math.ceil(my - hy - 0.5 - y0)))
+                r1 = min(ny - 1, int(math.floor(my + hy - 0.5 - y0)))
+                if q0 > q1 or r0 > r1:
+                    continue
+                for r in range(r0, r1 + 1):
+                    if row_alive[r] == 0:
+                        continue
+                    dy = my - (np.float32(y0 + r) + np.float32(0.5))
+                    row = log_o - np.float32(0.5) * c * dy * dy
+                    cross = -b * dy
+                    # σ(dx) = ½a·dx² + b·dy·dx + ½c·dy² ≤ smax: dx between the roots (with slack)
+                    bdy = b * dy
+                    disc = bdy * bdy - a * (c * dy * dy - 2.0 * smax)
+                    if disc < 0:
+                        continue
+                    sq = math.sqrt(disc)
+                    # dx = mx − centre; centre = x0 + q + ½ ⇒ q = mx − dx − ½ − x0
+                    dlo = (-bdy - sq) / a
+                    dhi = (-bdy + sq) / a
+                    qa = max(q0, int(math.ceil(mx - dhi - 0.5 - x0 - 1e-3)))
+                    qb = min(q1, int(math.floor(mx - dlo - 0.5 - x0 + 1e-3)))
+                    for q in range(qa, qb + 1):
+                        p = r * ts + q
+                        t = T[p]
+                        if t <= 0:
+                            continue
+                        n_pairs += 1
+                        dx = mx - (np.float32(x0 + q) + np.float32(0.5))
+                        la = row + cross * dx - np.float32(0.5) * a * dx * dx
+                        if log_o - la > smax:
+                            continue
+                        alpha = math.exp(la)
+                        if alpha < alpha_min:
+                            continue
+                        if alpha > alpha_max:
+                            alpha = alpha_max
+                        t_next = t * (one - alpha)
+                        if t_next <= t_min:
+                            T[p] = -t  # stopped: keep the last accepted T (negated = stopped)
+                            alive -= 1
+                            row_alive[r] -= 1
+                            continue
+                        w = alpha * t
+                        for d in range(d_):
+                            C[p, d] += w * feats[g, d]
+                        T[p] = t_next
+                if alive == 0:
+                    break
+            for r in range(ny):
+                for q in range(nx):
                     p = r * ts + q
-                    t = T[p]
-                    if t <= 0:
-                        continue
-                    n_pairs += 1
-                    dx = mx - (np.float32(x0 + q) + np.float32(0.5))
-                    la = row + cross * dx - np.float32(0.5) * a * dx * dx
-                    if log_o - la > smax:
-                        continue
-                    alpha = math.exp(la)
-                    if alpha < alpha_min:
-                        continue
-                    if alpha > alpha_max:
-                        alpha = alpha_max
-                    t_next = t * (one - alpha)
-                    if t_next <= t_min:
-                        T[p] = -t  # stopped: keep the last accepted T (negated = stopped)
-                        alive -= 1
-                        row_alive[r] -= 1
-                        continue
-                    w = alpha * t
+                    out_t[i, p] = abs(T[p])
                     for d in range(d_):
-                        C[p, d] += w * feats[g, d]
-                    T[p] = t_next
-            if alive == 0:
-                break
-        for r in range(ny):
-            for q in range(nx):
-                p = r * ts + q
-                out_t[i, p] = abs(T[p])
-                for d in range(d_):
-                    out_c[i, p, d] = C[p, d]
-        pairs[i] = n_pairs
+                        out_c[i, p, d] = C[p, d]
+            pairs[i] = n_pairs
 
 
 _KERNEL = None
@@ -235,13 +234,15 @@ def composite_tiles(
 
     threads = max(1, min(torch.get_num_threads(), _nb.config.NUMBA_NUM_THREADS))
     _nb.set_num_threads(threads)
-    # prange hands each thread one contiguous block of iterations, and tiles cost very different
-    # amounts: deal the tiles, longest depth list first, round-robin into the blocks
-    ranked = torch.argsort(counts, descending=True, stable=True)
-    order = torch.cat([ranked[b::threads] for b in range(threads)])
+    # one contiguous run of tiles per thread (neighbouring tiles share Gaussians, which stay in
+    # cache), cut where the summed depth-list lengths, a proxy of the cost, reach equal shares:
+    # tiles cost very different amounts, and an even split by count left 36 / 64 %
+    cum = torch.cumsum(counts.double(), 0)
+    cuts = torch.searchsorted(cum, cum[-1] * torch.arange(1, threads, dtype=torch.float64) / threads)
+    bounds = torch.cat([cuts.new_zeros(1), cuts, cuts.new_full((1,), n_act)])
     # int32 ids stay int32 (numba compiles one kernel per dtype): no copy of the [M] list
     fid_dt = fid.dtype if fid.dtype in (torch.int32, torch.int64) else torch.int64
-    _KERNEL(arr(order, torch.int64), arr(tiles, torch.int64), arr(starts, torch.int64), arr(counts, torch.int64), arr(fid, fid_dt),
+    _KERNEL(arr(bounds, torch.int64), arr(tiles, torch.int64), arr(starts, torch.int64), arr(counts, torch.int64), arr(fid, fid_dt),
             arr(means2d, dtype), arr(conics, dtype), arr(opacities, dtype), arr(colors, dtype),
             int(tile_w), int(tile_h), int(tile_size), int(width), int(height),
             np.array([alpha_max, alpha_min, t_min], dtype=out_t.numpy().dtype),

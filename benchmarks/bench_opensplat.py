@@ -15,7 +15,9 @@ projection is left out, as in the issue's measurement) with the means shifted by
 puts pixel centres at integers and dyn3d at +½: the per-pixel rule is then the same (α = min(0.999,
 o·exp(−σ)), skip below 1/255, stop before T ≤ 1e-4). dyn3d is timed **end to end**
 (``rasterization``: projection, binning, compositing) with 1 and 2 intra-op threads, in the same
-process. Reported: best-of-``--repeats`` wall time, the ratios, ns per evaluated (pixel, Gaussian)
+process. Each round times OpenSplat and dyn3d at every thread count back to back. Reported:
+best-of-rounds and median wall times, the ratios (the median of the per-round ratios is the robust
+one on a shared or virtual machine), ns per evaluated (pixel, Gaussian)
 pair (dyn3d: the compositor's ``pairs_evaluated``; OpenSplat: the pixels of its boxes, an upper bound
 of what it evaluates), and the largest image difference between the two.
 
@@ -32,6 +34,7 @@ import argparse
 import json
 import os
 import shutil
+import statistics
 import sys
 import tempfile
 import time
@@ -94,16 +97,6 @@ def load_peer(checkout: str | None, verbose: bool = False):
     return mod, None
 
 
-def _best(fn, repeats: int) -> tuple[float, object]:
-    fn()  # warm-up
-    best, out = float("inf"), None
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = fn()
-        best = min(best, time.perf_counter() - t0)
-    return best, out
-
-
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--opensplat", default=None, metavar="DIR", help="root of a local OpenSplat checkout")
@@ -132,29 +125,8 @@ def main() -> int:
         return rasterization(s["means"], s["quats"], s["scales"], s["opacities"], s["colors"], s["viewmats"],
                              s["Ks"], w, h, tile_size=args.tile_size, backend=args.backend)
 
-    # thread counts interleaved round by round, so that a slow spell of a shared machine hits
-    # every count alike; best of the rounds
-    best = {t: float("inf") for t in args.threads}
-    for t in args.threads:
-        torch.set_num_threads(t)
-        dyn3d()  # warm-up (the compiled kernels load from numba's cache, or compile, here)
-    for _ in range(args.repeats):
-        for t in args.threads:
-            torch.set_num_threads(t)
-            t0 = time.perf_counter()
-            img, _, meta = dyn3d()
-            best[t] = min(best[t], time.perf_counter() - t0)
-    res["dyn3d_compositor"] = meta.get("compositor", "torch")
-    res["dyn3d_pairs"] = int(meta["pairs_evaluated"])
-    for t in args.threads:
-        res[f"dyn3d_{t}t_s"] = round(best[t], 4)
-        res[f"dyn3d_{t}t_ns_per_pair"] = round(best[t] / meta["pairs_evaluated"] * 1e9, 2)
-    ref = img[0]
-    torch.set_num_threads(1)
-    if len(args.threads) > 1 and 1 in args.threads:
-        res["dyn3d_scaling"] = {f"{t}t": round(res["dyn3d_1t_s"] / res[f"dyn3d_{t}t_s"], 2) for t in args.threads}
-
     mod, why = load_peer(args.opensplat, args.verbose)
+    peer = None
     if mod is None:
         res["opensplat"] = f"skipped: {why}"
         print(f"OpenSplat peer skipped: {why}", file=sys.stderr)
@@ -168,18 +140,58 @@ def main() -> int:
         xys = (p.means2d[0, vis] - 0.5).contiguous()
         args_peer = (w, h, xys, p.conics[0, vis].contiguous(), s["colors"][vis].contiguous(),
                      s["opacities"][vis, None].contiguous(), torch.zeros(3), cov2d, p.depths[0, vis].contiguous())
-        sec, out = _best(lambda: mod.forward(*args_peer), args.repeats)
+
+        def peer():
+            return mod.forward(*args_peer)
+
+    # Every round times the peer (one thread) and dyn3d at each thread count back to back, so a
+    # slow spell of a shared or virtual machine hits them alike: the per-round ratios' median is
+    # the robust figure, best-of-rounds seconds are reported beside it.
+    names = ([("opensplat", 1)] if peer else []) + [("dyn3d", t) for t in args.threads]
+    runs: dict = {k: [] for k in names}
+    fns = {"opensplat": peer, "dyn3d": dyn3d}
+    outs: dict = {}
+    for _ in range(args.repeats + 1):  # the first round warms up (numba's kernels load or compile)
+        for name, t in names:
+            torch.set_num_threads(t)
+            t0 = time.perf_counter()
+            outs[name] = fns[name]()
+            runs[(name, t)].append(time.perf_counter() - t0)
+    torch.set_num_threads(1)
+    runs = {k: v[1:] for k, v in runs.items()}
+    img, _, meta = outs["dyn3d"]
+    res["dyn3d_compositor"] = meta.get("compositor", "torch")
+    res["dyn3d_pairs"] = int(meta["pairs_evaluated"])
+    res["rounds"] = args.repeats
+    for t in args.threads:
+        best = min(runs[("dyn3d", t)])
+        res[f"dyn3d_{t}t_s"] = round(best, 4)
+        res[f"dyn3d_{t}t_median_s"] = round(statistics.median(runs[("dyn3d", t)]), 4)
+        res[f"dyn3d_{t}t_ns_per_pair"] = round(best / meta["pairs_evaluated"] * 1e9, 2)
+
+    def ratio(num: tuple, den: tuple) -> dict:
+        per_round = [x / y for x, y in zip(runs[num], runs[den])]
+        return {"median_of_rounds": round(statistics.median(per_round), 2),
+                "min_of_rounds": round(min(per_round), 2), "of_best": round(min(runs[num]) / min(runs[den]), 2)}
+
+    if 1 in args.threads:
+        res["dyn3d_scaling"] = {f"{t}t": ratio(("dyn3d", 1), ("dyn3d", t)) for t in args.threads if t != 1}
+    if peer:
+        out = outs["opensplat"]
+        ref = img[0]
         # the pixels of OpenSplat's boxes (3σ + 2 px, clipped): what it may evaluate at most
         sx, sy = 3 * cov2d[:, 0, 0].sqrt(), 3 * cov2d[:, 1, 1].sqrt()
         rows = ((xys[:, 1] + sy).ceil() + 2).clamp(max=h) - ((xys[:, 1] - sy).floor() - 2).clamp(min=0)
         cols = ((xys[:, 0] + sx).ceil() + 2).clamp(max=w) - ((xys[:, 0] - sx).floor() - 2).clamp(min=0)
         box_pairs = int((rows.clamp(min=0) * cols.clamp(min=0)).sum())
-        res.update(opensplat_visible=int(vis.sum()), opensplat_1t_s=round(sec, 4), opensplat_box_pairs=box_pairs,
-                   opensplat_ns_per_box_pair=round(sec / box_pairs * 1e9, 2),
+        sec = min(runs[("opensplat", 1)])
+        res.update(opensplat_visible=int(vis.sum()), opensplat_1t_s=round(sec, 4),
+                   opensplat_1t_median_s=round(statistics.median(runs[("opensplat", 1)]), 4),
+                   opensplat_box_pairs=box_pairs, opensplat_ns_per_box_pair=round(sec / box_pairs * 1e9, 2),
                    image_max_abs_diff=round(float((out - ref).abs().max()), 5),
                    image_mean_abs_diff=round(float((out - ref).abs().mean()), 6))
         for t in args.threads:
-            res[f"dyn3d_{t}t_vs_opensplat_1t"] = round(sec / res[f"dyn3d_{t}t_s"], 2)
+            res[f"dyn3d_{t}t_vs_opensplat_1t"] = ratio(("opensplat", 1), ("dyn3d", t))
     print(json.dumps(res, indent=1))
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(res, indent=1) + "\n")

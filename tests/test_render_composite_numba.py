@@ -159,3 +159,19 @@ def test_rasterization_meta_is_the_same_with_either_backend():
     out = {b: rasterization(*scene, vms, Ks, W, H, sh_degree=3, backend=b)[2] for b in ("auto", "torch")}
     for key in ("isect_ids", "flatten_ids", "isect_offsets", "tiles_per_gauss", "radii", "gaussian_ids"):
         assert torch.equal(out["auto"][key], out["torch"][key]), key
+
+
+def test_torch_thread_budget_survives_the_first_compiled_render():
+    # numba's OpenMP pool shares torch's runtime; starting it used to reset torch's thread count
+    code = (
+        "import torch\n"
+        "torch.set_num_threads(1)\n"
+        "from dyn3d.render import rasterization\n"
+        "img, a, m = rasterization(torch.tensor([[0.0, 0.0, 2.0]]), torch.tensor([[1.0, 0, 0, 0]]),\n"
+        "    torch.full((1, 3), 0.1), torch.tensor([0.9]), torch.ones(1, 3), torch.eye(4)[None],\n"
+        "    torch.tensor([[[40.0, 0, 16], [0, 40.0, 12], [0, 0, 1]]]), 32, 24)\n"
+        "print(m['compositor'], torch.get_num_threads())\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["numba", "1"]

@@ -27,6 +27,8 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import numpy as np
 import torch
@@ -65,8 +67,64 @@ def unavailable_reason() -> str | None:
     return _REASON
 
 
-def _kernel_source(bounds, tiles, starts, counts, fid, means2d, conics, opac, feats, tile_w, tile_h, ts, width,
-                   height, consts, out_c, out_t, pairs, indefinite):  # pragma: no cover - compiled
+def _prepare_source(means2d, conics, opac, consts, flags, log_os, smaxs, boxes):  # pragma: no cover - compiled
+    # per Gaussian, once (not once per tile it touches): whether it can add colour (0), is skipped (1)
+    # or has a conic that is not positive definite (2); log o; the σ bound; its box half-widths
+    alpha_min = consts[1]
+    grow = np.float32(1.001)
+    for g in _prange(opac.shape[0]):
+        o = opac[g]
+        flags[g] = 1
+        if not o >= alpha_min:  # α ≤ o < alpha_min everywhere (also catches NaN)
+            continue
+        a = conics[g, 0]
+        b = conics[g, 1]
+        c = conics[g, 2]
+        det = a * c - b * b
+        if not (a > 0 and det > 0):
+            if not (a != a or det != det):  # NaN conics are skipped like NaN means
+                flags[g] = 2
+            continue
+        if not (abs(means2d[g, 0]) < 1e7 and abs(means2d[g, 1]) < 1e7):
+            continue
+        flags[g] = 0
+        log_os[g] = math.log(o)
+        smax = math.log(o / alpha_min) * grow + np.float32(1e-4)
+        smaxs[g] = smax
+        boxes[g, 0] = min(math.sqrt(2.0 * smax * c / det), 1e7)
+        boxes[g, 1] = min(math.sqrt(2.0 * smax * a / det), 1e7)
+        boxes[g, 2] = 1.0 / a
+
+
+@contextmanager
+def numba_threads() -> Iterator[int]:
+    """Run numba's parallel kernels on torch's intra-op thread budget, and leave that budget as it was.
+
+    numba's OpenMP pool shares torch's OpenMP runtime: starting it, or setting its thread count,
+    also sets torch's (a ``torch.set_num_threads(1)`` made before the first compiled render came
+    back as 2, so build workers would have oversubscribed the cores). This reads torch's count
+    first, gives numba the same, and restores torch's afterwards.
+
+    Example:
+        >>> import torch
+        >>> before = torch.get_num_threads()
+        >>> with numba_threads() as n:
+        ...     pass
+        >>> n == before or n == _nb.config.NUMBA_NUM_THREADS, torch.get_num_threads() == before
+        (True, True)
+    """
+    before = torch.get_num_threads()
+    threads = max(1, min(before, _nb.config.NUMBA_NUM_THREADS))
+    try:
+        _nb.set_num_threads(threads)
+        yield threads
+    finally:
+        if torch.get_num_threads() != before:
+            torch.set_num_threads(before)
+
+
+def _kernel_source(bounds, tiles, starts, counts, fid, means2d, conics, flags, log_os, smaxs, boxes, feats, tile_w,
+                   tile_h, ts, width, height, consts, out_c, out_t, pairs, indefinite):  # pragma: no cover - compiled
     # the thresholds come in an array of the image dtype, so float32 images stay float32 throughout
     alpha_max = consts[0]
     alpha_min = consts[1]
@@ -74,7 +132,6 @@ def _kernel_source(bounds, tiles, starts, counts, fid, means2d, conics, opac, fe
     d_ = feats.shape[1]
     p_ = ts * ts
     per_img = tile_w * tile_h
-    grow = np.float32(1.001)
     one = np.float32(1.0)
     for w in _prange(bounds.shape[0] - 1):
         for i in range(bounds[w], bounds[w + 1]):
@@ -92,27 +149,21 @@ def _kernel_source(bounds, tiles, starts, counts, fid, means2d, conics, opac, fe
             st = starts[i]
             for k in range(counts[i]):
                 g = fid[st + k]
-                o = opac[g]
-                if not o >= alpha_min:  # α ≤ o < alpha_min everywhere (also catches NaN)
+                state = flags[g]
+                if state != 0:
+                    if state == 2:
+                        indefinite[i] += 1
                     continue
                 mx = means2d[g, 0]
                 my = means2d[g, 1]
                 a = conics[g, 0]
                 b = conics[g, 1]
                 c = conics[g, 2]
-                det = a * c - b * b
-                # positive-definite conics only: any other is reported, and the caller renders with the
-                # torch scan; a NaN mean fails the test and is skipped
-                if not (a > 0 and det > 0):
-                    if not (a != a or det != det):
-                        indefinite[i] += 1
-                    continue
-                if not (abs(mx) < 1e7 and abs(my) < 1e7):
-                    continue
-                log_o = math.log(o)
-                smax = math.log(o / alpha_min) * grow + np.float32(1e-4)
-                hx = min(math.sqrt(2.0 * smax * c / det), 1e7)
-                hy = min(math.sqrt(2.0 * smax * a / det), 1e7)
+                log_o = log_os[g]
+                smax = smaxs[g]
+                hx = boxes[g, 0]
+                hy = boxes[g, 1]
+                inv_a = boxes[g, 2]
                 # pixel centres x0 + q + ½ inside [mx − hx, mx + hx]
                 q0 = max(0, int(math.ceil(mx - hx - 0.5 - x0)))
                 q1 = min(nx - 1, int(math.floor(mx + hx - 0.5 - x0)))
@@ -133,8 +184,8 @@ def _kernel_source(bounds, tiles, starts, counts, fid, means2d, conics, opac, fe
                         continue
                     sq = math.sqrt(disc)
                     # dx = mx − centre; centre = x0 + q + ½ ⇒ q = mx − dx − ½ − x0
-                    dlo = (-bdy - sq) / a
-                    dhi = (-bdy + sq) / a
+                    dlo = (-bdy - sq) * inv_a
+                    dhi = (-bdy + sq) * inv_a
                     qa = max(q0, int(math.ceil(mx - dhi - 0.5 - x0 - 1e-3)))
                     qb = min(q1, int(math.floor(mx - dlo - 0.5 - x0 + 1e-3)))
                     for q in range(qa, qb + 1):
@@ -159,8 +210,13 @@ def _kernel_source(bounds, tiles, starts, counts, fid, means2d, conics, opac, fe
                             row_alive[r] -= 1
                             continue
                         w = alpha * t
-                        for d in range(d_):
-                            C[p, d] += w * feats[g, d]
+                        if d_ == 3:  # RGB, the common case, unrolled
+                            C[p, 0] += w * feats[g, 0]
+                            C[p, 1] += w * feats[g, 1]
+                            C[p, 2] += w * feats[g, 2]
+                        else:
+                            for d in range(d_):
+                                C[p, d] += w * feats[g, d]
                         T[p] = t_next
                 if alive == 0:
                     break
@@ -173,10 +229,11 @@ def _kernel_source(bounds, tiles, starts, counts, fid, means2d, conics, opac, fe
             pairs[i] = n_pairs
 
 
-_KERNEL = None
+_KERNEL = _PREPARE = None
 if _nb is not None:
     _prange = _nb.prange
     try:
+        _PREPARE = _nb.njit(parallel=True, cache=True, nogil=True)(_prepare_source)
         _KERNEL = _nb.njit(parallel=True, cache=True, nogil=True)(_kernel_source)
     except Exception as _exc:  # noqa: BLE001
         _nb, _REASON = None, f"numba cannot compile the compositor ({type(_exc).__name__}: {_exc})"
@@ -228,12 +285,21 @@ def composite_tiles(
     indefinite = torch.zeros(n_act, dtype=torch.int64)
     if n_act == 0:
         return out_c, out_t, 0
+    with numba_threads() as threads:
+        return _run(tiles, starts, counts, fid, means2d, conics, opacities, colors, tile_w, tile_h, tile_size,
+                    width, height, alpha_max, alpha_min, t_min, threads, out_c, out_t, pairs, indefinite)
+
+
+def _run(
+    tiles: Tensor, starts: Tensor, counts: Tensor, fid: Tensor, means2d: Tensor, conics: Tensor, opacities: Tensor,
+    colors: Tensor, tile_w: int, tile_h: int, tile_size: int, width: int, height: int, alpha_max: float,
+    alpha_min: float, t_min: float, threads: int, out_c: Tensor, out_t: Tensor, pairs: Tensor, indefinite: Tensor,
+) -> tuple[Tensor, Tensor, int] | None:
+    dtype, n_act = means2d.dtype, tiles.numel()
 
     def arr(x: Tensor, dt: torch.dtype | None = None) -> np.ndarray:
         return x.detach().to(dt or x.dtype).contiguous().numpy()
 
-    threads = max(1, min(torch.get_num_threads(), _nb.config.NUMBA_NUM_THREADS))
-    _nb.set_num_threads(threads)
     # one contiguous run of tiles per thread (neighbouring tiles share Gaussians, which stay in
     # cache), cut where the summed depth-list lengths, a proxy of the cost, reach equal shares:
     # tiles cost very different amounts, and an even split by count left 36 / 64 %
@@ -242,10 +308,17 @@ def composite_tiles(
     bounds = torch.cat([cuts.new_zeros(1), cuts, cuts.new_full((1,), n_act)])
     # int32 ids stay int32 (numba compiles one kernel per dtype): no copy of the [M] list
     fid_dt = fid.dtype if fid.dtype in (torch.int32, torch.int64) else torch.int64
-    _KERNEL(arr(bounds, torch.int64), arr(tiles, torch.int64), arr(starts, torch.int64), arr(counts, torch.int64), arr(fid, fid_dt),
-            arr(means2d, dtype), arr(conics, dtype), arr(opacities, dtype), arr(colors, dtype),
-            int(tile_w), int(tile_h), int(tile_size), int(width), int(height),
-            np.array([alpha_max, alpha_min, t_min], dtype=out_t.numpy().dtype),
+    consts = np.array([alpha_max, alpha_min, t_min], dtype=out_t.numpy().dtype)
+    m2, con, op = arr(means2d, dtype), arr(conics, dtype), arr(opacities, dtype)
+    n_g = op.shape[0]
+    flags = np.empty(n_g, dtype=np.int8)
+    log_os = np.empty(n_g, dtype=op.dtype)
+    smaxs = np.empty(n_g, dtype=op.dtype)
+    boxes = np.empty((n_g, 3), dtype=np.float64)
+    _PREPARE(m2, con, op, consts, flags, log_os, smaxs, boxes)
+    _KERNEL(arr(bounds, torch.int64), arr(tiles, torch.int64), arr(starts, torch.int64), arr(counts, torch.int64),
+            arr(fid, fid_dt), m2, con, flags, log_os, smaxs, boxes, arr(colors, dtype),
+            int(tile_w), int(tile_h), int(tile_size), int(width), int(height), consts,
             out_c.numpy(), out_t.numpy(), pairs.numpy(), indefinite.numpy())
     if int(indefinite.sum()) > 0:
         return None

@@ -186,9 +186,19 @@ def isect_tiles_compiled(
     if n_img.bit_length() + tile_bits + 32 > 63:
         raise ValueError(f"too many images/tiles for 64-bit keys: {n_img} images, "
                          f"{tile_width * tile_height} tiles")
+    with _cn.numba_threads() as threads:
+        return _bin(means2d, radii, depths, tile_size, tile_width, tile_height, conics, opacities, alpha_min,
+                    image_size, threads)
+
+
+def _bin(
+    means2d: Tensor, radii: Tensor, depths: Tensor, tile_size: int, tile_width: int, tile_height: int,
+    conics: Tensor | None, opacities: Tensor | None, alpha_min: float, image_size: tuple[int, int] | None,
+    threads: int,
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    n_img, n = means2d.shape[:2]
+    tile_bits = (tile_width * tile_height).bit_length()
     count_k, fill_k, sort_k = _kernels()
-    nb = _cn._nb
-    nb.set_num_threads(max(1, min(torch.get_num_threads(), nb.config.NUMBA_NUM_THREADS)))
     cull = conics is not None and opacities is not None
     m2 = means2d.detach().reshape(-1, 2).contiguous().numpy()
     rad = radii.detach().reshape(-1, 2).to(torch.int32).contiguous().numpy()
@@ -218,7 +228,7 @@ def isect_tiles_compiled(
     ids = np.empty(m_, dtype=np.int32)
     keys = np.empty(m_, dtype=np.int64)
     offsets = np.empty(n_tiles, dtype=np.int64)
-    n_chunks = max(1, min(64, nb.get_num_threads() * 4, n_img * n))
+    n_chunks = max(1, min(64, threads * 4, n_img * n))
     sort_k(tile_of, starts, counts, by_depth, dbits_t.numpy(), n_tiles, tile_width * tile_height, tile_bits,
            n_chunks, ids, keys, offsets)
     del tile_of

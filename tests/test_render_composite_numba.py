@@ -175,3 +175,23 @@ def test_torch_thread_budget_survives_the_first_compiled_render():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["numba", "1"]
+
+
+def test_first_compiled_renders_from_two_threads_at_once():
+    # build workers render side by side from a fresh process: the kernels' first use must not race
+    code = (
+        "import torch\n"
+        "from concurrent.futures import ThreadPoolExecutor\n"
+        "from dyn3d.render import rasterization\n"
+        "def one(i):\n"
+        "    g = torch.Generator().manual_seed(i)\n"
+        "    means = torch.cat([torch.rand(200, 2, generator=g) - 0.5, torch.rand(200, 1, generator=g) + 2], 1)\n"
+        "    return rasterization(means, torch.randn(200, 4, generator=g), torch.full((200, 3), 0.05),\n"
+        "        torch.full((200,), 0.8), torch.rand(200, 3, generator=g), torch.eye(4)[None],\n"
+        "        torch.tensor([[[40.0, 0, 16], [0, 40.0, 12], [0, 0, 1]]]), 32, 24)[2]['compositor']\n"
+        "with ThreadPoolExecutor(2) as pool:\n"
+        "    print(*pool.map(one, range(4)))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["numba"] * 4

@@ -133,20 +133,16 @@ def _sort(tile_of, starts, counts, by_depth, depth_bits, n_tiles, per_img, tile_
                 pos[ch, t] = p + 1
 
 
-_KERNELS = None
-
-
-def _kernels():
-    global _KERNELS
-    if _KERNELS is None:
-        nb = _cn._nb
-        jit = nb.njit(cache=True, nogil=True, inline="always")
-        g = globals()
-        g["_rect"], g["_q"] = jit(_rect), jit(_q)
-        g["_reaches"] = jit(_reaches)
-        par = nb.njit(parallel=True, cache=True, nogil=True)
-        _KERNELS = (par(_count), par(_fill), par(_sort))
-    return _KERNELS
+if _cn._nb is not None:
+    # compiled here, at import, not on first use: two build workers rendering at once must not both
+    # wrap the helpers (a lazy initialiser raced exactly so); numba compiles them on first call
+    _jit = _cn._nb.njit(cache=True, nogil=True, inline="always")
+    _rect, _q = _jit(_rect), _jit(_q)
+    _reaches = _jit(_reaches)
+    _par = _cn._nb.njit(parallel=True, cache=True, nogil=True)
+    _KERNELS = (_par(_count), _par(_fill), _par(_sort))
+else:  # pragma: no cover - only without numba
+    _KERNELS = None
 
 
 @torch.no_grad()
@@ -198,7 +194,7 @@ def _bin(
 ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     n_img, n = means2d.shape[:2]
     tile_bits = (tile_width * tile_height).bit_length()
-    count_k, fill_k, sort_k = _kernels()
+    count_k, fill_k, sort_k = _KERNELS
     cull = conics is not None and opacities is not None
     m2 = means2d.detach().reshape(-1, 2).contiguous().numpy()
     rad = radii.detach().reshape(-1, 2).to(torch.int32).contiguous().numpy()

@@ -78,6 +78,12 @@ CANDIDATES: dict[str, dict[str, Any]] = {
     "c7-scan": {"response_layout": "scan", "gspo_max_new_tokens": 288, "eval_max_new_tokens": 288},
     "c8-scan-lr1e-3-60": {"response_layout": "scan", "gspo_max_new_tokens": 288, "eval_max_new_tokens": 288,
                           "gspo_lr": 1e-3, "gspo_steps": 60},
+    # round 3, registered at 19:50 UTC in session 7, before it ran: c7 (v2) with 8 prompts x 8
+    # responses per step instead of 4 x 4. With 16 responses a step's mean reward is as noisy as the
+    # rise looked for, and many 4-response groups have equal rewards (zero advantage); 64 responses
+    # in groups of 8 quarter the noise and make a group with some spread likelier. It shares c7's SFT.
+    "c9-scan-8x8": {"response_layout": "scan", "gspo_max_new_tokens": 288, "eval_max_new_tokens": 288,
+                    "gspo_prompts": 8, "gspo_generations": 8},
 }
 #: The SFT fields: candidates equal in all of them share one SFT model.
 _SFT_FIELDS = ("train_rooms", "arch", "text_config", "vision_config", "option_orders", "sft_steps", "sft_batch",

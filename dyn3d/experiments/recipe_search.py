@@ -78,7 +78,7 @@ CANDIDATES: dict[str, dict[str, Any]] = {
     "c7-scan": {"response_layout": "scan", "gspo_max_new_tokens": 288, "eval_max_new_tokens": 288},
     "c8-scan-lr1e-3-60": {"response_layout": "scan", "gspo_max_new_tokens": 288, "eval_max_new_tokens": 288,
                           "gspo_lr": 1e-3, "gspo_steps": 60},
-    # round 3, registered at 19:50 UTC in session 7, before it ran: c7 (v2) with 8 prompts x 8
+    # round 3, registered at 19:35 UTC in session 7 (commit cb0a162), before it ran at 19:50: c7 (v2) with 8 prompts x 8
     # responses per step instead of 4 x 4. With 16 responses a step's mean reward is as noisy as the
     # rise looked for, and many 4-response groups have equal rewards (zero advantage); 64 responses
     # in groups of 8 quarter the noise and make a group with some spread likelier. It shares c7's SFT.

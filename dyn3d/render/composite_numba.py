@@ -4,23 +4,27 @@
 gradient, the tensors live on the CPU and `numba <https://numba.pydata.org>`_ imports (it is a
 dependency, but the torch scan stays as the fallback, so a platform without numba only renders
 slower). Nothing is compiled at install time: numba's LLVM (shipped in the llvmlite wheel) compiles
-the kernel on first use, about 2 s, and caches it on disk.
+the kernels on first use (5–10 s with the binning's) and caches them on disk.
 
 The rule is the torch scan's (spec §10.3): per pixel, Gaussians in depth order, α = min(alpha_max,
 o·exp(−σ)), skip α < alpha_min, stop **without adding** once T·(1 − α) ≤ t_min. What differs is
 only which (pixel, Gaussian) pairs are looked at:
 
 * a tile visits its depth list Gaussian by Gaussian (the list stays in cache) and each Gaussian
-  only the pixel centres inside the box of its ellipse {σ ≤ ln(o / alpha_min)}, widened by a
-  relative 1e-3 in σ so that rounding can never drop a pixel the rule accepts; outside that box
-  α < alpha_min holds exactly, so the pixels skipped are those the rule skips;
-* a stopped pixel is never evaluated again, and a tile stops when all its pixels have;
+  only the pixel centres inside its ellipse {σ ≤ ln(o / alpha_min)} (an interval per row of its
+  box), widened by a relative 1e-3 in σ and 1e-3 px so that rounding can never drop a pixel the
+  rule accepts; outside it α < alpha_min holds exactly, so the pixels skipped are those the rule
+  skips;
+* a stopped pixel, a row whose pixels all stopped and a tile whose pixels all stopped are never
+  evaluated again;
 * one thread owns a tile, so the image does not depend on the thread count (bit-identical with 1
   or 8 threads); each thread takes one contiguous run of tiles, cut at equal shares of the summed
   depth-list lengths, because tiles cost very different amounts.
 
-Images agree with the torch scan to float32 round-off (the exponent is summed in another order);
-`tests/test_render_composite_numba.py` checks both against the float64 brute-force oracle.
+Images agree with the torch scan to float32 round-off (≤ 7.3e-6 on the garden scene; its
+transmittance is a running product where the scan multiplies a cumprod by T); the float64
+brute-force oracle tests (tests/test_render_oracle.py) run on both compositors, and
+tests/test_render_composite_numba.py covers the agreement, threads and fallbacks.
 """
 
 from __future__ import annotations

@@ -195,3 +195,24 @@ def test_first_compiled_renders_from_two_threads_at_once():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["numba"] * 4
+
+
+def test_a_one_thread_render_leaves_the_process_safe_to_fork():
+    # GNU OpenMP aborts a forked child of a process that started it; with one thread the compiled
+    # path runs its serial builds and never starts numba's pool, as the torch path leaves torch's
+    code = (
+        "import multiprocessing as mp, torch\n"
+        "from dyn3d.render import rasterization\n"
+        "def one(i):\n"
+        "    return rasterization(torch.tensor([[0.0, 0.0, 2.0]]), torch.tensor([[1.0, 0, 0, 0]]),\n"
+        "        torch.full((1, 3), 0.1), torch.tensor([0.9]), torch.ones(1, 3), torch.eye(4)[None],\n"
+        "        torch.tensor([[[40.0, 0, 16], [0, 40.0, 12], [0, 0, 1]]]), 32, 24)[2]['compositor']\n"
+        "if __name__ == '__main__':\n"
+        "    torch.set_num_threads(1)\n"
+        "    print(one(0))\n"
+        "    with mp.get_context('fork').Pool(2) as pool:\n"
+        "        print(*pool.map(one, range(2)))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["numba"] * 3

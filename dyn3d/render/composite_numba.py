@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import math
 import os
+import types
 from collections.abc import Iterator
 from contextlib import contextmanager
 
@@ -120,7 +121,8 @@ def numba_threads() -> Iterator[int]:
     before = torch.get_num_threads()
     threads = max(1, min(before, _nb.config.NUMBA_NUM_THREADS))
     try:
-        _nb.set_num_threads(threads)
+        if threads > 1:  # one thread runs the serial builds: numba's pool is never started for it
+            _nb.set_num_threads(threads)
         yield threads
     finally:
         if torch.get_num_threads() != before:
@@ -233,12 +235,27 @@ def _kernel_source(bounds, tiles, starts, counts, fid, means2d, conics, flags, l
             pairs[i] = n_pairs
 
 
+def serial_twin(fn):  # noqa: ANN001, ANN201 - a plain-Python function in, its renamed copy out
+    """A copy of ``fn`` under another qualified name, so that numba caches its serial build apart."""
+    twin = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__ + "_serial", fn.__defaults__, fn.__closure__)
+    twin.__qualname__ = fn.__qualname__ + "_serial"
+    return twin
+
+
+def compile_pair(fn):  # noqa: ANN001, ANN201
+    """``(parallel, serial)`` numba builds of ``fn``. The serial one (prange runs as range) never
+    starts numba's OpenMP pool: with one thread a render then leaves the process safe to fork, as the
+    torch path does (GNU OpenMP aborts a forked child of a process that used it)."""
+    return (_nb.njit(parallel=True, cache=True, nogil=True)(fn),
+            _nb.njit(parallel=False, cache=True, nogil=True)(serial_twin(fn)))
+
+
 _KERNEL = _PREPARE = None
 if _nb is not None:
     _prange = _nb.prange
     try:
-        _PREPARE = _nb.njit(parallel=True, cache=True, nogil=True)(_prepare_source)
-        _KERNEL = _nb.njit(parallel=True, cache=True, nogil=True)(_kernel_source)
+        _PREPARE = compile_pair(_prepare_source)
+        _KERNEL = compile_pair(_kernel_source)
     except Exception as _exc:  # noqa: BLE001
         _nb, _REASON = None, f"numba cannot compile the compositor ({type(_exc).__name__}: {_exc})"
 else:  # pragma: no cover - only without numba
@@ -319,8 +336,9 @@ def _run(
     log_os = np.empty(n_g, dtype=op.dtype)
     smaxs = np.empty(n_g, dtype=op.dtype)
     boxes = np.empty((n_g, 3), dtype=np.float64)
-    _PREPARE(m2, con, op, consts, flags, log_os, smaxs, boxes)
-    _KERNEL(arr(bounds, torch.int64), arr(tiles, torch.int64), arr(starts, torch.int64), arr(counts, torch.int64),
+    pick = 0 if threads > 1 else 1
+    _PREPARE[pick](m2, con, op, consts, flags, log_os, smaxs, boxes)
+    _KERNEL[pick](arr(bounds, torch.int64), arr(tiles, torch.int64), arr(starts, torch.int64), arr(counts, torch.int64),
             arr(fid, fid_dt), m2, con, flags, log_os, smaxs, boxes, arr(colors, dtype),
             int(tile_w), int(tile_h), int(tile_size), int(width), int(height), consts,
             out_c.numpy(), out_t.numpy(), pairs.numpy(), indefinite.numpy())

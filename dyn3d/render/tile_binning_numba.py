@@ -139,8 +139,7 @@ if _cn._nb is not None:
     _jit = _cn._nb.njit(cache=True, nogil=True, inline="always")
     _rect, _q = _jit(_rect), _jit(_q)
     _reaches = _jit(_reaches)
-    _par = _cn._nb.njit(parallel=True, cache=True, nogil=True)
-    _KERNELS = (_par(_count), _par(_fill), _par(_sort))
+    _KERNELS = tuple(_cn.compile_pair(f) for f in (_count, _fill, _sort))  # (parallel, serial) each
 else:  # pragma: no cover - only without numba
     _KERNELS = None
 
@@ -194,7 +193,7 @@ def _bin(
 ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     n_img, n = means2d.shape[:2]
     tile_bits = (tile_width * tile_height).bit_length()
-    count_k, fill_k, sort_k = _KERNELS
+    count_k, fill_k, sort_k = (k[0 if threads > 1 else 1] for k in _KERNELS)
     cull = conics is not None and opacities is not None
     m2 = means2d.detach().reshape(-1, 2).contiguous().numpy()
     rad = radii.detach().reshape(-1, 2).to(torch.int32).contiguous().numpy()

@@ -33,6 +33,15 @@ from dyn3d.models.base import ContextLengthError, FailedResponse, context_overfl
 HAVE_VLLM = importlib.util.find_spec("vllm") is not None
 LONG = "Q " + "very " * 600 + "long?\nA. a\nB. b\nC. c\nD. d"  # ~2400 tokens of the tiny tokenizer
 
+def _evaluate_with_long_question(model, tmp_path: Path) -> tuple[dict, dict]:
+    """Evaluate three questions, the second of them LONG, in one batch: (summary, rows by id)."""
+    rows = synthetic_rows(3)
+    rows[1]["question"] = LONG
+    s = evaluate(write_rows(tmp_path / "d", rows), model, tmp_path / "o", progress=False, plots=False,
+                 batch_size=3)
+    return s, {r["id"]: r for r in read_results(tmp_path / "o" / "results.jsonl")}
+
+
 
 # ---------------------------------------------------------------------------- a tiny InternVL
 
@@ -179,11 +188,7 @@ def test_internvl_question_longer_than_the_context_is_a_failed_row(tiny_internvl
     assert isinstance(model.model.chat(model.tokenizer, None, LONG, {"max_new_tokens": 2}), str)
     assert model.model.fed[-1] > 512
     model.model.fed.clear()
-    rows = synthetic_rows(3)
-    rows[1]["question"] = LONG
-    data = write_rows(tmp_path / "d", rows)
-    s = evaluate(data, model, tmp_path / "o", progress=False, plots=False, batch_size=3)
-    res = {r["id"]: r for r in read_results(tmp_path / "o" / "results.jsonl")}
+    s, res = _evaluate_with_long_question(model, tmp_path)
     n = model.prompt_tokens(0, build_prompt(LONG))
     assert res["q00001"]["error"] == context_overflow(n, 4, 512) and n > 2000
     assert res["q00001"]["predicted_answer"] is None and not res["q00001"]["is_correct"]
@@ -313,17 +318,13 @@ def test_vllm_question_longer_than_max_model_len_is_a_failed_row(tiny_qwen2_vl, 
 
     chat = _vllm_chat(tiny_qwen2_vl, engine, max_new_tokens=4)
     assert chat.max_model_len() == 512
-    rows = synthetic_rows(3)
-    rows[1]["question"] = LONG
-    data = write_rows(tmp_path / "d", rows)
-    s = evaluate(data, chat, tmp_path / "o", progress=False, plots=False, batch_size=3)
-    res = {r["id"]: r for r in read_results(tmp_path / "o" / "results.jsonl")}
+    s, res = _evaluate_with_long_question(chat, tmp_path)
     n = chat.prompt_tokens([], chat.prompt_text(0, build_prompt(LONG)))
     assert res["q00001"]["error"] == context_overflow(n, 4, 512, context="vLLM's max_model_len") and n > 2000
     assert not res["q00000"].get("error") and not res["q00002"].get("error")
     assert s["failed"] == 1 and s["total"] == 2 and engines[0].calls == [2]  # never sent: the batch runs
     # at the boundary: prompt + max_tokens == max_model_len is asked, one more is a failed response
-    short = build_prompt(rows[0]["question"])
+    short = build_prompt(synthetic_rows(3)[0]["question"])  # the first question asked above
     k = chat.prompt_tokens([], chat.prompt_text(0, short))
     assert chat.generate([([], short)], max_tokens=512 - k) == ["<answer>A</answer>"]
     (failed,) = chat.generate([([], short)], max_tokens=513 - k)
@@ -343,11 +344,7 @@ def test_vllm_refusing_a_prompt_fails_that_question_alone(tiny_qwen2_vl, fake_vl
 
     chat = _vllm_chat(tiny_qwen2_vl, engine, max_new_tokens=4, suppress_vision_tokens=False)
     assert chat.max_model_len() is None
-    rows = synthetic_rows(3)
-    rows[1]["question"] = LONG
-    data = write_rows(tmp_path / "d", rows)
-    s = evaluate(data, chat, tmp_path / "o", progress=False, plots=False, batch_size=3)
-    res = {r["id"]: r for r in read_results(tmp_path / "o" / "results.jsonl")}
+    s, res = _evaluate_with_long_question(chat, tmp_path)
     n = chat.prompt_tokens([], chat.prompt_text(0, build_prompt(LONG)))
     assert res["q00001"]["error"] == (f"vLLM refused the prompt: The decoder prompt (length {n}) is longer "
                                       "than the maximum model length of 512")  # fmt: skip
@@ -370,11 +367,7 @@ def test_vllm_engine_long_question_is_a_failed_row(tiny_qwen2_vl, tmp_path):
     chat = load_model(f"vllm:{tiny_qwen2_vl}", dtype="float32", max_new_tokens=8, max_model_len=512,
                       enforce_eager=True)  # fmt: skip
     assert chat.max_model_len() == 512
-    rows = synthetic_rows(3)
-    rows[1]["question"] = LONG
-    data = write_rows(tmp_path / "d", rows)
-    s = evaluate(data, chat, tmp_path / "o", progress=False, plots=False, batch_size=3)
-    res = {r["id"]: r for r in read_results(tmp_path / "o" / "results.jsonl")}
+    s, res = _evaluate_with_long_question(chat, tmp_path)
     assert "exceeds vLLM's max_model_len of 512 tokens" in res["q00001"]["error"]
     assert s["failed"] == 1 and s["total"] == 2
     (refused,) = chat._engine_generate([{"prompt": chat.prompt_text(0, build_prompt(LONG))}],

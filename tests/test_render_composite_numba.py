@@ -25,6 +25,24 @@ pytestmark = pytest.mark.skipif(not cn.available(), reason=f"compiled compositor
 
 W, H = 160, 120
 
+#: Defines ``render_one()`` in a fresh interpreter: one Gaussian into a 32×24 image.
+_ONE_GAUSSIAN = (
+    "import torch\n"
+    "from dyn3d.render import rasterization\n"
+    "def render_one(_=None):\n"
+    "    return rasterization(torch.tensor([[0.0, 0.0, 2.0]]), torch.tensor([[1.0, 0, 0, 0]]),\n"
+    "        torch.full((1, 3), 0.1), torch.tensor([0.9]), torch.ones(1, 3), torch.eye(4)[None],\n"
+    "        torch.tensor([[[40.0, 0, 16], [0, 40.0, 12], [0, 0, 1]]]), 32, 24)\n"
+)
+
+
+def _python(code: str, timeout: int = 120) -> str:
+    """Run ``code`` in a fresh interpreter (the kernels' first use, a process's thread state) and return
+    its standard output; a failure shows the child's standard error."""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=timeout)
+    assert out.returncode == 0, out.stderr
+    return out.stdout
+
 
 def _scene(n: int = 3000, seed: int = 0):
     scene = random_scene(n, seed=seed, dtype=torch.float32)
@@ -126,17 +144,12 @@ def test_nan_gaussians_are_skipped():
 def test_without_numba_rendering_falls_back_to_the_torch_scan():
     code = (
         "import sys; sys.modules['numba'] = None\n"  # makes `import numba` fail, as on a platform without it
-        "import torch\n"
-        "from dyn3d.render import rasterization\n"
-        "from dyn3d.render import composite_numba as cn\n"
-        "img, a, m = rasterization(torch.tensor([[0.0, 0.0, 2.0]]), torch.tensor([[1.0, 0, 0, 0]]),\n"
-        "    torch.full((1, 3), 0.1), torch.tensor([0.9]), torch.ones(1, 3), torch.eye(4)[None],\n"
-        "    torch.tensor([[[40.0, 0, 16], [0, 40.0, 12], [0, 0, 1]]]), 32, 24)\n"
+        + _ONE_GAUSSIAN
+        + "from dyn3d.render import composite_numba as cn\n"
+        "img, a, m = render_one()\n"
         "print(cn.available(), m['compositor'], round(a.max().item(), 3), cn.unavailable_reason())\n"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.startswith("False torch 0.849 numba does not import")
+    assert _python(code).startswith("False torch 0.849 numba does not import")
 
 
 @pytest.mark.parametrize(("tile_size", "culling"), [(16, True), (16, False), (8, True), (32, True)])
@@ -166,15 +179,11 @@ def test_torch_thread_budget_survives_the_first_compiled_render():
     code = (
         "import torch\n"
         "torch.set_num_threads(1)\n"
-        "from dyn3d.render import rasterization\n"
-        "img, a, m = rasterization(torch.tensor([[0.0, 0.0, 2.0]]), torch.tensor([[1.0, 0, 0, 0]]),\n"
-        "    torch.full((1, 3), 0.1), torch.tensor([0.9]), torch.ones(1, 3), torch.eye(4)[None],\n"
-        "    torch.tensor([[[40.0, 0, 16], [0, 40.0, 12], [0, 0, 1]]]), 32, 24)\n"
+        + _ONE_GAUSSIAN
+        + "img, a, m = render_one()\n"
         "print(m['compositor'], torch.get_num_threads())\n"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.split() == ["numba", "1"]
+    assert _python(code).split() == ["numba", "1"]
 
 
 def test_first_compiled_renders_from_two_threads_at_once():
@@ -192,27 +201,21 @@ def test_first_compiled_renders_from_two_threads_at_once():
         "with ThreadPoolExecutor(2) as pool:\n"
         "    print(*pool.map(one, range(4)))\n"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.split() == ["numba"] * 4
+    assert _python(code, timeout=300).split() == ["numba"] * 4
 
 
 def test_a_one_thread_render_leaves_the_process_safe_to_fork():
     # GNU OpenMP aborts a forked child of a process that started it; with one thread the compiled
     # path runs its serial builds and never starts numba's pool, as the torch path leaves torch's
     code = (
-        "import multiprocessing as mp, torch\n"
-        "from dyn3d.render import rasterization\n"
-        "def one(i):\n"
-        "    return rasterization(torch.tensor([[0.0, 0.0, 2.0]]), torch.tensor([[1.0, 0, 0, 0]]),\n"
-        "        torch.full((1, 3), 0.1), torch.tensor([0.9]), torch.ones(1, 3), torch.eye(4)[None],\n"
-        "        torch.tensor([[[40.0, 0, 16], [0, 40.0, 12], [0, 0, 1]]]), 32, 24)[2]['compositor']\n"
+        "import multiprocessing as mp\n"
+        + _ONE_GAUSSIAN
+        + "def one(i):\n"
+        "    return render_one()[2]['compositor']\n"
         "if __name__ == '__main__':\n"
         "    torch.set_num_threads(1)\n"
         "    print(one(0))\n"
         "    with mp.get_context('fork').Pool(2) as pool:\n"
         "        print(*pool.map(one, range(2)))\n"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.split() == ["numba"] * 3
+    assert _python(code).split() == ["numba"] * 3

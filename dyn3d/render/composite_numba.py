@@ -235,7 +235,7 @@ def _kernel_source(bounds, tiles, starts, counts, fid, means2d, conics, flags, l
             pairs[i] = n_pairs
 
 
-def serial_twin(fn):  # noqa: ANN001, ANN201 - a plain-Python function in, its renamed copy out
+def _serial_twin(fn):  # noqa: ANN001, ANN201 - a plain-Python function in, its renamed copy out
     """A copy of ``fn`` under another qualified name, so that numba caches its serial build apart."""
     twin = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__ + "_serial", fn.__defaults__, fn.__closure__)
     twin.__qualname__ = fn.__qualname__ + "_serial"
@@ -247,7 +247,7 @@ def compile_pair(fn):  # noqa: ANN001, ANN201
     starts numba's OpenMP pool: with one thread a render then leaves the process safe to fork, as the
     torch path does (GNU OpenMP aborts a forked child of a process that used it)."""
     return (_nb.njit(parallel=True, cache=True, nogil=True)(fn),
-            _nb.njit(parallel=False, cache=True, nogil=True)(serial_twin(fn)))
+            _nb.njit(parallel=False, cache=True, nogil=True)(_serial_twin(fn)))
 
 
 _KERNEL = _PREPARE = None
@@ -266,7 +266,7 @@ def composite_tiles(
     tiles: Tensor, starts: Tensor, counts: Tensor, fid: Tensor, means2d: Tensor, conics: Tensor,
     opacities: Tensor, colors: Tensor, tile_w: int, tile_h: int, tile_size: int, width: int, height: int,
     *, alpha_max: float, alpha_min: float, t_min: float,
-) -> tuple[Tensor, Tensor, int]:
+) -> tuple[Tensor, Tensor, int] | None:
     """Composite the non-empty tiles ``tiles [A]`` of a binned scene, without autograd.
 
     Args:
@@ -306,42 +306,32 @@ def composite_tiles(
     indefinite = torch.zeros(n_act, dtype=torch.int64)
     if n_act == 0:
         return out_c, out_t, 0
-    with numba_threads() as threads:
-        return _run(tiles, starts, counts, fid, means2d, conics, opacities, colors, tile_w, tile_h, tile_size,
-                    width, height, alpha_max, alpha_min, t_min, threads, out_c, out_t, pairs, indefinite)
-
-
-def _run(
-    tiles: Tensor, starts: Tensor, counts: Tensor, fid: Tensor, means2d: Tensor, conics: Tensor, opacities: Tensor,
-    colors: Tensor, tile_w: int, tile_h: int, tile_size: int, width: int, height: int, alpha_max: float,
-    alpha_min: float, t_min: float, threads: int, out_c: Tensor, out_t: Tensor, pairs: Tensor, indefinite: Tensor,
-) -> tuple[Tensor, Tensor, int] | None:
-    dtype, n_act = means2d.dtype, tiles.numel()
 
     def arr(x: Tensor, dt: torch.dtype | None = None) -> np.ndarray:
         return x.detach().to(dt or x.dtype).contiguous().numpy()
 
-    # one contiguous run of tiles per thread (neighbouring tiles share Gaussians, which stay in
-    # cache), cut where the summed depth-list lengths, a proxy of the cost, reach equal shares:
-    # tiles cost very different amounts, and an even split by count left 36 / 64 %
-    cum = torch.cumsum(counts.double(), 0)
-    cuts = torch.searchsorted(cum, cum[-1] * torch.arange(1, threads, dtype=torch.float64) / threads)
-    bounds = torch.cat([cuts.new_zeros(1), cuts, cuts.new_full((1,), n_act)])
-    # int32 ids stay int32 (numba compiles one kernel per dtype): no copy of the [M] list
-    fid_dt = fid.dtype if fid.dtype in (torch.int32, torch.int64) else torch.int64
-    consts = np.array([alpha_max, alpha_min, t_min], dtype=out_t.numpy().dtype)
-    m2, con, op = arr(means2d, dtype), arr(conics, dtype), arr(opacities, dtype)
-    n_g = op.shape[0]
-    flags = np.empty(n_g, dtype=np.int8)
-    log_os = np.empty(n_g, dtype=op.dtype)
-    smaxs = np.empty(n_g, dtype=op.dtype)
-    boxes = np.empty((n_g, 3), dtype=np.float64)
-    pick = 0 if threads > 1 else 1
-    _PREPARE[pick](m2, con, op, consts, flags, log_os, smaxs, boxes)
-    _KERNEL[pick](arr(bounds, torch.int64), arr(tiles, torch.int64), arr(starts, torch.int64), arr(counts, torch.int64),
-            arr(fid, fid_dt), m2, con, flags, log_os, smaxs, boxes, arr(colors, dtype),
-            int(tile_w), int(tile_h), int(tile_size), int(width), int(height), consts,
-            out_c.numpy(), out_t.numpy(), pairs.numpy(), indefinite.numpy())
-    if int(indefinite.sum()) > 0:
-        return None
-    return out_c, out_t, int(pairs.sum())
+    with numba_threads() as threads:
+        # one contiguous run of tiles per thread (neighbouring tiles share Gaussians, which stay in
+        # cache), cut where the summed depth-list lengths, a proxy of the cost, reach equal shares:
+        # tiles cost very different amounts, and an even split by count left 36 / 64 %
+        cum = torch.cumsum(counts.double(), 0)
+        cuts = torch.searchsorted(cum, cum[-1] * torch.arange(1, threads, dtype=torch.float64) / threads)
+        bounds = torch.cat([cuts.new_zeros(1), cuts, cuts.new_full((1,), n_act)])
+        # int32 ids stay int32 (numba compiles one kernel per dtype): no copy of the [M] list
+        fid_dt = fid.dtype if fid.dtype in (torch.int32, torch.int64) else torch.int64
+        consts = np.array([alpha_max, alpha_min, t_min], dtype=out_t.numpy().dtype)
+        m2, con, op = arr(means2d, dtype), arr(conics, dtype), arr(opacities, dtype)
+        n_g = op.shape[0]
+        flags = np.empty(n_g, dtype=np.int8)
+        log_os = np.empty(n_g, dtype=op.dtype)
+        smaxs = np.empty(n_g, dtype=op.dtype)
+        boxes = np.empty((n_g, 3), dtype=np.float64)
+        pick = 0 if threads > 1 else 1
+        _PREPARE[pick](m2, con, op, consts, flags, log_os, smaxs, boxes)
+        _KERNEL[pick](arr(bounds, torch.int64), arr(tiles, torch.int64), arr(starts, torch.int64),
+                      arr(counts, torch.int64), arr(fid, fid_dt), m2, con, flags, log_os, smaxs, boxes,
+                      arr(colors, dtype), int(tile_w), int(tile_h), int(tile_size), int(width), int(height),
+                      consts, out_c.numpy(), out_t.numpy(), pairs.numpy(), indefinite.numpy())
+        if int(indefinite.sum()) > 0:
+            return None
+        return out_c, out_t, int(pairs.sum())

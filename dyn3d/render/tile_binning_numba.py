@@ -64,40 +64,29 @@ def _reaches(mx, my, a, b, c, limit, tx, ty, ts, img_w, img_h, clip):  # pragma:
     return best <= limit * np.float32(1.0001) + np.float32(1e-3)
 
 
-def _count(means2d, radii, conics, limits, ts, tile_w, tile_h, img_w, img_h, clip, cull, counts):  # pragma: no cover
-    n_all = means2d.shape[0]
-    for g in _prange(n_all):
-        if radii[g, 0] <= 0 or radii[g, 1] <= 0:
-            counts[g] = 0
-            continue
-        x_lo, x_hi = _rect(means2d[g, 0], np.float32(radii[g, 0]), np.float32(ts), tile_w)
-        y_lo, y_hi = _rect(means2d[g, 1], np.float32(radii[g, 1]), np.float32(ts), tile_h)
-        k = 0
-        for ty in range(y_lo, y_hi):
-            for tx in range(x_lo, x_hi):
-                if not cull or _reaches(means2d[g, 0], means2d[g, 1], conics[g, 0], conics[g, 1], conics[g, 2],
-                                        limits[g], tx, ty, ts, img_w, img_h, clip):
-                    k += 1
-        counts[g] = k
-
-
-def _fill(means2d, radii, conics, limits, ts, tile_w, tile_h, img_w, img_h, clip, cull, n_per_img, starts,
-          tile_of):  # pragma: no cover
-    n_all = means2d.shape[0]
+def _walk(means2d, radii, conics, limits, ts, tile_w, tile_h, img_w, img_h, clip, cull, n_per_img, write,
+          counts, starts, tile_of):  # pragma: no cover - compiled
+    # each Gaussian's kept tiles, row-major over its rectangle (the torch path's candidate order):
+    # counted into `counts` (write=False), then written from `starts` into `tile_of` (write=True)
     per_img = tile_w * tile_h
-    for g in _prange(n_all):
+    for g in _prange(means2d.shape[0]):
         if radii[g, 0] <= 0 or radii[g, 1] <= 0:
+            if not write:
+                counts[g] = 0
             continue
         x_lo, x_hi = _rect(means2d[g, 0], np.float32(radii[g, 0]), np.float32(ts), tile_w)
         y_lo, y_hi = _rect(means2d[g, 1], np.float32(radii[g, 1]), np.float32(ts), tile_h)
         base = (g // n_per_img) * per_img
-        k = starts[g]
+        k = starts[g] if write else 0
         for ty in range(y_lo, y_hi):
             for tx in range(x_lo, x_hi):
                 if not cull or _reaches(means2d[g, 0], means2d[g, 1], conics[g, 0], conics[g, 1], conics[g, 2],
                                         limits[g], tx, ty, ts, img_w, img_h, clip):
-                    tile_of[k] = base + ty * tile_w + tx
+                    if write:
+                        tile_of[k] = base + ty * tile_w + tx
                     k += 1
+        if not write:
+            counts[g] = k
 
 
 def _sort(tile_of, starts, counts, by_depth, depth_bits, n_tiles, per_img, tile_bits, n_chunks, out_ids,
@@ -139,7 +128,7 @@ if _cn._nb is not None:
     _jit = _cn._nb.njit(cache=True, nogil=True, inline="always")
     _rect, _q = _jit(_rect), _jit(_q)
     _reaches = _jit(_reaches)
-    _KERNELS = tuple(_cn.compile_pair(f) for f in (_count, _fill, _sort))  # (parallel, serial) each
+    _KERNELS = tuple(_cn.compile_pair(f) for f in (_walk, _sort))  # (parallel, serial) each
 else:  # pragma: no cover - only without numba
     _KERNELS = None
 
@@ -182,51 +171,40 @@ def isect_tiles_compiled(
         raise ValueError(f"too many images/tiles for 64-bit keys: {n_img} images, "
                          f"{tile_width * tile_height} tiles")
     with _cn.numba_threads() as threads:
-        return _bin(means2d, radii, depths, tile_size, tile_width, tile_height, conics, opacities, alpha_min,
-                    image_size, threads)
-
-
-def _bin(
-    means2d: Tensor, radii: Tensor, depths: Tensor, tile_size: int, tile_width: int, tile_height: int,
-    conics: Tensor | None, opacities: Tensor | None, alpha_min: float, image_size: tuple[int, int] | None,
-    threads: int,
-) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    n_img, n = means2d.shape[:2]
-    tile_bits = (tile_width * tile_height).bit_length()
-    count_k, fill_k, sort_k = (k[0 if threads > 1 else 1] for k in _KERNELS)
-    cull = conics is not None and opacities is not None
-    m2 = means2d.detach().reshape(-1, 2).contiguous().numpy()
-    rad = radii.detach().reshape(-1, 2).to(torch.int32).contiguous().numpy()
-    if cull:
-        con = conics.detach().reshape(-1, 3).to(torch.float32).contiguous()
-        op = opacities.detach().reshape(-1).to(torch.float32)
-        limits = torch.log((op / alpha_min).clamp(min=1.0)).contiguous().numpy()  # torch's log, as the torch test
-        con = con.numpy()
-    else:
-        con = np.zeros((1, 3), np.float32)
-        limits = np.zeros(1, np.float32)
-    clip = image_size is not None
-    img_w, img_h = image_size if clip else (0, 0)
-    geo = (int(tile_size), int(tile_width), int(tile_height), int(img_w), int(img_h), bool(clip), bool(cull))
-    counts = np.empty(n_img * n, dtype=np.int64)
-    count_k(m2, rad, con, limits, *geo, counts)
-    ends = np.cumsum(counts)
-    starts = ends - counts
-    m_ = int(ends[-1]) if ends.size else 0
-    n_tiles = n_img * tile_width * tile_height
-    tile_of = np.empty(m_, dtype=np.int32 if n_tiles < 2**31 else np.int64)
-    fill_k(m2, rad, con, limits, *geo, n, starts, tile_of)
-    # float32 bit patterns compared as unsigned 32-bit integers, as the low word of the torch keys
-    # float32 bit patterns compared as unsigned 32-bit integers, as the low word of the torch keys
-    dbits_t = depths.detach().float().reshape(-1).contiguous().view(torch.int32).long() & 0xFFFFFFFF
-    by_depth = torch.argsort(dbits_t, stable=True).numpy()
-    ids = np.empty(m_, dtype=np.int32)
-    keys = np.empty(m_, dtype=np.int64)
-    offsets = np.empty(n_tiles, dtype=np.int64)
-    n_chunks = max(1, min(64, threads * 4, n_img * n))
-    sort_k(tile_of, starts, counts, by_depth, dbits_t.numpy(), n_tiles, tile_width * tile_height, tile_bits,
-           n_chunks, ids, keys, offsets)
-    del tile_of
-    flatten_ids, isect_ids, off_t = torch.from_numpy(ids), torch.from_numpy(keys), torch.from_numpy(offsets)
-    tiles_per_gauss = torch.from_numpy(counts).reshape(n_img, n).int()
-    return tiles_per_gauss, isect_ids, flatten_ids, off_t.reshape(n_img, tile_height, tile_width).int()
+        walk_k, sort_k = (k[0 if threads > 1 else 1] for k in _KERNELS)
+        cull = conics is not None and opacities is not None
+        m2 = means2d.detach().reshape(-1, 2).contiguous().numpy()
+        rad = radii.detach().reshape(-1, 2).to(torch.int32).contiguous().numpy()
+        if cull:
+            con = conics.detach().reshape(-1, 3).to(torch.float32).contiguous()
+            op = opacities.detach().reshape(-1).to(torch.float32)
+            limits = torch.log((op / alpha_min).clamp(min=1.0)).contiguous().numpy()  # torch's log, as the torch test
+            con = con.numpy()
+        else:
+            con = np.zeros((1, 3), np.float32)
+            limits = np.zeros(1, np.float32)
+        clip = image_size is not None
+        img_w, img_h = image_size if clip else (0, 0)
+        geo = (int(tile_size), int(tile_width), int(tile_height), int(img_w), int(img_h), bool(clip), bool(cull))
+        n_tiles = n_img * tile_width * tile_height
+        tile_dt = np.int32 if n_tiles < 2**31 else np.int64
+        counts = np.empty(n_img * n, dtype=np.int64)
+        walk_k(m2, rad, con, limits, *geo, n, False, counts, counts, np.empty(0, dtype=tile_dt))
+        ends = np.cumsum(counts)
+        starts = ends - counts
+        m_ = int(ends[-1]) if ends.size else 0
+        tile_of = np.empty(m_, dtype=tile_dt)
+        walk_k(m2, rad, con, limits, *geo, n, True, counts, starts, tile_of)
+        # float32 bit patterns compared as unsigned 32-bit integers, as the low word of the torch keys
+        dbits_t = depths.detach().float().reshape(-1).contiguous().view(torch.int32).long() & 0xFFFFFFFF
+        by_depth = torch.argsort(dbits_t, stable=True).numpy()
+        ids = np.empty(m_, dtype=np.int32)
+        keys = np.empty(m_, dtype=np.int64)
+        offsets = np.empty(n_tiles, dtype=np.int64)
+        n_chunks = max(1, min(64, threads * 4, n_img * n))
+        sort_k(tile_of, starts, counts, by_depth, dbits_t.numpy(), n_tiles, tile_width * tile_height, tile_bits,
+               n_chunks, ids, keys, offsets)
+        del tile_of
+        flatten_ids, isect_ids, off_t = torch.from_numpy(ids), torch.from_numpy(keys), torch.from_numpy(offsets)
+        tiles_per_gauss = torch.from_numpy(counts).reshape(n_img, n).int()
+        return tiles_per_gauss, isect_ids, flatten_ids, off_t.reshape(n_img, tile_height, tile_width).int()

@@ -167,11 +167,16 @@ def test_compiled_binning_equals_the_torch_binning(tile_size, culling):
         assert a.dtype == b.dtype and torch.equal(a, b), name
 
 
-def test_rasterization_meta_is_the_same_with_either_backend():
+def test_rasterization_meta_agrees_with_either_backend():
+    # binning is equal given the same projection (above); the compiled projection equals the torch
+    # one to float32 round-off (test_render_projection_numba), so a radius may flip by a pixel
     scene, vms, Ks = _scene(seed=3)
-    out = {b: rasterization(*scene, vms, Ks, W, H, sh_degree=3, backend=b)[2] for b in ("auto", "torch")}
-    for key in ("isect_ids", "flatten_ids", "isect_offsets", "tiles_per_gauss", "radii", "gaussian_ids"):
-        assert torch.equal(out["auto"][key], out["torch"][key]), key
+    out = {b: rasterization(*scene, vms, Ks, W, H, sh_degree=3, backend=b) for b in ("auto", "torch")}
+    (ia, aa, ma), (it, at, mt) = out["auto"], out["torch"]
+    assert torch.equal(ma["gaussian_ids"], mt["gaussian_ids"])
+    assert (ma["radii"] != mt["radii"]).any(-1).float().mean() <= 1e-3
+    assert abs(ma["n_isects"] - mt["n_isects"]) <= 1e-3 * mt["n_isects"]
+    assert (ia - it).abs().max() <= 2e-6 and (aa - at).abs().max() <= 2e-6
 
 
 def test_torch_thread_budget_survives_the_first_compiled_render():

@@ -21,9 +21,16 @@ only which (pixel, Gaussian) pairs are looked at:
   or 8 threads); each thread takes one contiguous run of tiles, cut at equal shares of the summed
   depth-list lengths, because tiles cost very different amounts.
 
-Images agree with the torch scan to float32 round-off (≤ 7.3e-6 on the garden scene; its
-transmittance is a running product where the scan multiplies a cumprod by T); the float64
-brute-force oracle tests (tests/test_render_oracle.py) run on both compositors, and
+α along a row is not an ``exp`` per pixel: ln α is quadratic in the column, so each row of a
+Gaussian's ellipse starts from one ``exp`` (in float64, where the terms of ln α do not cancel) and
+steps by two float64 products per pixel (α(q+1) = α(q)·R, R ← R·exp(−a)); the drift over a row is
+~1e-15, and α is rounded to the image dtype before the rule applies it.
+
+Images agree with the torch scan to float32 round-off, and with the float64 oracle as closely as
+the scan does: on the garden scene both are within 1.2e-3 of a float64 render at ~70 of 272,160
+pixels (where α or T sits on a threshold, 1/255 or 1e-4, within round-off) and within 1e-5
+elsewhere; compiled and scan differ by more than 1e-5 at one pixel. The float64 brute-force oracle
+tests (tests/test_render_oracle.py) run on both compositors, and
 tests/test_render_composite_numba.py covers the agreement, threads and fallbacks.
 """
 
@@ -93,12 +100,13 @@ def _prepare_source(means2d, conics, opac, consts, flags, log_os, smaxs, boxes):
         if not (abs(means2d[g, 0]) < 1e7 and abs(means2d[g, 1]) < 1e7):
             continue
         flags[g] = 0
-        log_os[g] = math.log(o)
+        log_os[g] = math.log(np.float64(o))
         smax = math.log(o / alpha_min) * grow + np.float32(1e-4)
         smaxs[g] = smax
         boxes[g, 0] = min(math.sqrt(2.0 * smax * c / det), 1e7)
         boxes[g, 1] = min(math.sqrt(2.0 * smax * a / det), 1e7)
         boxes[g, 2] = 1.0 / a
+        boxes[g, 3] = math.exp(-np.float64(a))
 
 
 @contextmanager
@@ -127,6 +135,11 @@ def numba_threads() -> Iterator[int]:
     finally:
         if torch.get_num_threads() != before:
             torch.set_num_threads(before)
+
+
+def _as_dtype_of(x, like):  # noqa: ARG001 - typed by its numba overload below
+    """``x`` cast to the float type of ``like`` (in compiled code; see the overload)."""
+    return type(like)(x)
 
 
 def _kernel_source(bounds, tiles, starts, counts, fid, means2d, conics, flags, log_os, smaxs, boxes, feats, tile_w,
@@ -170,6 +183,10 @@ def _kernel_source(bounds, tiles, starts, counts, fid, means2d, conics, flags, l
                 hx = boxes[g, 0]
                 hy = boxes[g, 1]
                 inv_a = boxes[g, 2]
+                # loaded once: LLVM cannot prove that the stores into C leave feats alone
+                f0 = feats[g, 0]
+                f1 = feats[g, 1] if d_ > 1 else f0
+                f2 = feats[g, 2] if d_ > 2 else f0
                 # pixel centres x0 + q + ½ inside [mx − hx, mx + hx]
                 q0 = max(0, int(math.ceil(mx - hx - 0.5 - x0)))
                 q1 = min(nx - 1, int(math.floor(mx + hx - 0.5 - x0)))
@@ -181,8 +198,6 @@ def _kernel_source(bounds, tiles, starts, counts, fid, means2d, conics, flags, l
                     if row_alive[r] == 0:
                         continue
                     dy = my - (np.float32(y0 + r) + np.float32(0.5))
-                    row = log_o - np.float32(0.5) * c * dy * dy
-                    cross = -b * dy
                     # σ(dx) = ½a·dx² + b·dy·dx + ½c·dy² ≤ smax: dx between the roots (with slack)
                     bdy = b * dy
                     disc = bdy * bdy - a * (c * dy * dy - 2.0 * smax)
@@ -194,17 +209,30 @@ def _kernel_source(bounds, tiles, starts, counts, fid, means2d, conics, flags, l
                     dhi = (-bdy + sq) * inv_a
                     qa = max(q0, int(math.ceil(mx - dhi - 0.5 - x0 - 1e-3)))
                     qb = min(q1, int(math.floor(mx - dlo - 0.5 - x0 + 1e-3)))
+                    if qa > qb:
+                        continue
+                    # exp(σ) along the row by its recurrence: ln α is quadratic in the column, so
+                    # α(q + 1) = α(q)·R(q) with R(q + 1) = R(q)·exp(−a). Two float64 products per
+                    # pixel instead of an exp (the kernel's cost); float64 keeps the drift over a
+                    # tile's row at ~1e-15, far inside float32 round-off of σ itself.
+                    # the start in float64 too: in float32 the terms of ln α cancel (|b·dx·dy| ≫ σ
+                    # for thin Gaussians), which cost up to 3e-6 of α
+                    dx = np.float64(mx) - (np.float64(x0 + qa) + 0.5)
+                    dy64 = np.float64(my) - (np.float64(y0 + r) + 0.5)
+                    a64 = np.float64(a)
+                    b64 = np.float64(b)
+                    e = math.exp(log_o - (0.5 * (a64 * dx * dx + np.float64(c) * dy64 * dy64) + b64 * dx * dy64))
+                    ratio = math.exp(a64 * (dx - 0.5) + b64 * dy64)
+                    shrink = boxes[g, 3]
                     for q in range(qa, qb + 1):
+                        alpha = _as_dtype_of(e, alpha_max)  # float32 images composite in float32
+                        e *= ratio
+                        ratio *= shrink
                         p = r * ts + q
                         t = T[p]
                         if t <= 0:
                             continue
                         n_pairs += 1
-                        dx = mx - (np.float32(x0 + q) + np.float32(0.5))
-                        la = row + cross * dx - np.float32(0.5) * a * dx * dx
-                        if log_o - la > smax:
-                            continue
-                        alpha = math.exp(la)
                         if alpha < alpha_min:
                             continue
                         if alpha > alpha_max:
@@ -217,9 +245,9 @@ def _kernel_source(bounds, tiles, starts, counts, fid, means2d, conics, flags, l
                             continue
                         w = alpha * t
                         if d_ == 3:  # RGB, the common case, unrolled
-                            C[p, 0] += w * feats[g, 0]
-                            C[p, 1] += w * feats[g, 1]
-                            C[p, 2] += w * feats[g, 2]
+                            C[p, 0] += w * f0
+                            C[p, 1] += w * f1
+                            C[p, 2] += w * f2
                         else:
                             for d in range(d_):
                                 C[p, d] += w * feats[g, d]
@@ -253,6 +281,13 @@ def compile_pair(fn):  # noqa: ANN001, ANN201
 _KERNEL = _PREPARE = None
 if _nb is not None:
     _prange = _nb.prange
+
+    @_nb.extending.overload(_as_dtype_of)
+    def _as_dtype_of_typed(x, like):  # noqa: ANN001, ANN202
+        if like == _nb.types.float32:
+            return lambda x, like: np.float32(x)
+        return lambda x, like: np.float64(x)
+
     try:
         _PREPARE = compile_pair(_prepare_source)
         _KERNEL = compile_pair(_kernel_source)
@@ -323,9 +358,9 @@ def composite_tiles(
         m2, con, op = arr(means2d, dtype), arr(conics, dtype), arr(opacities, dtype)
         n_g = op.shape[0]
         flags = np.empty(n_g, dtype=np.int8)
-        log_os = np.empty(n_g, dtype=op.dtype)
+        log_os = np.empty(n_g, dtype=np.float64)  # the kernel's α is evaluated in float64
         smaxs = np.empty(n_g, dtype=op.dtype)
-        boxes = np.empty((n_g, 3), dtype=np.float64)
+        boxes = np.empty((n_g, 4), dtype=np.float64)
         pick = 0 if threads > 1 else 1
         _PREPARE[pick](m2, con, op, consts, flags, log_os, smaxs, boxes)
         _KERNEL[pick](arr(bounds, torch.int64), arr(tiles, torch.int64), arr(starts, torch.int64),

@@ -172,9 +172,12 @@ def rasterization(
         compensation_floor: lower bound of ρ in antialiased mode (0 = gsplat 1.5.3).
         max_pairs, slice_size, checkpoint: compositor memory budget and scan controls
             (see :mod:`dyn3d.render.composite`).
-        backend: compositor for renders that need no gradient: ``"auto"`` (the compiled one of
-            :mod:`dyn3d.render.composite_numba` on the CPU where numba imports, else the torch
-            scan), ``"torch"`` or ``"numba"``; differentiable renders always take the torch scan.
+        backend: kernels for renders that need no gradient: ``"auto"`` (on the CPU where numba
+            imports, the compiled compositor of :mod:`dyn3d.render.composite_numba`, and for
+            float32 inputs the compiled projection and SH colours of
+            :mod:`dyn3d.render.projection_numba` and binning of
+            :mod:`dyn3d.render.tile_binning_numba`; else the torch stages), ``"torch"`` or
+            ``"numba"``; differentiable renders always take the torch stages.
 
     Returns:
         ``render_colors [..., C, H, W, X]``, ``render_alphas [..., C, H, W, 1]`` and ``meta`` with
@@ -246,17 +249,35 @@ def rasterization(
     means_b = means.reshape(n_batch, n, 3)
     viewmats_b = viewmats.to(dtype).reshape(n_batch, n_cam, 4, 4)
     Ks_b = Ks.to(dtype).reshape(n_batch, n_cam, 3, 3)
-    if covars is not None:
-        covars_b = covars.reshape(n_batch, n, 3, 3)
-    else:
-        covars_b = quat_scale_to_covar(quats.reshape(n_batch, n, 4), scales.reshape(n_batch, n, 3))
     opac_b = opacities.reshape(n_batch, n)
     colors_b = colors.reshape(n_batch, *colors.shape[len(batch_dims):])
+    compiled = _compiled_projection(backend, n, n_cam, sh_degree, tuple(colors_b.shape[1:]), means, quats, scales,
+                                    covars, opacities, colors, viewmats, Ks)
+    if covars is not None:
+        covars_b = covars.reshape(n_batch, n, 3, 3)
+    elif compiled:
+        quats_b, scales_b = quats.reshape(n_batch, n, 4), scales.reshape(n_batch, n, 3)
+    else:
+        covars_b = quat_scale_to_covar(quats.reshape(n_batch, n, 4), scales.reshape(n_batch, n, 3))
 
     # Each batch is its own (Gaussians, cameras) problem; its images are stacked along the camera
     # axis (image i = b·C + c, gsplat's image ids), so binning and compositing see I = B·C images.
     projs, feats_l = [], []
     for b in range(n_batch):
+        if compiled:  # the same stages in one compiled pass (projection_numba)
+            from dyn3d.render.projection_numba import project_compiled
+
+            proj, feats_c = project_compiled(
+                means_b[b], covars_b[b] if covars is not None else None,
+                None if covars is not None else quats_b[b], None if covars is not None else scales_b[b],
+                viewmats_b[b], Ks_b[b], width, height, eps2d=eps2d, near_plane=near_plane, far_plane=far_plane,
+                calc_compensations=rasterize_mode == "antialiased", compensation_floor=compensation_floor,
+                opacities=opac_b[b] if radius_mode == "opacity" else None, alpha_min=alpha_min,
+                radius_clip=radius_clip, camera_model=camera_model, colors=colors_b[b], sh_degree=sh_degree)
+            projs.append(proj)
+            feats_l.append(feats_c if feats_c is not None else
+                           _features(colors_b[b], sh_degree, means_b[b], viewmats_b[b], n_cam, n))
+            continue
         projs.append(fully_fused_projection(
             means_b[b], covars_b[b], viewmats_b[b], Ks_b[b], width, height, eps2d=eps2d,
             near_plane=near_plane, far_plane=far_plane,
@@ -342,7 +363,12 @@ def rasterization(
             pair_of = torch.empty(n_img * n, dtype=torch.int32, device=flatten_ids.device)
             pair_of[img_ids * n + gauss_ids] = torch.arange(img_ids.numel(), dtype=torch.int32,
                                                             device=flatten_ids.device)
-            flatten_ids = pair_of[flatten_ids.long()]
+            if _compiled_binning(backend, means2d) and flatten_ids.dtype == torch.int32:
+                from dyn3d.render.tile_binning_numba import gather_int32
+
+                flatten_ids = gather_int32(pair_of, flatten_ids)
+            else:
+                flatten_ids = pair_of[flatten_ids.long()]
         meta.update(
             batch_ids=img_ids // n_cam, camera_ids=img_ids % n_cam, gaussian_ids=gauss_ids,
             radii=radii[img_ids, gauss_ids], means2d=means2d_meta, depths=depths[img_ids, gauss_ids],
@@ -365,6 +391,29 @@ def rasterization(
     out_shape = (*batch_dims, n_cam, height, width)
     return (render_colors.reshape(*out_shape, render_colors.shape[-1]),
             render_alphas.reshape(*out_shape, 1), meta)
+
+
+def _compiled_projection(backend: str, n: int, n_cam: int, sh_degree: int | None, colors_shape: tuple[int, ...],
+                         *tensors: Tensor | None) -> bool:
+    """Whether projection and SH colours take :mod:`dyn3d.render.projection_numba` (the same stages,
+    compiled): float32 CPU inputs that need no gradient, where the compiled compositor is available,
+    unless ``backend="torch"``; inputs the torch stages would refuse go there for their error."""
+    if backend == "torch":
+        return False
+    from dyn3d.render import composite_numba
+
+    given = [t for t in tensors if t is not None]
+    if any(t.dtype != torch.float32 or t.device.type != "cpu" for t in given):
+        return False
+    if torch.is_grad_enabled() and any(t.requires_grad for t in given):
+        return False
+    if sh_degree is not None:  # coefficients [N, K, 3] or [C, N, K, 3], as _features takes them
+        cs = colors_shape
+        if sh_degree not in (0, 1, 2, 3) or cs[-1] != 3 or cs[-2] < (sh_degree + 1) ** 2:
+            return False
+        if not ((len(cs) == 3 and cs[0] == n) or (len(cs) == 4 and cs[:2] == (n_cam, n))):
+            return False
+    return composite_numba.available()
 
 
 def _compiled_binning(backend: str, means2d: Tensor) -> bool:

@@ -139,7 +139,17 @@ def _tile_reaches_ellipse(
     mu: Tensor, conic: Tensor, opac: Tensor, tx: Tensor, ty: Tensor, tile_size: int,
     alpha_min: float, image_size: tuple[int, int] | None,
 ) -> Tensor:
-    """Whether min over the tile's pixel centres of σ(p) is ≤ ln(o / alpha_min) (per candidate)."""
+    """Whether the ellipse {σ ≤ L}, L = ln(o / alpha_min) widened, meets the tile's pixel-centre
+    rectangle (per candidate).
+
+    The ellipse's cut by the rectangle's rows [ly, hy] is convex, so it meets the rectangle exactly
+    when its x-extent over those rows overlaps [lx, hx]. That extent has a closed form: the right
+    boundary dx = (−b·dy + sqrt(2aL − det·dy²)) / a is concave in dy, maximal at the ellipse's
+    rightmost point's dy clamped to the rows, and the left one mirrors it. Everything but the two
+    comparisons depends only on the Gaussian and the tile row, which is what the compiled binning
+    (tile_binning_numba) exploits; it evaluates these same float operations in the same order, so
+    both keep the same tiles. A conic that is not positive definite keeps every tile.
+    """
     x0 = tx.to(mu.dtype) * tile_size + 0.5
     y0 = ty.to(mu.dtype) * tile_size + 0.5
     x1, y1 = x0 + (tile_size - 1), y0 + (tile_size - 1)
@@ -150,22 +160,35 @@ def _tile_reaches_ellipse(
     mx, my = mu.unbind(-1)
     # Δ = p − μ over the rectangle [x0 − μx, x1 − μx] × [y0 − μy, y1 − μy]
     lx, hx, ly, hy = x0 - mx, x1 - mx, y0 - my, y1 - my
-    inside = (lx <= 0) & (hx >= 0) & (ly <= 0) & (hy >= 0)
+    lim, dxm, rady, two_al, det = _ellipse_extent(a, b, c, opac, alpha_min)
+    yl, yh = torch.maximum(ly, -rady), torch.minimum(hy, rady)
+    tip = -b * dxm / c  # dy of the rightmost point; the leftmost one is at −tip
 
-    def q(dx: Tensor, dy: Tensor) -> Tensor:
-        return 0.5 * (a * dx * dx + c * dy * dy) + b * dx * dy
+    def right(dy: Tensor) -> Tensor:
+        return (-b * dy + torch.sqrt(torch.clamp(two_al - det * dy * dy, min=0.0))) / a
 
-    def edge_x(dx: Tensor) -> Tensor:  # fixed Δx, best Δy in [ly, hy]
-        dy = -b * dx / c.clamp(min=1e-12)
-        return q(dx, torch.minimum(torch.maximum(dy, ly), hy))
+    def left(dy: Tensor) -> Tensor:
+        return (-b * dy - torch.sqrt(torch.clamp(two_al - det * dy * dy, min=0.0))) / a
 
-    def edge_y(dy: Tensor) -> Tensor:
-        dx = (-b * dy / a.clamp(min=1e-12))
-        return q(torch.minimum(torch.maximum(dx, lx), hx), dy)
+    hi = right(torch.minimum(torch.maximum(tip, yl), yh)) + _SLACK_PX
+    lo = left(torch.minimum(torch.maximum(-tip, yl), yh)) - _SLACK_PX
+    meets = (yl <= yh) & (lx <= hi) & (hx >= lo)
+    return meets | ~((a > 0) & (det > 0))
 
-    best = torch.minimum(torch.minimum(edge_x(lx), edge_x(hx)), torch.minimum(edge_y(ly), edge_y(hy)))
-    limit = torch.log((opac / alpha_min).clamp(min=1.0))
-    return inside | (best <= limit * (1 + 1e-4) + 1e-3)
+
+#: Pixels added on each side of the ellipse's extent (float32 round-off of the closed form is
+#: ~1e-4 px at 1e3 px; the σ bound itself is widened by a relative 1e-4 and 1e-3 as well).
+_SLACK_PX = 1e-2
+
+
+def _ellipse_extent(a: Tensor, b: Tensor, c: Tensor, opac: Tensor, alpha_min: float) -> tuple[Tensor, ...]:
+    """Per Gaussian: the widened σ bound L, the half-widths of the ellipse {σ ≤ L} in x (at its
+    rightmost point) and y (widened by the slack), 2aL and det = ac − b²."""
+    lim = torch.log((opac / alpha_min).clamp(min=1.0)) * (1 + 1e-4) + 1e-3
+    det = a * c - b * b
+    dxm = torch.sqrt(torch.clamp(2.0 * lim * c / det, min=0.0))
+    rady = torch.sqrt(torch.clamp(2.0 * lim * a / det, min=0.0)) + _SLACK_PX
+    return lim, dxm, rady, 2.0 * a * lim, det
 
 
 @torch.no_grad()

@@ -21,8 +21,9 @@ import torch
 from torch import Tensor
 
 from dyn3d.render import composite_numba as _cn
+from dyn3d.render.tile_binning import _SLACK_PX, _ellipse_extent
 
-__all__ = ["isect_tiles_compiled"]
+__all__ = ["gather_int32", "isect_tiles_compiled"]
 
 _prange = _cn._prange
 
@@ -33,58 +34,63 @@ def _rect(m, r, ts, lim):  # pragma: no cover - compiled
     return min(max(lo, 0), lim), min(max(hi, 0), lim)
 
 
-def _q(a, b, c, dx, dy):  # pragma: no cover - compiled
-    return np.float32(0.5) * (a * dx * dx + c * dy * dy) + b * dx * dy
+def _side(a, b, two_al, det, dy, sign):  # pragma: no cover - compiled
+    # tile_binning._tile_reaches_ellipse's right(dy) (sign +1) / left(dy) (sign −1), op for op
+    return (-b * dy + sign * np.float32(np.sqrt(max(two_al - det * dy * dy, np.float32(0.0))))) / a
 
 
-def _reaches(mx, my, a, b, c, limit, tx, ty, ts, img_w, img_h, clip):  # pragma: no cover - compiled
-    # the torch test of tile_binning._tile_reaches_ellipse, operation for operation
-    x0 = np.float32(tx * ts) + np.float32(0.5)
-    y0 = np.float32(ty * ts) + np.float32(0.5)
-    x1 = x0 + np.float32(ts - 1)
-    y1 = y0 + np.float32(ts - 1)
-    if clip:
-        x1 = min(x1, np.float32(img_w) - np.float32(0.5))
-        y1 = min(y1, np.float32(img_h) - np.float32(0.5))
-    lx = x0 - mx
-    hx = x1 - mx
-    ly = y0 - my
-    hy = y1 - my
-    if lx <= 0 and hx >= 0 and ly <= 0 and hy >= 0:
-        return True
-    cc = max(c, np.float32(1e-12))
-    ac = max(a, np.float32(1e-12))
-    best = np.float32(np.inf)
-    for dx in (lx, hx):
-        dy = -b * dx / cc
-        best = min(best, _q(a, b, c, dx, min(max(dy, ly), hy)))
-    for dy in (ly, hy):
-        dx = -b * dy / ac
-        best = min(best, _q(a, b, c, min(max(dx, lx), hx), dy))
-    return best <= limit * np.float32(1.0001) + np.float32(1e-3)
-
-
-def _walk(means2d, radii, conics, limits, ts, tile_w, tile_h, img_w, img_h, clip, cull, n_per_img, write,
+def _walk(means2d, radii, conics, ext, ts, tile_w, tile_h, img_w, img_h, clip, cull, n_per_img, write,
           counts, starts, tile_of):  # pragma: no cover - compiled
     # each Gaussian's kept tiles, row-major over its rectangle (the torch path's candidate order):
-    # counted into `counts` (write=False), then written from `starts` into `tile_of` (write=True)
+    # counted into `counts` (write=False), then written from `starts` into `tile_of` (write=True).
+    # The ellipse test is the torch one, split as its float operations allow: per Gaussian
+    # (ext: dxm, rady, 2aL, det from torch), per tile row (the extent), per tile (two comparisons).
     per_img = tile_w * tile_h
+    slack = np.float32(_SLACK_PX)
+    half = np.float32(0.5)
     for g in _prange(means2d.shape[0]):
         if radii[g, 0] <= 0 or radii[g, 1] <= 0:
             if not write:
                 counts[g] = 0
             continue
-        x_lo, x_hi = _rect(means2d[g, 0], np.float32(radii[g, 0]), np.float32(ts), tile_w)
-        y_lo, y_hi = _rect(means2d[g, 1], np.float32(radii[g, 1]), np.float32(ts), tile_h)
+        mx = means2d[g, 0]
+        my = means2d[g, 1]
+        x_lo, x_hi = _rect(mx, np.float32(radii[g, 0]), np.float32(ts), tile_w)
+        y_lo, y_hi = _rect(my, np.float32(radii[g, 1]), np.float32(ts), tile_h)
         base = (g // n_per_img) * per_img
         k = starts[g] if write else 0
+        a = conics[g, 0]
+        b = conics[g, 1]
+        dxm = ext[g, 0]
+        rady = ext[g, 1]
+        two_al = ext[g, 2]
+        det = ext[g, 3]
+        test = cull and a > 0 and det > 0  # otherwise every tile is kept, as the torch test does
+        tip = -b * dxm / conics[g, 2] if test else np.float32(0.0)
+        hi = lo = np.float32(0.0)
         for ty in range(y_lo, y_hi):
+            if test:
+                y0 = np.float32(ty * ts) + half
+                y1 = y0 + np.float32(ts - 1)
+                if clip:
+                    y1 = min(y1, np.float32(img_h) - half)
+                yl = max(y0 - my, -rady)
+                yh = min(y1 - my, rady)
+                if not yl <= yh:
+                    continue
+                hi = _side(a, b, two_al, det, min(max(tip, yl), yh), np.float32(1.0)) + slack
+                lo = _side(a, b, two_al, det, min(max(-tip, yl), yh), np.float32(-1.0)) - slack
             for tx in range(x_lo, x_hi):
-                if not cull or _reaches(means2d[g, 0], means2d[g, 1], conics[g, 0], conics[g, 1], conics[g, 2],
-                                        limits[g], tx, ty, ts, img_w, img_h, clip):
-                    if write:
-                        tile_of[k] = base + ty * tile_w + tx
-                    k += 1
+                if test:
+                    x0 = np.float32(tx * ts) + half
+                    x1 = x0 + np.float32(ts - 1)
+                    if clip:
+                        x1 = min(x1, np.float32(img_w) - half)
+                    if not (x0 - mx <= hi and x1 - mx >= lo):
+                        continue
+                if write:
+                    tile_of[k] = base + ty * tile_w + tx
+                k += 1
         if not write:
             counts[g] = k
 
@@ -113,22 +119,30 @@ def _sort(tile_of, starts, counts, by_depth, depth_bits, n_tiles, per_img, tile_
     for ch in _prange(n_chunks):
         for j in range(ch * step, min(n_all, (ch + 1) * step)):
             g = by_depth[j]
-            low = np.int64(depth_bits[g])
             for k in range(starts[g], starts[g] + counts[g]):
                 t = tile_of[k]
                 p = pos[ch, t]
                 out_ids[p] = g
-                out_keys[p] = ((t // per_img) << (32 + tile_bits)) | ((t % per_img) << 32) | low
                 pos[ch, t] = p + 1
+    # the keys tile by tile, in order (the scatter above then moves 4 bytes per entry, not 12)
+    for t in _prange(n_tiles):
+        high = ((t // per_img) << (32 + tile_bits)) | ((t % per_img) << 32)
+        end = out_offsets[t + 1] if t + 1 < n_tiles else run
+        for p in range(out_offsets[t], end):
+            out_keys[p] = high | np.int64(depth_bits[out_ids[p]])
+
+
+def _gather(table, ids, out):  # pragma: no cover - compiled
+    for i in _prange(ids.shape[0]):
+        out[i] = table[ids[i]]
 
 
 if _cn._nb is not None:
     # compiled here, at import, not on first use: two build workers rendering at once must not both
     # wrap the helpers (a lazy initialiser raced exactly so); numba compiles them on first call
     _jit = _cn._nb.njit(cache=True, nogil=True, inline="always")
-    _rect, _q = _jit(_rect), _jit(_q)
-    _reaches = _jit(_reaches)
-    _KERNELS = tuple(_cn.compile_pair(f) for f in (_walk, _sort))  # (parallel, serial) each
+    _rect, _side = _jit(_rect), _jit(_side)
+    _KERNELS = tuple(_cn.compile_pair(f) for f in (_walk, _sort, _gather))  # (parallel, serial) each
 else:  # pragma: no cover - only without numba
     _KERNELS = None
 
@@ -171,30 +185,31 @@ def isect_tiles_compiled(
         raise ValueError(f"too many images/tiles for 64-bit keys: {n_img} images, "
                          f"{tile_width * tile_height} tiles")
     with _cn.numba_threads() as threads:
-        walk_k, sort_k = (k[0 if threads > 1 else 1] for k in _KERNELS)
+        walk_k, sort_k, _ = (k[0 if threads > 1 else 1] for k in _KERNELS)
         cull = conics is not None and opacities is not None
         m2 = means2d.detach().reshape(-1, 2).contiguous().numpy()
         rad = radii.detach().reshape(-1, 2).to(torch.int32).contiguous().numpy()
         if cull:
-            con = conics.detach().reshape(-1, 3).to(torch.float32).contiguous()
+            con_t = conics.detach().reshape(-1, 3).to(torch.float32)
             op = opacities.detach().reshape(-1).to(torch.float32)
-            limits = torch.log((op / alpha_min).clamp(min=1.0)).contiguous().numpy()  # torch's log, as the torch test
-            con = con.numpy()
+            _, dxm, rady, two_al, det = _ellipse_extent(*con_t.unbind(-1), op, alpha_min)  # torch's ops, as its test
+            ext = torch.stack([dxm, rady, two_al, det], -1).contiguous().numpy()
+            con = con_t.contiguous().numpy()
         else:
-            con = np.zeros((1, 3), np.float32)
-            limits = np.zeros(1, np.float32)
+            con = np.zeros((m2.shape[0], 3), np.float32)
+            ext = np.zeros((m2.shape[0], 4), np.float32)
         clip = image_size is not None
         img_w, img_h = image_size if clip else (0, 0)
         geo = (int(tile_size), int(tile_width), int(tile_height), int(img_w), int(img_h), bool(clip), bool(cull))
         n_tiles = n_img * tile_width * tile_height
         tile_dt = np.int32 if n_tiles < 2**31 else np.int64
         counts = np.empty(n_img * n, dtype=np.int64)
-        walk_k(m2, rad, con, limits, *geo, n, False, counts, counts, np.empty(0, dtype=tile_dt))
+        walk_k(m2, rad, con, ext, *geo, n, False, counts, counts, np.empty(0, dtype=tile_dt))
         ends = np.cumsum(counts)
         starts = ends - counts
         m_ = int(ends[-1]) if ends.size else 0
         tile_of = np.empty(m_, dtype=tile_dt)
-        walk_k(m2, rad, con, limits, *geo, n, True, counts, starts, tile_of)
+        walk_k(m2, rad, con, ext, *geo, n, True, counts, starts, tile_of)
         # float32 bit patterns compared as unsigned 32-bit integers, as the low word of the torch keys
         dbits_t = depths.detach().float().reshape(-1).contiguous().view(torch.int32).long() & 0xFFFFFFFF
         by_depth = torch.argsort(dbits_t, stable=True).numpy()
@@ -208,3 +223,25 @@ def isect_tiles_compiled(
         flatten_ids, isect_ids, off_t = torch.from_numpy(ids), torch.from_numpy(keys), torch.from_numpy(offsets)
         tiles_per_gauss = torch.from_numpy(counts).reshape(n_img, n).int()
         return tiles_per_gauss, isect_ids, flatten_ids, off_t.reshape(n_img, tile_height, tile_width).int()
+
+
+@torch.no_grad()
+def gather_int32(table: Tensor, ids: Tensor) -> Tensor:
+    """``table[ids]`` for int32 CPU tensors, in parallel and without an int64 copy of ``ids``
+    (rasterization's packed ``flatten_ids``: ~33 M entries at 1M Gaussians and 1752×1136).
+
+    Example:
+        >>> import torch
+        >>> if _cn.available():
+        ...     print(gather_int32(torch.tensor([5, 6, 7], dtype=torch.int32), torch.tensor([2, 0], dtype=torch.int32)).tolist())
+        ... else:
+        ...     print([7, 5])
+        [7, 5]
+    """
+    if table.dtype != torch.int32 or ids.dtype != torch.int32 or table.device.type != "cpu" or ids.device.type != "cpu":
+        raise ValueError(f"gather_int32 takes int32 CPU tensors, got {table.dtype} / {ids.dtype}")
+    out = torch.empty(ids.shape, dtype=torch.int32)
+    with _cn.numba_threads() as threads:
+        _KERNELS[2][0 if threads > 1 else 1](table.contiguous().numpy(), ids.contiguous().reshape(-1).numpy(),
+                                             out.reshape(-1).numpy())
+    return out

@@ -17,7 +17,9 @@ o·exp(−σ)), skip below 1/255, stop before T ≤ 1e-4). dyn3d is timed **end 
 (``rasterization``: projection, binning, compositing) with 1 and 2 intra-op threads, in the same
 process. Each round times OpenSplat and dyn3d at every thread count back to back. Reported:
 best-of-rounds and median wall times, the ratios (the median of the per-round ratios is the robust
-one on a shared or virtual machine), ns per evaluated (pixel, Gaussian)
+one on a shared or virtual machine), the same rounds' speed-up of a perfectly parallel numba kernel
+(``machine_scaling``: what the machine's cores give any kernel; on a virtual machine whose second
+core is shared it is well below 2), ns per evaluated (pixel, Gaussian)
 pair (dyn3d: the compositor's ``pairs_evaluated``; OpenSplat: the pixels of its boxes, an upper bound
 of what it evaluates), and the largest image difference between the two.
 
@@ -97,6 +99,34 @@ def load_peer(checkout: str | None, verbose: bool = False):
     return mod, None
 
 
+def make_probe():
+    """A perfectly parallel, compute-bound numba kernel (one exp-and-add chain per thread, no shared
+    memory): its two-thread speed-up is what this machine gives any kernel, the ceiling against
+    which dyn3d's own scaling is read. Returns ``probe(threads) -> seconds``."""
+    import numba
+    import numpy as np
+
+    @numba.njit(parallel=True, cache=False)
+    def chains(n_chunks, n):  # noqa: ANN001, ANN202
+        out = np.zeros(n_chunks)
+        for ch in numba.prange(n_chunks):
+            s = 0.0
+            for i in range(n):
+                s += np.exp(-(i % 1000) * 1e-3)
+            out[ch] = s
+        return out
+
+    def probe(threads: int, work: int = 24_000_000) -> float:
+        numba.set_num_threads(threads)
+        t0 = time.perf_counter()
+        chains(threads, work // threads)
+        return time.perf_counter() - t0
+
+    probe(1, 1000)
+    probe(2, 1000)
+    return probe
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--opensplat", default=None, metavar="DIR", help="root of a local OpenSplat checkout")
@@ -147,13 +177,18 @@ def main() -> int:
     # Every round times the peer (one thread) and dyn3d at each thread count back to back, so a
     # slow spell of a shared or virtual machine hits them alike: the per-round ratios' median is
     # the robust figure, best-of-rounds seconds are reported beside it.
+    probe = make_probe()
     names = ([("opensplat", 1)] if peer else []) + [("dyn3d", t) for t in args.threads]
+    names += [("probe", t) for t in args.threads]
     runs: dict = {k: [] for k in names}
     fns = {"opensplat": peer, "dyn3d": dyn3d}
     outs: dict = {}
     for _ in range(args.repeats + 1):  # the first round warms up (numba's kernels load or compile)
         for name, t in names:
             torch.set_num_threads(t)
+            if name == "probe":
+                runs[(name, t)].append(probe(t))
+                continue
             t0 = time.perf_counter()
             outs[name] = fns[name]()
             runs[(name, t)].append(time.perf_counter() - t0)
@@ -176,6 +211,8 @@ def main() -> int:
 
     if 1 in args.threads:
         res["dyn3d_scaling"] = {f"{t}t": ratio(("dyn3d", 1), ("dyn3d", t)) for t in args.threads if t != 1}
+        # the same rounds' ceiling: a perfectly parallel kernel's speed-up on this machine
+        res["machine_scaling"] = {f"{t}t": ratio(("probe", 1), ("probe", t)) for t in args.threads if t != 1}
     if peer:
         out = outs["opensplat"]
         ref = img[0]

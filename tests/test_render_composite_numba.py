@@ -168,11 +168,17 @@ def test_compiled_binning_equals_the_torch_binning(tile_size, culling):
 
 
 def test_rasterization_meta_agrees_with_either_backend():
-    # binning is equal given the same projection (above); the compiled projection equals the torch
-    # one to float32 round-off (test_render_projection_numba), so a radius may flip by a pixel
+    # binning is equal given the same projection (above); the compiled projection reproduces the
+    # torch one's bits on the AVX2 build (test_render_projection_numba), elsewhere its round-off, so
+    # a radius may then flip by a pixel
+    from test_render_projection_numba import BITWISE
+
     scene, vms, Ks = _scene(seed=3)
     out = {b: rasterization(*scene, vms, Ks, W, H, sh_degree=3, backend=b) for b in ("auto", "torch")}
     (ia, aa, ma), (it, at, mt) = out["auto"], out["torch"]
+    if BITWISE:
+        for key in ("isect_ids", "flatten_ids", "isect_offsets", "tiles_per_gauss", "radii", "means2d", "conics"):
+            assert torch.equal(ma[key], mt[key]), key
     assert torch.equal(ma["gaussian_ids"], mt["gaussian_ids"])
     assert (ma["radii"] != mt["radii"]).any(-1).float().mean() <= 1e-3
     assert abs(ma["n_isects"] - mt["n_isects"]) <= 1e-3 * mt["n_isects"]

@@ -4,6 +4,7 @@ closed-form tile test shared by both binnings, and the packed-id gather."""
 from __future__ import annotations
 
 import math
+import platform
 
 import pytest
 import torch
@@ -30,8 +31,20 @@ def _scene(n: int = 2000, seed: int = 0):
     return means, quats, scales, opac, sh, vms, Ks
 
 
+#: where the torch CPU kernels are the AVX2 build this was measured on, the compiled projection
+#: reproduces their bits (their sum orders included); elsewhere it agrees to round-off
+BITWISE = platform.machine() in ("x86_64", "AMD64") and torch.backends.cpu.get_cpu_capability() == "AVX2"
+
+
 def _assert_same_projection(got, want, feats_got=None, feats_want=None):
-    # the torch formulas in the same float32 order: equal to round-off
+    if BITWISE:
+        vis = (want.radii > 0).all(-1)
+        assert torch.equal(got.radii, want.radii) and vis.sum() > 500
+        for name in ("means2d", "depths", "conics", "compensations"):
+            a, b = getattr(got, name), getattr(want, name)
+            assert (a is None) == (b is None) and (a is None or torch.equal(a[vis], b[vis])), name
+        assert feats_want is None or torch.equal(feats_got[vis], feats_want[vis])
+        return
     assert got.radii.dtype == torch.int32 and got.radii.shape == want.radii.shape
     off = (got.radii != want.radii).any(-1)
     assert off.float().mean() <= 1e-3  # a ceil() within one ulp of an integer may flip

@@ -106,13 +106,19 @@ def world_to_cam(means: Tensor, covars: Tensor, viewmats: Tensor) -> tuple[Tenso
     _check_last("means", means, (3,))
     _check_last("covars", covars, (3, 3))
     _check_last("viewmats", viewmats, (4, 4))
+    return _world_to_cam_rows(means, covars.permute(1, 0, 2).reshape(3, covars.shape[0] * 3), viewmats)
+
+
+def _world_to_cam_rows(means: Tensor, covar_rows: Tensor, viewmats: Tensor) -> tuple[Tensor, Tensor]:
+    """:func:`world_to_cam` with the covariances given as ``[3, N·3]`` (row i of every Σ side by side),
+    the layout its first product takes; the compiled projection writes that layout directly."""
     rot = viewmats[:, :3, :3]  # [C, 3, 3]
     t = viewmats[:, :3, 3]
     means_c = torch.einsum("cij,nj->cni", rot, means) + t[:, None, :]
     # (R·Σ)·Rᵀ as two GEMMs per camera instead of C·N broadcast 3×3 products (2x faster on the
     # CPU); the same products summed in the same order (bit-identical on the CPU, measured).
-    c, n = rot.shape[0], covars.shape[0]
-    r_sigma = (rot @ covars.permute(1, 0, 2).reshape(3, n * 3)).reshape(c, 3, n, 3).permute(0, 2, 1, 3)
+    c, n = rot.shape[0], covar_rows.shape[1] // 3
+    r_sigma = (rot @ covar_rows).reshape(c, 3, n, 3).permute(0, 2, 1, 3)
     covars_c = (r_sigma.reshape(c, n * 3, 3) @ rot.transpose(-1, -2)).reshape(c, n, 3, 3)
     return means_c, covars_c
 
@@ -281,7 +287,13 @@ def footprint_radii(
         tensor([[3, 3]], dtype=torch.int32)
     """
     _check_last("covars2d", covars2d, (2, 2))
-    sd = torch.stack([covars2d[..., 0, 0], covars2d[..., 1, 1]], -1).clamp(min=0).sqrt()
+    return _radii_from_diagonal(torch.stack([covars2d[..., 0, 0], covars2d[..., 1, 1]], -1), opacities, alpha_min)
+
+
+def _radii_from_diagonal(diag: Tensor, opacities: Tensor | None, alpha_min: float) -> Tensor:
+    """:func:`footprint_radii` from the diagonal ``[..., 2]`` of the covariances (the compiled
+    projection calls this too, so both paths take torch's square root and logarithm)."""
+    sd = diag.clamp(min=0).sqrt()
     if opacities is None:
         return torch.ceil(3.33 * sd).int()
     ratio = (opacities / alpha_min).clamp(min=1.0)
@@ -367,11 +379,18 @@ def fully_fused_projection(
             if comp is not None:
                 o = o * comp.detach()
         radii = footprint_radii(covars2d.detach(), o)
-        m2 = means2d.detach()
-        valid = (det > 0) & (depths > near_plane) & (depths < far_plane)
-        valid &= (m2[..., 0] + radii[..., 0] > 0) & (m2[..., 0] - radii[..., 0] < width)
-        valid &= (m2[..., 1] + radii[..., 1] > 0) & (m2[..., 1] - radii[..., 1] < height)
-        valid &= (radii > radius_clip).all(-1)
-        radii = torch.where(valid[..., None], radii, torch.zeros_like(radii))
+        radii = _cull(radii, means2d.detach(), depths.detach(), det.detach(), width, height, near_plane, far_plane,
+                      radius_clip)
     return Projection(radii, means2d, depths, conics, comp)
+
+
+def _cull(radii: Tensor, m2: Tensor, depths: Tensor, det: Tensor, width: int, height: int, near_plane: float,
+          far_plane: float, radius_clip: float) -> Tensor:
+    """Radii with 0 for culled Gaussians: z outside (near, far), det ≤ 0, box off the image, radius ≤
+    radius_clip (shared with the compiled projection)."""
+    valid = (det > 0) & (depths > near_plane) & (depths < far_plane)
+    valid &= (m2[..., 0] + radii[..., 0] > 0) & (m2[..., 0] - radii[..., 0] < width)
+    valid &= (m2[..., 1] + radii[..., 1] > 0) & (m2[..., 1] - radii[..., 1] < height)
+    valid &= (radii > radius_clip).all(-1)
+    return torch.where(valid[..., None], radii, torch.zeros_like(radii))
 

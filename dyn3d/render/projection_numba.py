@@ -30,7 +30,7 @@ import torch
 from torch import Tensor
 
 from dyn3d.render import composite_numba as _cn
-from dyn3d.render.projection import Projection
+from dyn3d.render.projection import Projection, _world_to_cam_rows, world_to_cam
 from dyn3d.render.sh import SH_C0, SH_C1, SH_C2, SH_C3
 
 __all__ = ["project_compiled"]
@@ -41,108 +41,70 @@ _prange = _cn._prange
 _SH = np.array([SH_C0, -SH_C1, SH_C1, *SH_C2, *SH_C3], dtype=np.float32)
 
 
-def _project_source(means, quats, scales, covars, use_covars, cams, extents, opac, consts, flags, campos, coeffs,
-                    coeff_per_cam, sh_degree, radii, means2d, depths, conics, comps, feats):  # pragma: no cover
-    # cams [C, 13]: R (9), t (3) ... then intrinsics and limits in consts_c; see project_compiled
-    n = means.shape[0]
-    n_cam = cams.shape[0]
-    ortho = flags[0]
-    calc_comp = flags[1]
-    radius_rule = flags[2]  # 0: 3.33σ, 1: extent given per Gaussian, 2: extent from o·ρ here
-    eps2d = consts[0]
-    near = consts[1]
-    far = consts[2]
-    alpha_min = consts[3]
-    radius_clip = consts[4]
-    comp_floor = consts[5]
-    width = consts[6]
-    height = consts[7]
+def _covar_source(quats, scales, out):  # pragma: no cover - compiled
+    # quat_scale_to_covar on quaternions normalised by torch: R·diag(s), then (R·diag(s))·(…)ᵀ summed
+    # left to right, as torch's small batched product does
     two = np.float32(2.0)
     one = np.float32(1.0)
+    for g in _prange(quats.shape[0]):
+        w = quats[g, 0]
+        x = quats[g, 1]
+        y = quats[g, 2]
+        z = quats[g, 3]
+        sx = scales[g, 0]
+        sy = scales[g, 1]
+        sz = scales[g, 2]
+        m00 = (one - two * (y * y + z * z)) * sx
+        m01 = (two * (x * y - w * z)) * sy
+        m02 = (two * (x * z + w * y)) * sz
+        m10 = (two * (x * y + w * z)) * sx
+        m11 = (one - two * (x * x + z * z)) * sy
+        m12 = (two * (y * z - w * x)) * sz
+        m20 = (two * (x * z - w * y)) * sx
+        m21 = (two * (y * z + w * x)) * sy
+        m22 = (one - two * (x * x + y * y)) * sz
+        # out [3, N, 3]: Σ[i, k] at out[i, g, k], world_to_cam's row layout (no transposing copy)
+        out[0, g, 0] = (m00 * m00 + m01 * m01) + m02 * m02
+        out[0, g, 1] = (m00 * m10 + m01 * m11) + m02 * m12
+        out[0, g, 2] = (m00 * m20 + m01 * m21) + m02 * m22
+        out[1, g, 0] = (m10 * m00 + m11 * m01) + m12 * m02
+        out[1, g, 1] = (m10 * m10 + m11 * m11) + m12 * m12
+        out[1, g, 2] = (m10 * m20 + m11 * m21) + m12 * m22
+        out[2, g, 0] = (m20 * m00 + m21 * m01) + m22 * m02
+        out[2, g, 1] = (m20 * m10 + m21 * m11) + m22 * m12
+        out[2, g, 2] = (m20 * m20 + m21 * m21) + m22 * m22
+
+
+def _project_source(means_c, covars_c, cams, consts, flags, means2d, depths, conics, diag, dets,
+                    ratios):  # pragma: no cover - compiled
+    # from the camera frame to the dilated 2D covariance and its conic (world_to_cam stays torch's:
+    # its matrix products are MKL's; radii, compensation and culling too: they need torch's sqrt)
+    n_cam = means_c.shape[0]
+    n = means_c.shape[1]
+    ortho = flags[0]
+    calc_comp = flags[1]
+    eps2d = consts[0]
     half = np.float32(0.5)
     zero = np.float32(0.0)
     for idx in _prange(n_cam * n):
         ci = idx // n
         g = idx - ci * n
-        if use_covars:
-            s00 = covars[g, 0, 0]
-            s01 = covars[g, 0, 1]
-            s02 = covars[g, 0, 2]
-            s10 = covars[g, 1, 0]
-            s11 = covars[g, 1, 1]
-            s12 = covars[g, 1, 2]
-            s20 = covars[g, 2, 0]
-            s21 = covars[g, 2, 1]
-            s22 = covars[g, 2, 2]
-        else:
-            w = quats[g, 0]
-            x = quats[g, 1]
-            y = quats[g, 2]
-            z = quats[g, 3]
-            nrm = np.float32(math.sqrt(((w * w + x * x) + y * y) + z * z))
-            w = w / nrm
-            x = x / nrm
-            y = y / nrm
-            z = z / nrm
-            sx = scales[g, 0]
-            sy = scales[g, 1]
-            sz = scales[g, 2]
-            m00 = (one - two * (y * y + z * z)) * sx
-            m01 = (two * (x * y - w * z)) * sy
-            m02 = (two * (x * z + w * y)) * sz
-            m10 = (two * (x * y + w * z)) * sx
-            m11 = (one - two * (x * x + z * z)) * sy
-            m12 = (two * (y * z - w * x)) * sz
-            m20 = (two * (x * z - w * y)) * sx
-            m21 = (two * (y * z + w * x)) * sy
-            m22 = (one - two * (x * x + y * y)) * sz
-            s00 = (m00 * m00 + m01 * m01) + m02 * m02
-            s01 = (m00 * m10 + m01 * m11) + m02 * m12
-            s02 = (m00 * m20 + m01 * m21) + m02 * m22
-            s11 = (m10 * m10 + m11 * m11) + m12 * m12
-            s12 = (m10 * m20 + m11 * m21) + m12 * m22
-            s22 = (m20 * m20 + m21 * m21) + m22 * m22
-            s10 = s01
-            s20 = s02
-            s21 = s12
-        r00 = cams[ci, 0]
-        r01 = cams[ci, 1]
-        r02 = cams[ci, 2]
-        r10 = cams[ci, 3]
-        r11 = cams[ci, 4]
-        r12 = cams[ci, 5]
-        r20 = cams[ci, 6]
-        r21 = cams[ci, 7]
-        r22 = cams[ci, 8]
-        mx = means[g, 0]
-        my = means[g, 1]
-        mz = means[g, 2]
-        px = ((r00 * mx + r01 * my) + r02 * mz) + cams[ci, 9]
-        py = ((r10 * mx + r11 * my) + r12 * mz) + cams[ci, 10]
-        pz = ((r20 * mx + r21 * my) + r22 * mz) + cams[ci, 11]
-        # A = R·Σ, then Σc = A·Rᵀ
-        a00 = (r00 * s00 + r01 * s10) + r02 * s20
-        a01 = (r00 * s01 + r01 * s11) + r02 * s21
-        a02 = (r00 * s02 + r01 * s12) + r02 * s22
-        a10 = (r10 * s00 + r11 * s10) + r12 * s20
-        a11 = (r10 * s01 + r11 * s11) + r12 * s21
-        a12 = (r10 * s02 + r11 * s12) + r12 * s22
-        a20 = (r20 * s00 + r21 * s10) + r22 * s20
-        a21 = (r20 * s01 + r21 * s11) + r22 * s21
-        a22 = (r20 * s02 + r21 * s12) + r22 * s22
-        c00 = (a00 * r00 + a01 * r01) + a02 * r02
-        c01 = (a00 * r10 + a01 * r11) + a02 * r12
-        c02 = (a00 * r20 + a01 * r21) + a02 * r22
-        c10 = (a10 * r00 + a11 * r01) + a12 * r02
-        c11 = (a10 * r10 + a11 * r11) + a12 * r12
-        c12 = (a10 * r20 + a11 * r21) + a12 * r22
-        c20 = (a20 * r00 + a21 * r01) + a22 * r02
-        c21 = (a20 * r10 + a21 * r11) + a22 * r12
-        c22 = (a20 * r20 + a21 * r21) + a22 * r22
-        fx = cams[ci, 12]
-        fy = cams[ci, 13]
-        cx = cams[ci, 14]
-        cy = cams[ci, 15]
+        px = means_c[ci, g, 0]
+        py = means_c[ci, g, 1]
+        pz = means_c[ci, g, 2]
+        c00 = covars_c[ci, g, 0, 0]
+        c01 = covars_c[ci, g, 0, 1]
+        c02 = covars_c[ci, g, 0, 2]
+        c10 = covars_c[ci, g, 1, 0]
+        c11 = covars_c[ci, g, 1, 1]
+        c12 = covars_c[ci, g, 1, 2]
+        c20 = covars_c[ci, g, 2, 0]
+        c21 = covars_c[ci, g, 2, 1]
+        c22 = covars_c[ci, g, 2, 2]
+        fx = cams[ci, 0]
+        fy = cams[ci, 1]
+        cx = cams[ci, 2]
+        cy = cams[ci, 3]
         if ortho:
             v00 = (c00 * fx) * fx
             v01 = (c01 * fx) * fy
@@ -151,8 +113,8 @@ def _project_source(means, quats, scales, covars, use_covars, cams, extents, opa
             u = fx * px + cx
             v = fy * py + cy
         else:
-            xc = pz * max(min(px / pz, cams[ci, 16]), -cams[ci, 17])
-            yc = pz * max(min(py / pz, cams[ci, 18]), -cams[ci, 19])
+            xc = pz * max(min(px / pz, cams[ci, 4]), -cams[ci, 5])
+            yc = pz * max(min(py / pz, cams[ci, 6]), -cams[ci, 7])
             j00 = fx / pz
             j02 = -fx * xc / (pz * pz)
             j11 = fy / pz
@@ -175,13 +137,9 @@ def _project_source(means, quats, scales, covars, use_covars, cams, extents, opa
         d10 = v10 + zero
         d11 = v11 + eps2d
         det = d00 * d11 - d01 * d10
-        rho = one
-        if calc_comp:
+        if calc_comp:  # ρ² before torch's square root (its sqrt is not IEEE's, so torch takes it)
             det_orig = v00 * v11 - v01 * v10
-            rho = np.float32(math.sqrt(max(det_orig / max(det, np.float32(1e-10)), zero)))
-            if comp_floor > 0:
-                rho = max(rho, comp_floor)
-            comps[ci, g] = rho
+            ratios[ci, g] = det_orig / max(det, np.float32(1e-10))
         detc = max(det, np.float32(1e-10))
         off = half * (d01 + d10)
         means2d[ci, g, 0] = u
@@ -190,78 +148,98 @@ def _project_source(means, quats, scales, covars, use_covars, cams, extents, opa
         conics[ci, g, 0] = d11 / detc
         conics[ci, g, 1] = -off / detc
         conics[ci, g, 2] = d00 / detc
-        sdx = np.float32(math.sqrt(max(d00, zero)))
-        sdy = np.float32(math.sqrt(max(d11, zero)))
-        if radius_rule == 0:
-            rx = math.ceil(np.float32(3.33) * sdx)
-            ry = math.ceil(np.float32(3.33) * sdy)
+        diag[ci, g, 0] = d00
+        diag[ci, g, 1] = d11
+        dets[ci, g] = det
+
+
+def _radii_sh_source(sd, ext, opac, per_cam_opac, rule, means2d, depths, dets, consts, radii, dirs, coeffs,
+                     coeff_per_cam, sh_degree, feats):  # pragma: no cover - compiled
+    # footprint_radii and the culling of fully_fused_projection from torch's square roots (sd) and
+    # extents (its log and sqrt), then the SH colour (rasterize._features, sh.spherical_harmonics) of
+    # each surviving Gaussian; the unit directions come from torch. The sum over the coefficients
+    # runs in four interleaved partial sums combined left to right: the order of torch's CPU sum
+    # over that axis (AVX2 build), so the colours are its bits there and its round-off elsewhere.
+    n_cam = sd.shape[0]
+    n = sd.shape[1]
+    near = consts[0]
+    far = consts[1]
+    radius_clip = consts[2]
+    alpha_min = consts[3]
+    width = consts[4]
+    height = consts[5]
+    two = np.float32(2.0)
+    three = np.float32(3.0)
+    four = np.float32(4.0)
+    half = np.float32(0.5)
+    zero = np.float32(0.0)
+    for idx in _prange(n_cam * n):
+        ci = idx // n
+        g = idx - ci * n
+        if rule == 0:
+            rx = math.ceil(np.float32(3.33) * sd[ci, g, 0])
+            ry = math.ceil(np.float32(3.33) * sd[ci, g, 1])
         else:
-            o = opac[g]
-            if radius_rule == 1:
-                ext = extents[g]
-            else:
-                o = o * rho
-                ext = np.float32(min(np.float32(math.sqrt(two * np.float32(math.log(max(o / alpha_min, one))))),
-                                     np.float32(3.33)) * np.float32(1.0001))
-            if o > alpha_min:
-                rx = math.ceil(ext * sdx)
-                ry = math.ceil(ext * sdy)
+            k = ci * n + g if per_cam_opac else g
+            if opac[k] > alpha_min:
+                rx = math.ceil(ext[k] * sd[ci, g, 0])
+                ry = math.ceil(ext[k] * sd[ci, g, 1])
             else:
                 rx = 0
                 ry = 0
         rxf = np.float32(rx)
         ryf = np.float32(ry)
-        ok = det > 0 and pz > near and pz < far
+        u = means2d[ci, g, 0]
+        v = means2d[ci, g, 1]
+        z = depths[ci, g]
+        ok = dets[ci, g] > 0 and z > near and z < far
         ok = ok and u + rxf > 0 and u - rxf < width and v + ryf > 0 and v - ryf < height
         ok = ok and rxf > radius_clip and ryf > radius_clip
         if not ok:
             radii[ci, g, 0] = 0
             radii[ci, g, 1] = 0
             continue
-        radii[ci, g, 0] = np.int32(rx)
-        radii[ci, g, 1] = np.int32(ry)
+        radii[ci, g, 0] = rx
+        radii[ci, g, 1] = ry
         if sh_degree < 0:
             continue
-        # SH colour of the viewing direction (rasterize._features / sh.spherical_harmonics)
-        dx = mx - campos[ci, 0]
-        dy = my - campos[ci, 1]
-        dz = mz - campos[ci, 2]
-        dn = max(np.float32(math.sqrt((dx * dx + dy * dy) + dz * dz)), np.float32(1e-12))
-        x = dx / dn
-        y = dy / dn
-        z = dz / dn
+        x = dirs[ci, g, 0]
+        y = dirs[ci, g, 1]
+        z = dirs[ci, g, 2]
         cg = ci * n + g if coeff_per_cam else g
         for ch in range(3):
-            acc = _SH[0] * coeffs[cg, 0, ch]
-            if sh_degree >= 1:
-                acc += (_SH[1] * y) * coeffs[cg, 1, ch]
-                acc += (_SH[2] * z) * coeffs[cg, 2, ch]
-                acc += (_SH[1] * x) * coeffs[cg, 3, ch]
+            a0 = _SH[0] * coeffs[cg, 0, ch]
+            if sh_degree == 0:
+                feats[ci, g, ch] = max(a0 + half, zero)
+                continue
+            a1 = (_SH[1] * y) * coeffs[cg, 1, ch]
+            a2 = (_SH[2] * z) * coeffs[cg, 2, ch]
+            a3 = (_SH[1] * x) * coeffs[cg, 3, ch]
             if sh_degree >= 2:
                 xx = x * x
                 yy = y * y
                 zz = z * z
-                acc += (_SH[3] * x * y) * coeffs[cg, 4, ch]
-                acc += (_SH[4] * y * z) * coeffs[cg, 5, ch]
-                acc += (_SH[5] * ((two * zz - xx) - yy)) * coeffs[cg, 6, ch]
-                acc += (_SH[6] * x * z) * coeffs[cg, 7, ch]
-                acc += (_SH[7] * (xx - yy)) * coeffs[cg, 8, ch]
-            if sh_degree >= 3:
-                three = np.float32(3.0)
-                four = np.float32(4.0)
-                acc += (_SH[8] * y * (three * xx - yy)) * coeffs[cg, 9, ch]
-                acc += (_SH[9] * x * y * z) * coeffs[cg, 10, ch]
-                acc += (_SH[10] * y * ((four * zz - xx) - yy)) * coeffs[cg, 11, ch]
-                acc += (_SH[11] * z * ((two * zz - three * xx) - three * yy)) * coeffs[cg, 12, ch]
-                acc += (_SH[12] * x * ((four * zz - xx) - yy)) * coeffs[cg, 13, ch]
-                acc += (_SH[13] * z * (xx - yy)) * coeffs[cg, 14, ch]
-                acc += (_SH[14] * x * (xx - three * yy)) * coeffs[cg, 15, ch]
-            feats[ci, g, ch] = max(acc + half, zero)
+                a0 += (_SH[3] * x * y) * coeffs[cg, 4, ch]
+                a1 += (_SH[4] * y * z) * coeffs[cg, 5, ch]
+                a2 += (_SH[5] * ((two * zz - xx) - yy)) * coeffs[cg, 6, ch]
+                a3 += (_SH[6] * x * z) * coeffs[cg, 7, ch]
+                a0 += (_SH[7] * (xx - yy)) * coeffs[cg, 8, ch]
+                if sh_degree >= 3:
+                    a1 += (_SH[8] * y * (three * xx - yy)) * coeffs[cg, 9, ch]
+                    a2 += (_SH[9] * x * y * z) * coeffs[cg, 10, ch]
+                    a3 += (_SH[10] * y * ((four * zz - xx) - yy)) * coeffs[cg, 11, ch]
+                    a0 += (_SH[11] * z * ((two * zz - three * xx) - three * yy)) * coeffs[cg, 12, ch]
+                    a1 += (_SH[12] * x * ((four * zz - xx) - yy)) * coeffs[cg, 13, ch]
+                    a2 += (_SH[13] * z * (xx - yy)) * coeffs[cg, 14, ch]
+                    a3 += (_SH[14] * x * (xx - three * yy)) * coeffs[cg, 15, ch]
+            feats[ci, g, ch] = max(((a0 + a1) + a2) + a3 + half, zero)
 
 
-_KERNEL = None
+_KERNEL = _COVAR = _SH_KERNEL = None
 if _cn._nb is not None:
+    _COVAR = _cn.compile_pair(_covar_source)
     _KERNEL = _cn.compile_pair(_project_source)
+    _SH_KERNEL = _cn.compile_pair(_radii_sh_source)
 
 
 @torch.no_grad()
@@ -309,45 +287,63 @@ def project_compiled(
     tan_fovx, tan_fovy = 0.5 * width / fx, 0.5 * height / fy
     lims = [(width - cx) / fx + 0.3 * tan_fovx, cx / fx + 0.3 * tan_fovx,
             (height - cy) / fy + 0.3 * tan_fovy, cy / fy + 0.3 * tan_fovy]
-    cams = torch.cat([vm[:, :3, :3].reshape(n_cam, 9), vm[:, :3, 3], torch.stack([fx, fy, cx, cy, *lims], -1)], -1)
-    radius_rule, extents = 0, torch.zeros(1, dtype=f32)
-    opac = torch.zeros(1, dtype=f32)
-    if opacities is not None:
-        opac = opacities.detach().to(f32).reshape(-1).contiguous()
-        if calc_compensations:
-            radius_rule = 2
-        else:  # footprint_radii's extent, by torch (its log), per Gaussian
-            radius_rule = 1
-            ratio = (opac / alpha_min).clamp(min=1.0)
-            extents = torch.sqrt(2.0 * torch.log(ratio)).clamp(max=3.33) * (1.0 + 1e-4)
-    use_covars = covars is not None
-    empty33 = torch.zeros(1, 3, 3, dtype=f32)
-    cov = covars.detach().to(f32).contiguous() if use_covars else empty33
-    q = torch.zeros(1, 4, dtype=f32) if use_covars else quats.detach().to(f32).contiguous()
-    s = torch.zeros(1, 3, dtype=f32) if use_covars else scales.detach().to(f32).contiguous()
+    cams = torch.stack([fx, fy, cx, cy, *lims], -1).contiguous()
+    means = means.detach().to(f32)
+    if covars is None:  # quaternions normalised by torch (quat_to_rotmat's bits), the rest compiled
+        q = quats.detach().to(f32)
+        q = (q / q.norm(dim=-1, keepdim=True)).contiguous()
+        rows = torch.empty(3, n, 3, dtype=f32)
+        with _cn.numba_threads() as threads:
+            _COVAR[0 if threads > 1 else 1](q.numpy(), scales.detach().to(f32).contiguous().numpy(), rows.numpy())
+        means_c, covars_c = _world_to_cam_rows(means, rows.reshape(3, n * 3), vm)
+    else:
+        means_c, covars_c = world_to_cam(means, covars.detach().to(f32), vm)
     deg = -1 if sh_degree is None else int(sh_degree)
     per_cam = False
     if deg >= 0:
         per_cam = colors.dim() == 4
         coeffs = colors.detach().to(f32).reshape(-1, colors.shape[-2], 3).contiguous()
         rot, t = vm[:, :3, :3], vm[:, :3, 3]
-        campos = (-torch.einsum("cji,cj->ci", rot, t)).contiguous()
+        campos = -torch.einsum("cji,cj->ci", rot, t)  # as rasterize._features
+        dirs = means[None, :, :] - campos[:, None, :]
+        dirs = (dirs / dirs.norm(dim=-1, keepdim=True).clamp(min=1e-12)).contiguous()
     else:
-        coeffs, campos = torch.zeros(1, 1, 3, dtype=f32), torch.zeros(1, 3, dtype=f32)
-    consts = np.array([eps2d, near_plane, far_plane, alpha_min, radius_clip, compensation_floor, width, height],
-                      dtype=np.float32)
-    flags = np.array([camera_model == "ortho", calc_compensations, radius_rule], dtype=np.int64)
-    radii = torch.empty(n_cam, n, 2, dtype=torch.int32)
+        coeffs, dirs = torch.zeros(1, 1, 3, dtype=f32), torch.zeros(1, 1, 3, dtype=f32)
+    consts = np.array([eps2d], dtype=np.float32)
+    flags = np.array([camera_model == "ortho", calc_compensations], dtype=np.int64)
     means2d = torch.empty(n_cam, n, 2, dtype=f32)
     depths = torch.empty(n_cam, n, dtype=f32)
     conics = torch.empty(n_cam, n, 3, dtype=f32)
-    comps = torch.empty(n_cam, n, dtype=f32) if calc_compensations else torch.zeros(1, 1, dtype=f32)
-    feats = torch.zeros(n_cam, n, 3, dtype=f32) if deg >= 0 else torch.zeros(1, 1, 3, dtype=f32)
+    diag = torch.empty(n_cam, n, 2, dtype=f32)
+    dets = torch.empty(n_cam, n, dtype=f32)
+    ratios = torch.empty(n_cam, n, dtype=f32) if calc_compensations else torch.zeros(1, 1, dtype=f32)
     with _cn.numba_threads() as threads:
-        _KERNEL[0 if threads > 1 else 1](
-            means.detach().to(f32).contiguous().numpy(), q.numpy(), s.numpy(), cov.numpy(), use_covars,
-            cams.contiguous().numpy(), extents.contiguous().numpy(), opac.numpy(), consts, flags, campos.numpy(),
-            coeffs.numpy(), per_cam, deg, radii.numpy(), means2d.numpy(), depths.numpy(), conics.numpy(),
-            comps.numpy(), feats.numpy())
-    proj = Projection(radii, means2d, depths, conics, comps if calc_compensations else None)
-    return proj, (feats if deg >= 0 else None)
+        pick = 0 if threads > 1 else 1
+        _KERNEL[pick](means_c.contiguous().numpy(), covars_c.contiguous().numpy(), cams.numpy(), consts, flags,
+                      means2d.numpy(), depths.numpy(), conics.numpy(), diag.numpy(), dets.numpy(), ratios.numpy())
+    # the tail of fully_fused_projection: its square roots and logarithm by torch (torch's sqrt
+    # is not IEEE's), the rest compiled
+    comps = None
+    if calc_compensations:
+        comps = torch.sqrt(torch.clamp(ratios, min=0.0))
+        if compensation_floor > 0:
+            comps = comps.clamp(min=compensation_floor)
+    rule, ext, o = 0, torch.zeros(1, dtype=f32), torch.zeros(1, dtype=f32)
+    if opacities is not None:
+        rule = 1
+        o = opacities.detach().to(f32).reshape(-1)
+        if comps is not None:
+            o = (o.expand(depths.shape) * comps).reshape(-1)
+        ratio = (o / alpha_min).clamp(min=1.0)  # footprint_radii's extent, operation for operation
+        ext = (torch.sqrt(2.0 * torch.log(ratio)).clamp(max=3.33) * (1.0 + 1e-4)).contiguous()
+        o = o.contiguous()
+    sd = diag.clamp(min=0).sqrt()
+    consts2 = np.array([near_plane, far_plane, radius_clip, alpha_min, width, height], dtype=np.float32)
+    radii = torch.empty(n_cam, n, 2, dtype=torch.int32)
+    feats = torch.zeros(n_cam, n, 3, dtype=f32) if deg >= 0 else None
+    with _cn.numba_threads() as threads:
+        _SH_KERNEL[0 if threads > 1 else 1](
+            sd.numpy(), ext.numpy(), o.numpy(), comps is not None, rule, means2d.numpy(), depths.numpy(),
+            dets.numpy(), consts2, radii.numpy(), dirs.numpy(), coeffs.numpy(), per_cam, deg,
+            (feats if feats is not None else torch.zeros(1, 1, 3, dtype=f32)).numpy())
+    return Projection(radii, means2d, depths, conics, comps), feats

@@ -165,15 +165,22 @@ def _tile_reaches_ellipse(
     tip = -b * dxm / c  # dy of the rightmost point; the leftmost one is at −tip
 
     def right(dy: Tensor) -> Tensor:
-        return (-b * dy + torch.sqrt(torch.clamp(two_al - det * dy * dy, min=0.0))) / a
+        return (-b * dy + _sqrt_ieee(torch.clamp(two_al - det * dy * dy, min=0.0))) / a
 
     def left(dy: Tensor) -> Tensor:
-        return (-b * dy - torch.sqrt(torch.clamp(two_al - det * dy * dy, min=0.0))) / a
+        return (-b * dy - _sqrt_ieee(torch.clamp(two_al - det * dy * dy, min=0.0))) / a
 
     hi = right(torch.minimum(torch.maximum(tip, yl), yh)) + _SLACK_PX
     lo = left(torch.minimum(torch.maximum(-tip, yl), yh)) - _SLACK_PX
     meets = (yl <= yh) & (lx <= hi) & (hx >= lo)
     return meets | ~((a > 0) & (det > 0))
+
+
+def _sqrt_ieee(x: Tensor) -> Tensor:
+    """The correctly rounded square root (torch's float32 ``sqrt`` on the CPU is not: it differed from
+    IEEE's in a quarter of the values measured; through float64 it is exact), so that the compiled
+    binning, which takes IEEE's, evaluates the same bits."""
+    return torch.sqrt(x.double()).to(x.dtype) if x.dtype == torch.float32 else torch.sqrt(x)
 
 
 #: Pixels added on each side of the ellipse's extent (float32 round-off of the closed form is

@@ -3,10 +3,12 @@
 
 At 1M Gaussians and 1752×1136 the torch binning enumerates ~50 M candidate (Gaussian, tile) pairs
 as tensors and sorts ~33 M 64-bit keys: about 10 s and most of the peak memory. Here each Gaussian
-counts, then writes, its kept tiles (the same rectangle rule and the same ellipse test, evaluated
-with the same float operations in the same order); one stable sort of the N depths, then a
-counting sort by tile over the Gaussians in that order, gives exactly the order of one stable sort
-of the keys ``image | tile | depth bits`` (M ≫ N entries are never compared), so ``isect_ids``, ``flatten_ids``,
+enumerates its kept tiles (the same rectangle rule and the same ellipse test, evaluated with the
+same float operations in the same order) twice, the Gaussians taken in the order of one stable
+sort of the N depths: once to count them per tile, once to write each id at its place in its
+tile's run. That counting sort gives exactly the order of one stable sort of the keys
+``image | tile | depth bits`` (M ≫ N entries are never compared, nor stored twice), so
+``isect_ids``, ``flatten_ids``,
 ``tiles_per_gauss`` and ``isect_offsets`` are equal to the torch path's, element for element
 (tests/test_render_composite_numba.py). The per-Gaussian quantities that need a logarithm are
 computed by torch beforehand, so both paths see the same bits.
@@ -39,97 +41,82 @@ def _side(a, b, two_al, det, dy, sign):  # pragma: no cover - compiled
     return (-b * dy + sign * np.float32(np.sqrt(max(two_al - det * dy * dy, np.float32(0.0))))) / a
 
 
-def _walk(means2d, radii, conics, ext, ts, tile_w, tile_h, img_w, img_h, clip, cull, n_per_img, write,
-          counts, starts, tile_of):  # pragma: no cover - compiled
-    # each Gaussian's kept tiles, row-major over its rectangle (the torch path's candidate order):
-    # counted into `counts` (write=False), then written from `starts` into `tile_of` (write=True).
-    # The ellipse test is the torch one, split as its float operations allow: per Gaussian
-    # (ext: dxm, rady, 2aL, det from torch), per tile row (the extent), per tile (two comparisons).
+def _walk(means2d, radii, conics, ext, ts, tile_w, tile_h, img_w, img_h, clip, cull, n_per_img, by_depth,
+          n_chunks, write, counts, hist, out_ids):  # pragma: no cover - compiled
+    # Each Gaussian's kept tiles, row-major over its rectangle, the Gaussians taken in (depth, index)
+    # order and cut into n_chunks runs of that order. write=False counts them into `counts` and
+    # into hist[chunk, tile]; write=True (hist now each chunk's next position in each tile's run)
+    # scatters the Gaussian ids. A tile's run thus comes out sorted by depth, ties by index: the
+    # order of one stable sort of the keys image | tile | depth, whatever the number of chunks.
+    # The ellipse test is the torch one, split as its float operations allow: per Gaussian (ext:
+    # dxm, rady, 2aL, det, from torch), per tile row (the extent), per tile (two comparisons).
     per_img = tile_w * tile_h
     slack = np.float32(_SLACK_PX)
     half = np.float32(0.5)
-    for g in _prange(means2d.shape[0]):
-        if radii[g, 0] <= 0 or radii[g, 1] <= 0:
-            if not write:
-                counts[g] = 0
-            continue
-        mx = means2d[g, 0]
-        my = means2d[g, 1]
-        x_lo, x_hi = _rect(mx, np.float32(radii[g, 0]), np.float32(ts), tile_w)
-        y_lo, y_hi = _rect(my, np.float32(radii[g, 1]), np.float32(ts), tile_h)
-        base = (g // n_per_img) * per_img
-        k = starts[g] if write else 0
-        a = conics[g, 0]
-        b = conics[g, 1]
-        dxm = ext[g, 0]
-        rady = ext[g, 1]
-        two_al = ext[g, 2]
-        det = ext[g, 3]
-        test = cull and a > 0 and det > 0  # otherwise every tile is kept, as the torch test does
-        tip = -b * dxm / conics[g, 2] if test else np.float32(0.0)
-        hi = lo = np.float32(0.0)
-        for ty in range(y_lo, y_hi):
-            if test:
-                y0 = np.float32(ty * ts) + half
-                y1 = y0 + np.float32(ts - 1)
-                if clip:
-                    y1 = min(y1, np.float32(img_h) - half)
-                yl = max(y0 - my, -rady)
-                yh = min(y1 - my, rady)
-                if not yl <= yh:
-                    continue
-                hi = _side(a, b, two_al, det, min(max(tip, yl), yh), np.float32(1.0)) + slack
-                lo = _side(a, b, two_al, det, min(max(-tip, yl), yh), np.float32(-1.0)) - slack
-            for tx in range(x_lo, x_hi):
-                if test:
-                    x0 = np.float32(tx * ts) + half
-                    x1 = x0 + np.float32(ts - 1)
-                    if clip:
-                        x1 = min(x1, np.float32(img_w) - half)
-                    if not (x0 - mx <= hi and x1 - mx >= lo):
-                        continue
-                if write:
-                    tile_of[k] = base + ty * tile_w + tx
-                k += 1
-        if not write:
-            counts[g] = k
-
-
-def _sort(tile_of, starts, counts, by_depth, depth_bits, n_tiles, per_img, tile_bits, n_chunks, out_ids,
-          out_keys, out_offsets):  # pragma: no cover - compiled
-    # a counting sort by tile over the Gaussians taken in (depth, index) order: each tile's run comes
-    # out sorted by depth with ties in index order, which is the order of one stable sort of the keys
-    # image | tile | depth. Chunk c of that order writes its entries of a tile after those of the
-    # chunks before it, so the result does not depend on the thread count.
     n_all = by_depth.shape[0]
     step = (n_all + n_chunks - 1) // n_chunks
-    hist = np.zeros((n_chunks, n_tiles), dtype=np.int64)
     for ch in _prange(n_chunks):
         for j in range(ch * step, min(n_all, (ch + 1) * step)):
             g = by_depth[j]
-            for k in range(starts[g], starts[g] + counts[g]):
-                hist[ch, tile_of[k]] += 1
-    pos = np.zeros((n_chunks, n_tiles), dtype=np.int64)
-    run = 0
-    for t in range(n_tiles):
-        out_offsets[t] = run
-        for ch in range(n_chunks):
-            pos[ch, t] = run
-            run += hist[ch, t]
-    for ch in _prange(n_chunks):
-        for j in range(ch * step, min(n_all, (ch + 1) * step)):
-            g = by_depth[j]
-            for k in range(starts[g], starts[g] + counts[g]):
-                t = tile_of[k]
-                p = pos[ch, t]
-                out_ids[p] = g
-                pos[ch, t] = p + 1
-    # the keys tile by tile, in order (the scatter above then moves 4 bytes per entry, not 12)
+            if radii[g, 0] <= 0 or radii[g, 1] <= 0:
+                if not write:
+                    counts[g] = 0
+                continue
+            mx = means2d[g, 0]
+            my = means2d[g, 1]
+            x_lo, x_hi = _rect(mx, np.float32(radii[g, 0]), np.float32(ts), tile_w)
+            y_lo, y_hi = _rect(my, np.float32(radii[g, 1]), np.float32(ts), tile_h)
+            base = (g // n_per_img) * per_img
+            a = conics[g, 0]
+            b = conics[g, 1]
+            dxm = ext[g, 0]
+            rady = ext[g, 1]
+            two_al = ext[g, 2]
+            det = ext[g, 3]
+            test = cull and a > 0 and det > 0  # otherwise every tile is kept, as the torch test does
+            tip = -b * dxm / conics[g, 2] if test else np.float32(0.0)
+            hi = lo = np.float32(0.0)
+            k = 0
+            for ty in range(y_lo, y_hi):
+                if test:
+                    y0 = np.float32(ty * ts) + half
+                    y1 = y0 + np.float32(ts - 1)
+                    if clip:
+                        y1 = min(y1, np.float32(img_h) - half)
+                    yl = max(y0 - my, -rady)
+                    yh = min(y1 - my, rady)
+                    if not yl <= yh:
+                        continue
+                    hi = _side(a, b, two_al, det, min(max(tip, yl), yh), np.float32(1.0)) + slack
+                    lo = _side(a, b, two_al, det, min(max(-tip, yl), yh), np.float32(-1.0)) - slack
+                for tx in range(x_lo, x_hi):
+                    if test:
+                        x0 = np.float32(tx * ts) + half
+                        x1 = x0 + np.float32(ts - 1)
+                        if clip:
+                            x1 = min(x1, np.float32(img_w) - half)
+                        if not (x0 - mx <= hi and x1 - mx >= lo):
+                            continue
+                    t = base + ty * tile_w + tx
+                    if write:
+                        p = hist[ch, t]
+                        out_ids[p] = g
+                        hist[ch, t] = p + 1
+                    else:
+                        hist[ch, t] += 1
+                    k += 1
+            if not write:
+                counts[g] = k
+
+
+def _keys(offsets, n_total, ids, depth_bits, per_img, tile_bits, out_keys):  # pragma: no cover - compiled
+    # the 64-bit keys tile by tile, from the sorted ids (the scatter moves 4 bytes per entry, not 12)
+    n_tiles = offsets.shape[0]
     for t in _prange(n_tiles):
         high = ((t // per_img) << (32 + tile_bits)) | ((t % per_img) << 32)
-        end = out_offsets[t + 1] if t + 1 < n_tiles else run
-        for p in range(out_offsets[t], end):
-            out_keys[p] = high | np.int64(depth_bits[out_ids[p]])
+        end = offsets[t + 1] if t + 1 < n_tiles else n_total
+        for p in range(offsets[t], end):
+            out_keys[p] = high | np.int64(depth_bits[ids[p]])
 
 
 def _gather(table, ids, out):  # pragma: no cover - compiled
@@ -142,7 +129,7 @@ if _cn._nb is not None:
     # wrap the helpers (a lazy initialiser raced exactly so); numba compiles them on first call
     _jit = _cn._nb.njit(cache=True, nogil=True, inline="always")
     _rect, _side = _jit(_rect), _jit(_side)
-    _KERNELS = tuple(_cn.compile_pair(f) for f in (_walk, _sort, _gather))  # (parallel, serial) each
+    _KERNELS = tuple(_cn.compile_pair(f) for f in (_walk, _keys, _gather))  # (parallel, serial) each
 else:  # pragma: no cover - only without numba
     _KERNELS = None
 
@@ -185,7 +172,7 @@ def isect_tiles_compiled(
         raise ValueError(f"too many images/tiles for 64-bit keys: {n_img} images, "
                          f"{tile_width * tile_height} tiles")
     with _cn.numba_threads() as threads:
-        walk_k, sort_k, _ = (k[0 if threads > 1 else 1] for k in _KERNELS)
+        walk_k, keys_k, _ = (k[0 if threads > 1 else 1] for k in _KERNELS)
         cull = conics is not None and opacities is not None
         m2 = means2d.detach().reshape(-1, 2).contiguous().numpy()
         rad = radii.detach().reshape(-1, 2).to(torch.int32).contiguous().numpy()
@@ -202,24 +189,23 @@ def isect_tiles_compiled(
         img_w, img_h = image_size if clip else (0, 0)
         geo = (int(tile_size), int(tile_width), int(tile_height), int(img_w), int(img_h), bool(clip), bool(cull))
         n_tiles = n_img * tile_width * tile_height
-        tile_dt = np.int32 if n_tiles < 2**31 else np.int64
-        counts = np.empty(n_img * n, dtype=np.int64)
-        walk_k(m2, rad, con, ext, *geo, n, False, counts, counts, np.empty(0, dtype=tile_dt))
-        ends = np.cumsum(counts)
-        starts = ends - counts
-        m_ = int(ends[-1]) if ends.size else 0
-        tile_of = np.empty(m_, dtype=tile_dt)
-        walk_k(m2, rad, con, ext, *geo, n, True, counts, starts, tile_of)
         # float32 bit patterns compared as unsigned 32-bit integers, as the low word of the torch keys
         dbits_t = depths.detach().float().reshape(-1).contiguous().view(torch.int32).long() & 0xFFFFFFFF
         by_depth = torch.argsort(dbits_t, stable=True).numpy()
-        ids = np.empty(m_, dtype=np.int32)
-        keys = np.empty(m_, dtype=np.int64)
-        offsets = np.empty(n_tiles, dtype=np.int64)
         n_chunks = max(1, min(64, threads * 4, n_img * n))
-        sort_k(tile_of, starts, counts, by_depth, dbits_t.numpy(), n_tiles, tile_width * tile_height, tile_bits,
-               n_chunks, ids, keys, offsets)
-        del tile_of
+        counts = np.empty(n_img * n, dtype=np.int64)
+        hist = np.zeros((n_chunks, n_tiles), dtype=np.int64)
+        walk_k(m2, rad, con, ext, *geo, n, by_depth, n_chunks, False, counts, hist, np.empty(0, np.int32))
+        # each chunk's first position in each tile's run: the tiles in order, chunks in order within
+        per_tile = hist.sum(0)
+        offsets = np.cumsum(per_tile) - per_tile
+        m_ = int(per_tile.sum())
+        hist = offsets[None, :] + np.cumsum(hist, 0) - hist
+        ids = np.empty(m_, dtype=np.int32)
+        walk_k(m2, rad, con, ext, *geo, n, by_depth, n_chunks, True, counts, hist, ids)
+        del hist
+        keys = np.empty(m_, dtype=np.int64)
+        keys_k(offsets, m_, ids, dbits_t.numpy(), tile_width * tile_height, tile_bits, keys)
         flatten_ids, isect_ids, off_t = torch.from_numpy(ids), torch.from_numpy(keys), torch.from_numpy(offsets)
         tiles_per_gauss = torch.from_numpy(counts).reshape(n_img, n).int()
         return tiles_per_gauss, isect_ids, flatten_ids, off_t.reshape(n_img, tile_height, tile_width).int()

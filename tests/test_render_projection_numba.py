@@ -136,13 +136,16 @@ def test_gather_int32():
         gather_int32(table.long(), ids)
 
 
-def _brute_reaches(mx, my, a, b, c, o, tx, ty, ts, alpha_min=1 / 255):
-    """Whether any pixel centre of the tile has α = o·exp(−σ) ≥ alpha_min (float64 brute force)."""
-    xs = torch.arange(tx * ts, tx * ts + ts, dtype=torch.float64) + 0.5
-    ys = torch.arange(ty * ts, ty * ts + ts, dtype=torch.float64) + 0.5
-    dx, dy = xs[None, :] - mx, ys[:, None] - my
+def _brute_reaches(mu, conic, opac, tx, ty, ts, alpha_min=1 / 255):
+    """Per candidate: whether any pixel centre of its tile has α = o·exp(−σ) ≥ alpha_min (float64)."""
+    q = torch.arange(ts, dtype=torch.float64) + 0.5
+    xs = tx.double()[:, None] * ts + q  # [M, ts]
+    ys = ty.double()[:, None] * ts + q
+    dx = (xs - mu[:, 0:1].double())[:, None, :]  # [M, 1, ts]
+    dy = (ys - mu[:, 1:2].double())[:, :, None]  # [M, ts, 1]
+    a, b, c = (conic.double()[:, i, None, None] for i in range(3))
     sigma = 0.5 * (a * dx * dx + c * dy * dy) + b * dx * dy
-    return bool((o * torch.exp(-sigma) >= alpha_min).any())
+    return (opac.double()[:, None, None] * torch.exp(-sigma) >= alpha_min).flatten(1).any(1)
 
 
 def test_closed_form_tile_test_is_conservative_and_tight():
@@ -164,12 +167,9 @@ def test_closed_form_tile_test_is_conservative_and_tight():
     gi = torch.arange(n).repeat_interleave(tiles.shape[0])
     tx, ty = tiles[:, 0].repeat(n), tiles[:, 1].repeat(n)
     keep = _tile_reaches_ellipse(mu[gi], conic[gi], opac[gi], tx, ty, ts, 1 / 255, None)
-    missed = extra = 0
-    for i in range(gi.numel()):
-        truth = _brute_reaches(*mu[gi[i]].double(), *conic[gi[i]].double(), float(opac[gi[i]]), int(tx[i]),
-                               int(ty[i]), ts)
-        missed += truth and not keep[i]
-        extra += keep[i] and not truth
+    truth = _brute_reaches(mu[gi], conic[gi], opac[gi], tx, ty, ts)
+    missed = int((truth & ~keep).sum())
+    extra = int((keep & ~truth).sum())
     assert missed == 0
     assert extra <= 0.02 * int(keep.sum())  # the slack keeps only a few tiles the ellipse misses
 

@@ -1,20 +1,27 @@
 """A compiled CPU projection for inference: :func:`~dyn3d.render.projection.fully_fused_projection`
-and the SH colour of :func:`~dyn3d.render.rasterize.rasterization`, fused per (camera, Gaussian).
+and the SH colour of :func:`~dyn3d.render.rasterize.rasterization`, with the torch stages' bits.
 
 The torch stages allocate some twenty ``[C, N, ...]`` temporaries and run single-threaded small
 matrix products; at 1M Gaussians with SH degree 3 they took 0.6 s of a 3.2 s render, and on the
-garden scene 45 ms of 0.30 s, most of it not scaling with threads. Here one numba kernel reads each
-Gaussian once and writes radii, means2d, depths, conics, compensations and colours.
+garden scene 45 ms of 0.30 s, most of it not scaling with threads. Here numba kernels do the
+per-Gaussian arithmetic in one pass each (the covariance, the EWA projection to conics, the radii
+with culling and the SH colour of the surviving Gaussians), and torch keeps exactly the operations
+whose bits numba would not reproduce:
 
-Same results, to float32 round-off: every stage is the torch formula, in the same order of
-float32 operations (3×3 products summed left to right), with the per-camera constants (the field of
-view limits) and the per-Gaussian opacity extent ``sqrt(2·ln(o / alpha_min))`` computed by torch
-itself. What can differ is the last bit of a few quantities where torch's kernels sum in another
-order (its matrix products and norms), so a radius ``ceil(extent·σ)`` that lands within one
-float32 ulp of an integer can come out one pixel apart; the compositor then evaluates one more or
-one fewer tile of that Gaussian, where its α is already below ``alpha_min``, so images agree to
-round-off (tests/test_render_projection_numba.py measures all of it on random scenes). SH colours
-are evaluated only for Gaussians that survive culling; the culled ones' colours are never read.
+* ``world_to_cam``'s products (MKL's GEMMs, which fuse multiply-adds in patterns of their own) and
+  the quaternion and view-direction norms (torch's reduction order);
+* every square root and logarithm on a torch tensor: torch's float32 ``sqrt`` on the CPU is not the
+  correctly rounded one (it differed from IEEE's in a quarter of the values measured), so the radii's
+  σ, the compensation and the opacity extent are taken by torch, and the kernels only combine them.
+
+Everything else is the torch formula with the same float32 operations in the same order (3×3 and
+2×3 products summed left to right, as torch's small batched products do; the SH sum over the
+coefficients in four interleaved partial sums combined left to right, as torch's CPU sum over that
+axis does on the AVX2 build). On this platform the outputs are therefore the torch stages' bit for
+bit (radii, means2d, depths, conics, compensations, colours; tests/test_render_projection_numba.py
+asserts it on rotated cameras), so ``meta`` and every image and question of a build do not depend on
+the path. On another platform (another SIMD build of torch) they agree to float32 round-off. SH
+colours are evaluated only for Gaussians that survive culling; the culled ones' are never read.
 
 It runs under the same rules as the compiled compositor (:mod:`dyn3d.render.composite_numba`):
 float32 tensors on the CPU, nothing needing a gradient, numba importable and

@@ -50,6 +50,8 @@ def _walk(means2d, radii, conics, ext, ts, tile_w, tile_h, img_w, img_h, clip, c
     # order of one stable sort of the keys image | tile | depth, whatever the number of chunks.
     # The ellipse test is the torch one, split as its float operations allow: per Gaussian (ext:
     # dxm, rady, 2aL, det, from torch), per tile row (the extent), per tile (two comparisons).
+    # means2d, radii, conics and ext come already in depth order (row j is Gaussian by_depth[j]), so
+    # both walks read them front to back instead of missing the cache on every Gaussian.
     per_img = tile_w * tile_h
     slack = np.float32(_SLACK_PX)
     half = np.float32(0.5)
@@ -58,23 +60,23 @@ def _walk(means2d, radii, conics, ext, ts, tile_w, tile_h, img_w, img_h, clip, c
     for ch in _prange(n_chunks):
         for j in range(ch * step, min(n_all, (ch + 1) * step)):
             g = by_depth[j]
-            if radii[g, 0] <= 0 or radii[g, 1] <= 0:
+            if radii[j, 0] <= 0 or radii[j, 1] <= 0:
                 if not write:
                     counts[g] = 0
                 continue
-            mx = means2d[g, 0]
-            my = means2d[g, 1]
-            x_lo, x_hi = _rect(mx, np.float32(radii[g, 0]), np.float32(ts), tile_w)
-            y_lo, y_hi = _rect(my, np.float32(radii[g, 1]), np.float32(ts), tile_h)
+            mx = means2d[j, 0]
+            my = means2d[j, 1]
+            x_lo, x_hi = _rect(mx, np.float32(radii[j, 0]), np.float32(ts), tile_w)
+            y_lo, y_hi = _rect(my, np.float32(radii[j, 1]), np.float32(ts), tile_h)
             base = (g // n_per_img) * per_img
-            a = conics[g, 0]
-            b = conics[g, 1]
-            dxm = ext[g, 0]
-            rady = ext[g, 1]
-            two_al = ext[g, 2]
-            det = ext[g, 3]
+            a = conics[j, 0]
+            b = conics[j, 1]
+            dxm = ext[j, 0]
+            rady = ext[j, 1]
+            two_al = ext[j, 2]
+            det = ext[j, 3]
             test = cull and a > 0 and det > 0  # otherwise every tile is kept, as the torch test does
-            tip = -b * dxm / conics[g, 2] if test else np.float32(0.0)
+            tip = -b * dxm / conics[j, 2] if test else np.float32(0.0)
             hi = lo = np.float32(0.0)
             k = 0
             for ty in range(y_lo, y_hi):
@@ -119,6 +121,19 @@ def _keys(offsets, n_total, ids, depth_bits, per_img, tile_bits, out_keys):  # p
             out_keys[p] = high | np.int64(depth_bits[ids[p]])
 
 
+def _rows_in_order(order, m2, rad, con, ext, m2_o, rad_o, con_o, ext_o):  # pragma: no cover - compiled
+    for j in _prange(order.shape[0]):
+        g = order[j]
+        m2_o[j, 0] = m2[g, 0]
+        m2_o[j, 1] = m2[g, 1]
+        rad_o[j, 0] = rad[g, 0]
+        rad_o[j, 1] = rad[g, 1]
+        for c in range(3):
+            con_o[j, c] = con[g, c]
+        for c in range(4):
+            ext_o[j, c] = ext[g, c]
+
+
 def _gather(table, ids, out):  # pragma: no cover - compiled
     for i in _prange(ids.shape[0]):
         out[i] = table[ids[i]]
@@ -129,7 +144,7 @@ if _cn._nb is not None:
     # wrap the helpers (a lazy initialiser raced exactly so); numba compiles them on first call
     _jit = _cn._nb.njit(cache=True, nogil=True, inline="always")
     _rect, _side = _jit(_rect), _jit(_side)
-    _KERNELS = tuple(_cn.compile_pair(f) for f in (_walk, _keys, _gather))  # (parallel, serial) each
+    _KERNELS = tuple(_cn.compile_pair(f) for f in (_walk, _keys, _gather, _rows_in_order))  # (parallel, serial)
 else:  # pragma: no cover - only without numba
     _KERNELS = None
 
@@ -172,7 +187,7 @@ def isect_tiles_compiled(
         raise ValueError(f"too many images/tiles for 64-bit keys: {n_img} images, "
                          f"{tile_width * tile_height} tiles")
     with _cn.numba_threads() as threads:
-        walk_k, keys_k, _ = (k[0 if threads > 1 else 1] for k in _KERNELS)
+        walk_k, keys_k, _, rows_k = (k[0 if threads > 1 else 1] for k in _KERNELS)
         cull = conics is not None and opacities is not None
         m2 = means2d.detach().reshape(-1, 2).contiguous().numpy()
         rad = radii.detach().reshape(-1, 2).to(torch.int32).contiguous().numpy()
@@ -183,8 +198,7 @@ def isect_tiles_compiled(
             ext = torch.stack([dxm, rady, two_al, det], -1).contiguous().numpy()
             con = con_t.contiguous().numpy()
         else:
-            con = np.zeros((m2.shape[0], 3), np.float32)
-            ext = np.zeros((m2.shape[0], 4), np.float32)
+            con = ext = None
         clip = image_size is not None
         img_w, img_h = image_size if clip else (0, 0)
         geo = (int(tile_size), int(tile_width), int(tile_height), int(img_w), int(img_h), bool(clip), bool(cull))
@@ -195,6 +209,14 @@ def isect_tiles_compiled(
         n_chunks = max(1, min(64, threads * 4, n_img * n))
         counts = np.empty(n_img * n, dtype=np.int64)
         hist = np.zeros((n_chunks, n_tiles), dtype=np.int64)
+        # per-Gaussian rows in depth order, once (a parallel gather), for both walks
+        n_all = m2.shape[0]
+        if not cull:
+            con, ext = np.zeros((n_all, 3), np.float32), np.zeros((n_all, 4), np.float32)
+        rows = (np.empty((n_all, 2), np.float32), np.empty((n_all, 2), np.int32), np.empty((n_all, 3), np.float32),
+                np.empty((n_all, 4), np.float32))
+        rows_k(by_depth, m2, rad, con, ext, *rows)
+        m2, rad, con, ext = rows
         walk_k(m2, rad, con, ext, *geo, n, by_depth, n_chunks, False, counts, hist, np.empty(0, np.int32))
         # each chunk's first position in each tile's run: the tiles in order, chunks in order within
         per_tile = hist.sum(0)

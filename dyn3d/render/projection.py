@@ -287,21 +287,20 @@ def footprint_radii(
         tensor([[3, 3]], dtype=torch.int32)
     """
     _check_last("covars2d", covars2d, (2, 2))
-    return _radii_from_diagonal(torch.stack([covars2d[..., 0, 0], covars2d[..., 1, 1]], -1), opacities, alpha_min)
-
-
-def _radii_from_diagonal(diag: Tensor, opacities: Tensor | None, alpha_min: float) -> Tensor:
-    """:func:`footprint_radii` from the diagonal ``[..., 2]`` of the covariances (the compiled
-    projection calls this too, so both paths take torch's square root and logarithm)."""
-    sd = diag.clamp(min=0).sqrt()
+    sd = torch.stack([covars2d[..., 0, 0], covars2d[..., 1, 1]], -1).clamp(min=0).sqrt()
     if opacities is None:
         return torch.ceil(3.33 * sd).int()
-    ratio = (opacities / alpha_min).clamp(min=1.0)
-    # A relative slack of 1e-4 keeps the box conservative under float round-off of the conic.
-    extent = torch.sqrt(2.0 * torch.log(ratio)).clamp(max=3.33) * (1.0 + 1e-4)
-    radii = torch.ceil(extent[..., None] * sd)
+    radii = torch.ceil(_opacity_extent(opacities, alpha_min)[..., None] * sd)
     radii = torch.where((opacities > alpha_min)[..., None], radii, torch.zeros_like(radii))
     return radii.int()
+
+
+def _opacity_extent(opacities: Tensor, alpha_min: float) -> Tensor:
+    """e = min(3.33, sqrt(2·ln(o / alpha_min))) of the opacity-aware radius (the compiled projection
+    takes it from here, so both paths use torch's logarithm and square root)."""
+    ratio = (opacities / alpha_min).clamp(min=1.0)
+    # A relative slack of 1e-4 keeps the box conservative under float round-off of the conic.
+    return torch.sqrt(2.0 * torch.log(ratio)).clamp(max=3.33) * (1.0 + 1e-4)
 
 
 class Projection(NamedTuple):
@@ -379,18 +378,10 @@ def fully_fused_projection(
             if comp is not None:
                 o = o * comp.detach()
         radii = footprint_radii(covars2d.detach(), o)
-        radii = _cull(radii, means2d.detach(), depths.detach(), det.detach(), width, height, near_plane, far_plane,
-                      radius_clip)
+        m2 = means2d.detach()
+        valid = (det > 0) & (depths > near_plane) & (depths < far_plane)
+        valid &= (m2[..., 0] + radii[..., 0] > 0) & (m2[..., 0] - radii[..., 0] < width)
+        valid &= (m2[..., 1] + radii[..., 1] > 0) & (m2[..., 1] - radii[..., 1] < height)
+        valid &= (radii > radius_clip).all(-1)
+        radii = torch.where(valid[..., None], radii, torch.zeros_like(radii))
     return Projection(radii, means2d, depths, conics, comp)
-
-
-def _cull(radii: Tensor, m2: Tensor, depths: Tensor, det: Tensor, width: int, height: int, near_plane: float,
-          far_plane: float, radius_clip: float) -> Tensor:
-    """Radii with 0 for culled Gaussians: z outside (near, far), det ≤ 0, box off the image, radius ≤
-    radius_clip (shared with the compiled projection)."""
-    valid = (det > 0) & (depths > near_plane) & (depths < far_plane)
-    valid &= (m2[..., 0] + radii[..., 0] > 0) & (m2[..., 0] - radii[..., 0] < width)
-    valid &= (m2[..., 1] + radii[..., 1] > 0) & (m2[..., 1] - radii[..., 1] < height)
-    valid &= (radii > radius_clip).all(-1)
-    return torch.where(valid[..., None], radii, torch.zeros_like(radii))
-

@@ -37,7 +37,7 @@ import torch
 from torch import Tensor
 
 from dyn3d.render import composite_numba as _cn
-from dyn3d.render.projection import Projection, _world_to_cam_rows, world_to_cam
+from dyn3d.render.projection import Projection, _opacity_extent, _world_to_cam_rows, world_to_cam
 from dyn3d.render.sh import SH_C0, SH_C1, SH_C2, SH_C3
 
 __all__ = ["project_compiled"]
@@ -242,11 +242,11 @@ def _radii_sh_source(sd, ext, opac, per_cam_opac, rule, means2d, depths, dets, c
             feats[ci, g, ch] = max(((a0 + a1) + a2) + a3 + half, zero)
 
 
-_KERNEL = _COVAR = _SH_KERNEL = None
+_KERNEL = _COVAR = _RADII_SH = None
 if _cn._nb is not None:
     _COVAR = _cn.compile_pair(_covar_source)
     _KERNEL = _cn.compile_pair(_project_source)
-    _SH_KERNEL = _cn.compile_pair(_radii_sh_source)
+    _RADII_SH = _cn.compile_pair(_radii_sh_source)
 
 
 @torch.no_grad()
@@ -296,15 +296,6 @@ def project_compiled(
             (height - cy) / fy + 0.3 * tan_fovy, cy / fy + 0.3 * tan_fovy]
     cams = torch.stack([fx, fy, cx, cy, *lims], -1).contiguous()
     means = means.detach().to(f32)
-    if covars is None:  # quaternions normalised by torch (quat_to_rotmat's bits), the rest compiled
-        q = quats.detach().to(f32)
-        q = (q / q.norm(dim=-1, keepdim=True)).contiguous()
-        rows = torch.empty(3, n, 3, dtype=f32)
-        with _cn.numba_threads() as threads:
-            _COVAR[0 if threads > 1 else 1](q.numpy(), scales.detach().to(f32).contiguous().numpy(), rows.numpy())
-        means_c, covars_c = _world_to_cam_rows(means, rows.reshape(3, n * 3), vm)
-    else:
-        means_c, covars_c = world_to_cam(means, covars.detach().to(f32), vm)
     deg = -1 if sh_degree is None else int(sh_degree)
     per_cam = False
     if deg >= 0:
@@ -316,41 +307,46 @@ def project_compiled(
         dirs = (dirs / dirs.norm(dim=-1, keepdim=True).clamp(min=1e-12)).contiguous()
     else:
         coeffs, dirs = torch.zeros(1, 1, 3, dtype=f32), torch.zeros(1, 1, 3, dtype=f32)
-    consts = np.array([eps2d], dtype=np.float32)
-    flags = np.array([camera_model == "ortho", calc_compensations], dtype=np.int64)
     means2d = torch.empty(n_cam, n, 2, dtype=f32)
     depths = torch.empty(n_cam, n, dtype=f32)
     conics = torch.empty(n_cam, n, 3, dtype=f32)
     diag = torch.empty(n_cam, n, 2, dtype=f32)
     dets = torch.empty(n_cam, n, dtype=f32)
     ratios = torch.empty(n_cam, n, dtype=f32) if calc_compensations else torch.zeros(1, 1, dtype=f32)
-    with _cn.numba_threads() as threads:
-        pick = 0 if threads > 1 else 1
-        _KERNEL[pick](means_c.contiguous().numpy(), covars_c.contiguous().numpy(), cams.numpy(), consts, flags,
-                      means2d.numpy(), depths.numpy(), conics.numpy(), diag.numpy(), dets.numpy(), ratios.numpy())
-    # the tail of fully_fused_projection: its square roots and logarithm by torch (torch's sqrt
-    # is not IEEE's), the rest compiled
-    comps = None
-    if calc_compensations:
-        comps = torch.sqrt(torch.clamp(ratios, min=0.0))
-        if compensation_floor > 0:
-            comps = comps.clamp(min=compensation_floor)
-    rule, ext, o = 0, torch.zeros(1, dtype=f32), torch.zeros(1, dtype=f32)
-    if opacities is not None:
-        rule = 1
-        o = opacities.detach().to(f32).reshape(-1)
-        if comps is not None:
-            o = (o.expand(depths.shape) * comps).reshape(-1)
-        ratio = (o / alpha_min).clamp(min=1.0)  # footprint_radii's extent, operation for operation
-        ext = (torch.sqrt(2.0 * torch.log(ratio)).clamp(max=3.33) * (1.0 + 1e-4)).contiguous()
-        o = o.contiguous()
-    sd = diag.clamp(min=0).sqrt()
-    consts2 = np.array([near_plane, far_plane, radius_clip, alpha_min, width, height], dtype=np.float32)
     radii = torch.empty(n_cam, n, 2, dtype=torch.int32)
     feats = torch.zeros(n_cam, n, 3, dtype=f32) if deg >= 0 else None
     with _cn.numba_threads() as threads:
-        _SH_KERNEL[0 if threads > 1 else 1](
-            sd.numpy(), ext.numpy(), o.numpy(), comps is not None, rule, means2d.numpy(), depths.numpy(),
-            dets.numpy(), consts2, radii.numpy(), dirs.numpy(), coeffs.numpy(), per_cam, deg,
+        pick = 0 if threads > 1 else 1
+        if covars is None:  # quaternions normalised by torch (quat_to_rotmat's bits), the rest compiled
+            q = quats.detach().to(f32)
+            q = (q / q.norm(dim=-1, keepdim=True)).contiguous()
+            rows = torch.empty(3, n, 3, dtype=f32)
+            _COVAR[pick](q.numpy(), scales.detach().to(f32).contiguous().numpy(), rows.numpy())
+            means_c, covars_c = _world_to_cam_rows(means, rows.reshape(3, n * 3), vm)
+        else:
+            means_c, covars_c = world_to_cam(means, covars.detach().to(f32), vm)
+        _KERNEL[pick](means_c.contiguous().numpy(), covars_c.contiguous().numpy(), cams.numpy(),
+                      np.array([eps2d], dtype=np.float32),
+                      np.array([camera_model == "ortho", calc_compensations], dtype=np.int64),
+                      means2d.numpy(), depths.numpy(), conics.numpy(), diag.numpy(), dets.numpy(), ratios.numpy())
+        # the tail of fully_fused_projection: its square roots and logarithm by torch (torch's sqrt
+        # is not IEEE's), the rest compiled
+        comps = None
+        if calc_compensations:
+            comps = torch.sqrt(torch.clamp(ratios, min=0.0))
+            if compensation_floor > 0:
+                comps = comps.clamp(min=compensation_floor)
+        ext = o = torch.zeros(1, dtype=f32)
+        if opacities is not None:
+            o = opacities.detach().to(f32).reshape(-1)
+            if comps is not None:
+                o = (o.expand(depths.shape) * comps).reshape(-1)
+            o = o.contiguous()
+            ext = _opacity_extent(o, alpha_min).contiguous()
+        sd = diag.clamp(min=0).sqrt()
+        consts = np.array([near_plane, far_plane, radius_clip, alpha_min, width, height], dtype=np.float32)
+        _RADII_SH[pick](
+            sd.numpy(), ext.numpy(), o.numpy(), comps is not None, int(opacities is not None), means2d.numpy(),
+            depths.numpy(), dets.numpy(), consts, radii.numpy(), dirs.numpy(), coeffs.numpy(), per_cam, deg,
             (feats if feats is not None else torch.zeros(1, 1, 3, dtype=f32)).numpy())
     return Projection(radii, means2d, depths, conics, comps), feats

@@ -253,9 +253,10 @@ def rasterization(
     colors_b = colors.reshape(n_batch, *colors.shape[len(batch_dims):])
     compiled = _compiled_projection(backend, n, n_cam, sh_degree, tuple(colors_b.shape[1:]), means, quats, scales,
                                     covars, opacities, colors, viewmats, Ks)
+    covars_b = quats_b = scales_b = None
     if covars is not None:
         covars_b = covars.reshape(n_batch, n, 3, 3)
-    elif compiled:
+    elif compiled:  # the compiled projection builds the covariances itself
         quats_b, scales_b = quats.reshape(n_batch, n, 4), scales.reshape(n_batch, n, 3)
     else:
         covars_b = quat_scale_to_covar(quats.reshape(n_batch, n, 4), scales.reshape(n_batch, n, 3))
@@ -268,8 +269,7 @@ def rasterization(
             from dyn3d.render.projection_numba import project_compiled
 
             proj, feats_c = project_compiled(
-                means_b[b], covars_b[b] if covars is not None else None,
-                None if covars is not None else quats_b[b], None if covars is not None else scales_b[b],
+                means_b[b], *(None if x is None else x[b] for x in (covars_b, quats_b, scales_b)),
                 viewmats_b[b], Ks_b[b], width, height, eps2d=eps2d, near_plane=near_plane, far_plane=far_plane,
                 calc_compensations=rasterize_mode == "antialiased", compensation_floor=compensation_floor,
                 opacities=opac_b[b] if radius_mode == "opacity" else None, alpha_min=alpha_min,

@@ -160,7 +160,7 @@ def _tile_reaches_ellipse(
     mx, my = mu.unbind(-1)
     # Δ = p − μ over the rectangle [x0 − μx, x1 − μx] × [y0 − μy, y1 − μy]
     lx, hx, ly, hy = x0 - mx, x1 - mx, y0 - my, y1 - my
-    lim, dxm, rady, two_al, det = _ellipse_extent(a, b, c, opac, alpha_min)
+    dxm, rady, two_al, det = _ellipse_extent(a, b, c, opac, alpha_min)
     yl, yh = torch.maximum(ly, -rady), torch.minimum(hy, rady)
     tip = -b * dxm / c  # dy of the rightmost point; the leftmost one is at −tip
 
@@ -189,13 +189,13 @@ _SLACK_PX = 1e-2
 
 
 def _ellipse_extent(a: Tensor, b: Tensor, c: Tensor, opac: Tensor, alpha_min: float) -> tuple[Tensor, ...]:
-    """Per Gaussian: the widened σ bound L, the half-widths of the ellipse {σ ≤ L} in x (at its
+    """Per Gaussian, for the widened σ bound L: the half-widths of the ellipse {σ ≤ L} in x (at its
     rightmost point) and y (widened by the slack), 2aL and det = ac − b²."""
     lim = torch.log((opac / alpha_min).clamp(min=1.0)) * (1 + 1e-4) + 1e-3
     det = a * c - b * b
     dxm = torch.sqrt(torch.clamp(2.0 * lim * c / det, min=0.0))
     rady = torch.sqrt(torch.clamp(2.0 * lim * a / det, min=0.0)) + _SLACK_PX
-    return lim, dxm, rady, 2.0 * a * lim, det
+    return dxm, rady, 2.0 * a * lim, det
 
 
 @torch.no_grad()

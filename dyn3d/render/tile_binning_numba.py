@@ -36,6 +36,17 @@ def _rect(m, r, ts, lim):  # pragma: no cover - compiled
     return min(max(lo, 0), lim), min(max(hi, 0), lim)
 
 
+def _centres(t, ts, size, clip):  # pragma: no cover - compiled
+    # first and last pixel centre of tile t along one axis (the last clipped to the image), as
+    # tile_binning._tile_reaches_ellipse computes them
+    half = np.float32(0.5)
+    first = np.float32(t * ts) + half
+    last = first + np.float32(ts - 1)
+    if clip:
+        last = min(last, np.float32(size) - half)
+    return first, last
+
+
 def _side(a, b, two_al, det, dy, sign):  # pragma: no cover - compiled
     # tile_binning._tile_reaches_ellipse's right(dy) (sign +1) / left(dy) (sign −1), op for op
     return (-b * dy + sign * np.float32(np.sqrt(max(two_al - det * dy * dy, np.float32(0.0))))) / a
@@ -54,7 +65,6 @@ def _walk(means2d, radii, conics, ext, ts, tile_w, tile_h, img_w, img_h, clip, c
     # both walks read them front to back instead of missing the cache on every Gaussian.
     per_img = tile_w * tile_h
     slack = np.float32(_SLACK_PX)
-    half = np.float32(0.5)
     n_all = by_depth.shape[0]
     step = (n_all + n_chunks - 1) // n_chunks
     for ch in _prange(n_chunks):
@@ -81,10 +91,7 @@ def _walk(means2d, radii, conics, ext, ts, tile_w, tile_h, img_w, img_h, clip, c
             k = 0
             for ty in range(y_lo, y_hi):
                 if test:
-                    y0 = np.float32(ty * ts) + half
-                    y1 = y0 + np.float32(ts - 1)
-                    if clip:
-                        y1 = min(y1, np.float32(img_h) - half)
+                    y0, y1 = _centres(ty, ts, img_h, clip)
                     yl = max(y0 - my, -rady)
                     yh = min(y1 - my, rady)
                     if not yl <= yh:
@@ -93,10 +100,7 @@ def _walk(means2d, radii, conics, ext, ts, tile_w, tile_h, img_w, img_h, clip, c
                     lo = _side(a, b, two_al, det, min(max(-tip, yl), yh), np.float32(-1.0)) - slack
                 for tx in range(x_lo, x_hi):
                     if test:
-                        x0 = np.float32(tx * ts) + half
-                        x1 = x0 + np.float32(ts - 1)
-                        if clip:
-                            x1 = min(x1, np.float32(img_w) - half)
+                        x0, x1 = _centres(tx, ts, img_w, clip)
                         if not (x0 - mx <= hi and x1 - mx >= lo):
                             continue
                     t = base + ty * tile_w + tx
@@ -143,7 +147,7 @@ if _cn._nb is not None:
     # compiled here, at import, not on first use: two build workers rendering at once must not both
     # wrap the helpers (a lazy initialiser raced exactly so); numba compiles them on first call
     _jit = _cn._nb.njit(cache=True, nogil=True, inline="always")
-    _rect, _side = _jit(_rect), _jit(_side)
+    _rect, _side, _centres = _jit(_rect), _jit(_side), _jit(_centres)
     _KERNELS = tuple(_cn.compile_pair(f) for f in (_walk, _keys, _gather, _rows_in_order))  # (parallel, serial)
 else:  # pragma: no cover - only without numba
     _KERNELS = None
@@ -194,11 +198,11 @@ def isect_tiles_compiled(
         if cull:
             con_t = conics.detach().reshape(-1, 3).to(torch.float32)
             op = opacities.detach().reshape(-1).to(torch.float32)
-            _, dxm, rady, two_al, det = _ellipse_extent(*con_t.unbind(-1), op, alpha_min)  # torch's ops, as its test
+            dxm, rady, two_al, det = _ellipse_extent(*con_t.unbind(-1), op, alpha_min)  # torch's ops, as its test
             ext = torch.stack([dxm, rady, two_al, det], -1).contiguous().numpy()
             con = con_t.contiguous().numpy()
-        else:
-            con = ext = None
+        else:  # no test: the walks never read them
+            con, ext = np.zeros((m2.shape[0], 3), np.float32), np.zeros((m2.shape[0], 4), np.float32)
         clip = image_size is not None
         img_w, img_h = image_size if clip else (0, 0)
         geo = (int(tile_size), int(tile_width), int(tile_height), int(img_w), int(img_h), bool(clip), bool(cull))
@@ -211,8 +215,6 @@ def isect_tiles_compiled(
         hist = np.zeros((n_chunks, n_tiles), dtype=np.int64)
         # per-Gaussian rows in depth order, once (a parallel gather), for both walks
         n_all = m2.shape[0]
-        if not cull:
-            con, ext = np.zeros((n_all, 3), np.float32), np.zeros((n_all, 4), np.float32)
         rows = (np.empty((n_all, 2), np.float32), np.empty((n_all, 2), np.int32), np.empty((n_all, 3), np.float32),
                 np.empty((n_all, 4), np.float32))
         rows_k(by_depth, m2, rad, con, ext, *rows)
